@@ -1,0 +1,39 @@
+"""Shared fixtures: small simulated sequences, made once per test session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from vista_core.simulation.simulate import SimulationConfig, simulate
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+@pytest.fixture(scope="session")
+def sim_root(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("sim")
+
+
+@pytest.fixture(scope="session")
+def make_sequence(sim_root):
+    """Simulate a sequence once per distinct configuration; returns its folder."""
+    made: dict[SimulationConfig, Path] = {}
+
+    def _make(**kwargs) -> Path:
+        kwargs.setdefault("frames", 6)
+        cfg = SimulationConfig(**kwargs)
+        if cfg not in made:
+            name = "-".join(f"{v}" for v in kwargs.values()).replace("/", "_").replace(" ", "")
+            out = sim_root / f"seq-{len(made)}-{name}"
+            simulate(cfg, out, progress=False)
+            made[cfg] = out
+        return made[cfg]
+
+    return _make
+
+
+@pytest.fixture(scope="session")
+def small_sequence(make_sequence) -> Path:
+    return make_sequence(scene="highbay-1", camera="nadir", frames=8)

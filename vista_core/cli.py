@@ -1,0 +1,146 @@
+"""The ``vista`` command line: one sub-command per pipeline stage."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _add_params_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default=None, help="parameter preset: exp0, exp1 (default), forest")
+    p.add_argument("--params", type=Path, default=None, help="YAML or TOML parameter file (over the preset)")
+
+
+def load_params(args: argparse.Namespace):
+    from vista_core import params as P
+    base = P.preset(args.preset) if getattr(args, "preset", None) else P.VistaParams()
+    if getattr(args, "params", None):
+        return P.load(args.params, base)
+    return base
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from vista_core.simulation.simulate import SimulationConfig, simulate
+    cfg = SimulationConfig(scene=args.scene, camera=args.camera, season=args.season, trajectory=args.trajectory,
+                           frames=args.frames, seed=args.seed, world_seed=args.world_seed, width=args.width,
+                           height=args.height, fx=args.fx if args.fx else args.width * 500 / 640,
+                           fy=args.fy if args.fy else (args.fx if args.fx else args.width * 500 / 640),
+                           tilt=args.tilt, altitude=args.altitude, drift=args.drift, noise=args.noise,
+                           image_format=args.image_format, workers=args.workers,
+                           distortion=tuple(args.distortion) if args.distortion else ())
+    res = simulate(cfg, args.out, overwrite=args.overwrite, progress=not args.quiet)
+    c = res.config
+    print(f"wrote {res.path}: {res.frames} frames {c.width}x{c.height}, scene {c.scene}, camera {c.camera} "
+          f"(tilt {c.tilt:.0f} deg, altitude {c.altitude:.1f} m), season {c.season}, trajectory {c.trajectory}, "
+          f"path {res.path_length_m:.1f} m, {res.objects} ground-truth objects; "
+          f"{res.seconds:.1f} s ({res.render_fps:.1f} frames/s rendering)")
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from vista_core.dataset import check_sequence, load_sequence, summary
+    seq = load_sequence(args.sequence)
+    if not args.quick:
+        check_sequence(seq, progress=not args.quiet)
+    print(summary(seq))
+    print("ok")
+    return 0
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    from vista_core import params as P
+    prm = load_params(args)
+    if args.save:
+        P.save(prm, args.save)
+        print(f"wrote {args.save}")
+    elif args.format == "table":
+        print(P.describe(prm))
+    else:
+        print(P.dumps(prm, args.format), end="")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from vista_core.dataset import load_sequence, summary
+    from vista_core.simulation.simulate import SimulationConfig, simulate
+    out = args.data / "highbay-1-nadir"
+    if (out / "simulation.json").exists() and not args.fresh:
+        print(f"using the cached sequence {out} (--fresh to render it again)")
+    else:
+        res = simulate(SimulationConfig(scene="highbay-1", camera="nadir"), out, overwrite=True)
+        print(f"simulated {res.frames} frames in {res.seconds:.1f} s ({res.render_fps:.1f} frames/s)")
+    print(summary(load_sequence(out)))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from vista_core.simulation.scenes import SCENES, SEASONS
+    from vista_core.simulation.trajectories import TRAJECTORIES
+
+    parser = argparse.ArgumentParser(prog="vista", description="VISTA: object-based global localisation between two camera maps")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("simulate", help="render a simulated camera sequence with ground truth")
+    p.add_argument("--scene", required=True, choices=SCENES)
+    p.add_argument("--camera", default="nadir", choices=("nadir", "oblique"))
+    p.add_argument("--season", default=None, help=f"forest only: {', '.join(SEASONS)} (default summer-1)")
+    p.add_argument("--trajectory", default=None, choices=TRAJECTORIES,
+                   help="default: lawnmower for nadir, loop for oblique")
+    p.add_argument("--frames", type=int, default=None, help="default: 300 indoors, 400 in the forest")
+    p.add_argument("--seed", type=int, default=0, help="odometry frame, drift and sensor noise")
+    p.add_argument("--world-seed", type=int, default=0, help="object layout (shared by all sequences of a scene)")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--fx", type=float, default=None, help="focal length in px (default 500 at 640 wide)")
+    p.add_argument("--fy", type=float, default=None)
+    p.add_argument("--distortion", type=float, nargs="+", default=None, metavar="K", help="k1 k2 p1 p2 [k3]")
+    p.add_argument("--tilt", type=float, default=None, help="deg off nadir (oblique default 45)")
+    p.add_argument("--altitude", type=float, default=None, help="m above the ground")
+    p.add_argument("--drift", type=float, default=1.0, help="odometry drift scale; 0 = none")
+    p.add_argument("--noise", type=float, default=2.5, help="sensor noise std, grey levels")
+    p.add_argument("--image-format", default="jpg", choices=("jpg", "png"))
+    p.add_argument("--workers", type=int, default=0, help="render processes (0 = all cores)")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("check", help="load and validate a sequence, print a summary")
+    p.add_argument("sequence", type=Path)
+    p.add_argument("--quick", action="store_true", help="check headers only, do not decode every image")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("params", help="print, check or save the parameters")
+    _add_params_args(p)
+    p.add_argument("--format", default="table", choices=("table", "yaml", "toml"))
+    p.add_argument("--save", type=Path, default=None, help="write to a .yaml/.yml/.toml file")
+    p.set_defaults(func=cmd_params)
+
+    p = sub.add_parser("demo", help="simulate the default scene and show what was made")
+    p.add_argument("--data", type=Path, default=Path("data"), help="where simulated sequences are cached")
+    p.add_argument("--fresh", action="store_true", help="simulate again even when cached")
+    p.set_defaults(func=cmd_demo)
+
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from vista_core.dataset import DatasetError
+    from vista_core.params import ParameterError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (DatasetError, ParameterError, FileExistsError, ValueError) as exc:
+        print(f"vista {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"vista {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,224 @@
+"""Write a simulated camera sequence in the dataset layout, with full ground truth."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+import zlib
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vista_core.dataset import Camera, GroundTruthObject, format_tum, write_camera, write_groundtruth
+from vista_core.geometry import invert_pose, make_pose, rot_z
+from vista_core.io_utils import atomic_directory, atomic_write_text
+from vista_core.simulation import render as render_mod
+from vista_core.simulation.scenes import INDOOR_SEASON, SCENES, SEASONS, appearance_for, build_layout
+from vista_core.simulation.trajectories import TRAJECTORIES, generate
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """One simulated sequence. ``None`` fields take the scene's defaults."""
+
+    scene: str = "highbay-1"
+    camera: str = "nadir"                # nadir | oblique
+    season: str | None = None            # forest seasons; the highbay is 'indoor'
+    trajectory: str | None = None        # lawnmower (nadir default) | lawnmower-cross | loop (oblique default) | random
+    frames: int | None = None
+    seed: int = 0                        # odometry frame, drift, sensor noise
+    world_seed: int = 0                  # object layout, shared by all sequences of a scene
+    width: int = 640
+    height: int = 480
+    fx: float = 500.0
+    fy: float = 500.0
+    distortion: tuple[float, ...] = ()
+    tilt: float | None = None            # deg off nadir; oblique default 45
+    altitude: float | None = None        # m above the ground
+    drift: float = 1.0                   # multiplies the scene's odometry drift; 0 = perfect odometry
+    noise: float = 2.5                   # sensor read noise, grey levels (std)
+    fps: float = 10.0
+    image_format: str = "jpg"            # jpg | png
+    workers: int = 0                     # render processes; 0 = all cores
+
+    def resolved(self) -> "SimulationConfig":
+        if self.scene not in SCENES:
+            raise ValueError(f"unknown scene {self.scene!r} (known: {', '.join(SCENES)})")
+        if self.camera not in ("nadir", "oblique"):
+            raise ValueError(f"unknown camera {self.camera!r} (use nadir or oblique)")
+        indoor = self.scene.startswith("highbay")
+        season = self.season or (INDOOR_SEASON if indoor else "summer-1")
+        if indoor and season != INDOOR_SEASON:
+            raise ValueError(f"scene {self.scene} is indoors and has no seasons (got --season {season})")
+        if not indoor and season not in SEASONS:
+            raise ValueError(f"unknown season {season!r} (known: {', '.join(SEASONS)})")
+        traj = self.trajectory or ("lawnmower" if self.camera == "nadir" else "loop")
+        if traj not in TRAJECTORIES:
+            raise ValueError(f"unknown trajectory {traj!r} (known: {', '.join(TRAJECTORIES)})")
+        tilt = self.tilt if self.tilt is not None else (0.0 if self.camera == "nadir" else 45.0)
+        if not 0 <= tilt < 80:
+            raise ValueError("tilt must be in [0, 80) degrees off nadir")
+        alt = self.altitude or ((3.5 if self.camera == "nadir" else 3.0) if indoor else (40.0 if self.camera == "nadir" else 35.0))
+        frames = self.frames or (300 if indoor else 400)
+        if frames < 2:
+            raise ValueError("frames must be at least 2")
+        if self.image_format not in ("jpg", "png"):
+            raise ValueError("image format must be jpg or png")
+        if self.width < 16 or self.height < 16:
+            raise ValueError("image size must be at least 16 x 16")
+        if self.drift < 0 or self.noise < 0:
+            raise ValueError("drift and noise must not be negative")
+        return replace(self, season=season, trajectory=traj, tilt=float(tilt), altitude=float(alt), frames=int(frames))
+
+    def camera_model(self) -> Camera:
+        return Camera(self.width, self.height, self.fx, self.fy, (self.width - 1) / 2, (self.height - 1) / 2,
+                      tuple(self.distortion))
+
+    def sequence_seed(self) -> int:
+        """Seed of the odometry frame, drift and sensor noise: differs for every flight."""
+        key = f"{self.seed}/{self.scene}/{self.camera}/{self.season}/{self.trajectory}".encode()
+        return zlib.crc32(key)
+
+    def path_seed(self) -> int:
+        """Seed of the flown path: the same seed flies the same path in every season."""
+        return zlib.crc32(f"{self.seed}/{self.scene}/{self.camera}/{self.trajectory}".encode())
+
+
+# odometry drift per scene: position random walk (m per sqrt(m) travelled), yaw random walk (deg per sqrt(m))
+DRIFT = {"highbay": (0.01, 0.1), "forest": (0.04, 0.02)}
+
+
+def odometry(poses_world: np.ndarray, rng: np.random.Generator, pos_walk: float, yaw_walk_deg: float) -> np.ndarray:
+    """Camera poses as a VIO would estimate them in the world: drift on position and yaw only.
+
+    Each step's true displacement is rotated by the current yaw error, and a random-walk
+    position error is added; roll and pitch stay exact (gravity is observable).
+    """
+    p = poses_world[:, :3, 3]
+    step = np.diff(p, axis=0)
+    dist = np.linalg.norm(step, axis=1)
+    yaw_err = np.concatenate([[0.0], np.cumsum(rng.normal(0, 1, len(dist)) * np.radians(yaw_walk_deg) * np.sqrt(dist))])
+    pos_noise = rng.normal(0, 1, (len(dist), 3)) * pos_walk * np.sqrt(dist)[:, None] * np.array([1, 1, 0.3])
+    rz = rot_z(yaw_err[1:])
+    est_steps = np.einsum("nij,nj->ni", rz, step) + pos_noise
+    est_p = np.vstack([p[:1], p[:1] + np.cumsum(est_steps, axis=0)])
+    est_r = rot_z(yaw_err) @ poses_world[:, :3, :3]
+    return make_pose(est_r, est_p)
+
+
+# ----------------------------------------------------------------------------- rendering workers
+
+_WORK: dict = {}
+
+
+def _init_worker(state: dict, threads: int) -> None:
+    cv2.setNumThreads(threads)
+    _WORK.clear()
+    _WORK.update(state)
+    _WORK["renderer"] = render_mod.Renderer(state["appearance"], state["camera"])
+    _WORK["sensor"] = render_mod.Sensor(state["camera"], state["noise"], state["seed"])
+
+
+def _render_frame(index: int) -> int:
+    w = _WORK
+    rgb, ids, _ = w["renderer"].render(w["poses"][index])
+    img = w["sensor"](rgb, np.random.default_rng([w["seed"], index]))
+    out: Path = w["out"]
+    stem = f"{index:06d}"
+    if w["format"] == "jpg":
+        ok = cv2.imwrite(str(out / "images" / f"{stem}.jpg"), img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 94])
+    else:
+        ok = cv2.imwrite(str(out / "images" / f"{stem}.png"), img[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    ok &= cv2.imwrite(str(out / "masks" / f"{stem}.png"), ids, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise OSError(f"could not write frame {stem} to {out}")
+    return index
+
+
+@dataclass
+class SimulationResult:
+    path: Path
+    config: SimulationConfig
+    frames: int
+    objects: int
+    path_length_m: float
+    seconds: float
+    render_fps: float
+    extra: dict = field(default_factory=dict)
+
+
+def simulate(config: SimulationConfig, out: str | os.PathLike, overwrite: bool = False,
+             progress: bool = True) -> SimulationResult:
+    """Render ``config`` into the sequence folder ``out`` (written whole, or not at all)."""
+    cfg = config.resolved()
+    t0 = time.perf_counter()
+    layout = build_layout(cfg.scene, cfg.world_seed)
+    appearance = appearance_for(cfg.scene, cfg.world_seed, cfg.season)
+    camera = cfg.camera_model()
+    footprint = cfg.width * cfg.altitude / cfg.fx * (1 if cfg.tilt < 1 else 0.8)
+    poses_world = generate(cfg.trajectory, layout.bounds, cfg.frames, cfg.altitude, cfg.tilt, footprint,
+                           np.random.default_rng(cfg.path_seed()))
+    rng = np.random.default_rng(cfg.sequence_seed())
+    pos_walk, yaw_walk = DRIFT["highbay" if layout.indoor else "forest"]
+    est_world = odometry(poses_world, rng, pos_walk * cfg.drift, yaw_walk * cfg.drift)
+    # the odometry frame: a random yaw and an offset from where the flight starts
+    start = poses_world[0, :3, 3]
+    t_world_odom = make_pose(rot_z(rng.uniform(-np.pi, np.pi)),
+                             [start[0] + rng.normal(0, 0.1 * layout.scale), start[1] + rng.normal(0, 0.1 * layout.scale), 0.0])
+    poses_odom = invert_pose(t_world_odom)[None] @ est_world
+    stamps = np.arange(cfg.frames) / cfg.fps
+
+    with atomic_directory(out, overwrite) as tmp:
+        (tmp / "images").mkdir()
+        (tmp / "masks").mkdir()
+        write_camera(tmp / "camera.json", camera)
+        atomic_write_text(tmp / "poses.txt", format_tum(stamps, poses_odom, "camera-to-odometry, simulated VIO"))
+        atomic_write_text(tmp / "groundtruth_poses.txt", format_tum(stamps, poses_world, "camera-to-world, ground truth"))
+        write_groundtruth(tmp / "groundtruth.json", t_world_odom,
+                          [GroundTruthObject(o.id, tuple(o.center), tuple(o.size), o.label) for o in layout.objects])
+        state = dict(appearance=appearance, camera=camera, poses=poses_world, seed=cfg.sequence_seed(),
+                     noise=cfg.noise, out=tmp, format=cfg.image_format)
+        workers = cfg.workers or os.cpu_count() or 1
+        t_render = time.perf_counter()
+        done_at: list[float] = []
+        indices = range(cfg.frames)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=cfg.frames, desc=f"rendering {Path(out).name}", unit="frame", leave=False)
+        try:
+            if workers > 1 and cfg.frames > 16:
+                # spawn, not fork: forking a process whose libraries hold thread pools can deadlock
+                with mp.get_context("spawn").Pool(workers, _init_worker, (state, 1)) as pool:
+                    for _ in pool.imap_unordered(_render_frame, indices, chunksize=4):
+                        done_at.append(time.perf_counter())
+                        if bar:
+                            bar.update()
+            else:
+                _init_worker(state, cv2.getNumThreads())
+                for i in indices:
+                    _render_frame(i)
+                    done_at.append(time.perf_counter())
+                    if bar:
+                        bar.update()
+        finally:
+            if bar:
+                bar.close()
+            _WORK.clear()
+        render_s = time.perf_counter() - t_render
+        meta = {"generator": "vista simulate", **asdict(cfg), "sequence_seed": cfg.sequence_seed(), "path_seed": cfg.path_seed(),
+                "drift_position_walk_m_per_sqrt_m": pos_walk * cfg.drift,
+                "drift_yaw_walk_deg_per_sqrt_m": yaw_walk * cfg.drift,
+                "bounds": list(layout.bounds)}
+        atomic_write_text(tmp / "simulation.json", json.dumps(meta, indent=2) + "\n")
+    length = float(np.linalg.norm(np.diff(poses_world[:, :3, 3], axis=0), axis=1).sum())
+    # steady state: from the first finished chunk on, so pool start-up is not counted
+    k = min(len(done_at) - 1, max(1, len(done_at) // 10))
+    steady = (len(done_at) - 1 - k) / (done_at[-1] - done_at[k]) if len(done_at) > k + 1 and done_at[-1] > done_at[k] else 0.0
+    return SimulationResult(Path(out), cfg, cfg.frames, len(layout.objects), length,
+                            time.perf_counter() - t0, cfg.frames / render_s if render_s > 0 else 0.0,
+                            {"steady_frames_per_s": steady})
