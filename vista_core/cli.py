@@ -61,6 +61,49 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_map(args: argparse.Namespace) -> int:
+    from vista_core.mapping import run_map
+    info = run_map(args.sequence, args.out, load_params(args), args.tracker, args.overwrite, args.workers,
+                   progress=not args.quiet)
+    reasons = ", ".join(f"{k} {v}" for k, v in info["discarded"].items() if v and k != "ok") or "none"
+    print(f"wrote {args.out}: {info['landmarks']} landmarks from {info['tracks']} tracks "
+          f"(discarded: {reasons}); map {info['map_bytes']} bytes ({info['map_bytes_per_landmark']:.1f} per landmark); "
+          f"{info['triangulation_ms_per_track']:.2f} ms per track; {info['total_s']:.1f} s")
+    return 0
+
+
+def cmd_match(args: argparse.Namespace) -> int:
+    from vista_core.search import run_match
+    info = run_match(args.run_a, args.run_b, args.out, load_params(args), args.overwrite, args.workers,
+                     progress=not args.quiet)
+    t = info["time_per_pair_ms"]
+    print(f"wrote {args.out}: {info['n_pairs']} submap pairs ({info['submaps_a']} x {info['submaps_b']}), "
+          f"{info['hypotheses_at_default_s_max']} hypotheses at the default S_max; "
+          f"{t['mean']:.1f} ± {t['std']:.1f} ms per pair; {info['wall_s']:.1f} s")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from vista_core.evaluation import run_evaluate
+    params = load_params(args) if (args.preset or args.params) else None
+    res = run_evaluate(args.match, args.json, args.plot, params)
+    r = res["recall_at_precision"]
+    print(f"pairs {res['n_pairs']}, relevant {res['n_relevant']}, correct transforms {res['n_correct']}")
+    print(f"recall at precision 100/90/80 %: {r['100']:.3f} / {r['90']:.3f} / {r['80']:.3f}")
+    t = res["time_per_pair_ms"]
+    print(f"time per pair {t['mean']:.1f} ± {t['std']:.1f} ms; map bytes A {res['map_bytes']['a']}, B {res['map_bytes']['b']}")
+    for k in ("a", "b"):
+        m = res["map_accuracy"][k]
+        if m["rmse_xy_m"] is not None:
+            print(f"map {k.upper()}: rmse_xy {m['rmse_xy_m']:.3f} m, rmse {m['rmse_m']:.3f} m, "
+                  f"objects within 0.2 m (xy) {m['objects_within_0.2m_xy']:.3f}")
+    if args.json:
+        print(f"wrote {args.json}")
+    if args.plot:
+        print(f"wrote {args.plot}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from vista_core.dataset import load_sequence, summary
     from vista_core.simulation.simulate import SimulationConfig, simulate
@@ -117,6 +160,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", default="table", choices=("table", "yaml", "toml"))
     p.add_argument("--save", type=Path, default=None, help="write to a .yaml/.yml/.toml file")
     p.set_defaults(func=cmd_params)
+
+    p = sub.add_parser("map", help="track objects and triangulate them into a landmark map")
+    p.add_argument("sequence", type=Path)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--tracker", default="groundtruth", choices=("groundtruth",))
+    _add_params_args(p)
+    p.add_argument("--workers", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_map)
+
+    p = sub.add_parser("match", help="all-to-all submap correspondence search between two runs")
+    p.add_argument("run_a", type=Path)
+    p.add_argument("run_b", type=Path)
+    p.add_argument("--out", required=True, type=Path)
+    _add_params_args(p)
+    p.add_argument("--workers", type=int, default=0)
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_match)
+
+    p = sub.add_parser("evaluate", help="precision/recall and map accuracy of a match against ground truth")
+    p.add_argument("match", type=Path)
+    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--plot", type=Path, default=None, help="precision-recall curve, PNG")
+    _add_params_args(p)
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("demo", help="simulate the default scene and show what was made")
     p.add_argument("--data", type=Path, default=Path("data"), help="where simulated sequences are cached")

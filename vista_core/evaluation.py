@@ -1,0 +1,194 @@
+"""The paper's evaluation (§IV-B): precision/recall over S_max, recall at precision, map accuracy."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vista_core.params import EvaluationParams, VistaParams
+from vista_core.registration import transform_error
+
+
+class EvaluationError(ValueError):
+    """The evaluation cannot run (e.g. no ground truth); the message says what is missing."""
+
+
+def world_points(points: np.ndarray, T_world_odom: np.ndarray) -> np.ndarray:
+    return points @ T_world_odom[:3, :3].T + T_world_odom[:3, 3]
+
+
+def _signed_area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def _hull(xy: np.ndarray) -> np.ndarray:
+    """Convex hull, counter-clockwise, float64."""
+    h = cv2.convexHull(np.asarray(xy, np.float64).astype(np.float32))[:, 0, :].astype(float)
+    return h[::-1] if len(h) >= 3 and _signed_area(h) < 0 else h
+
+
+def _area(poly: np.ndarray) -> float:
+    return abs(_signed_area(poly)) if len(poly) >= 3 else 0.0
+
+
+def clip_convex(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
+    """Intersection of two counter-clockwise convex polygons (Sutherland-Hodgman)."""
+    out = subject
+    for k in range(len(clip)):
+        if len(out) == 0:
+            break
+        a, b = clip[k], clip[(k + 1) % len(clip)]
+        edge = b - a
+        side = edge[0] * (out[:, 1] - a[1]) - edge[1] * (out[:, 0] - a[0])  # >= 0: inside (left of a->b)
+        nxt = np.roll(out, -1, axis=0)
+        side_n = np.roll(side, -1)
+        pts = []
+        for p, q, sp_, sq in zip(out, nxt, side, side_n):  # per hull vertex: a dozen or so
+            if sp_ >= 0:
+                pts.append(p)
+            if (sp_ >= 0) != (sq >= 0):
+                t = sp_ / (sp_ - sq)
+                pts.append(p + t * (q - p))
+        out = np.array(pts).reshape(-1, 2)
+    return out
+
+
+def footprint_iou(hulls_a: list[np.ndarray], hulls_b: list[np.ndarray], pairs_a: np.ndarray, pairs_b: np.ndarray) -> np.ndarray:
+    """IoU of convex footprints for the listed pairs (boxes that do not touch are skipped)."""
+    box_a = np.array([[h[:, 0].min(), h[:, 1].min(), h[:, 0].max(), h[:, 1].max()] for h in hulls_a]).reshape(-1, 4)
+    box_b = np.array([[h[:, 0].min(), h[:, 1].min(), h[:, 0].max(), h[:, 1].max()] for h in hulls_b]).reshape(-1, 4)
+    area_a = np.array([_area(h) for h in hulls_a])
+    area_b = np.array([_area(h) for h in hulls_b])
+    ba, bb = box_a[pairs_a], box_b[pairs_b]
+    touch = (ba[:, 0] < bb[:, 2]) & (bb[:, 0] < ba[:, 2]) & (ba[:, 1] < bb[:, 3]) & (bb[:, 1] < ba[:, 3])
+    iou = np.zeros(len(pairs_a))
+    for k in np.flatnonzero(touch):  # only overlapping candidates, a small share of all pairs
+        i, j = pairs_a[k], pairs_b[k]
+        if area_a[i] <= 0 or area_b[j] <= 0:
+            continue
+        inter = _area(clip_convex(hulls_a[i], hulls_b[j]))
+        union = area_a[i] + area_b[j] - inter
+        iou[k] = inter / union if union > 0 else 0.0
+    return iou
+
+
+def pr_curve(size: np.ndarray, pruned: np.ndarray, correct: np.ndarray, relevant: np.ndarray) -> list[dict]:
+    """Precision and recall for every S_max threshold (a hypothesis: |S| > S_max, not pruned)."""
+    n_rel = int(relevant.sum())
+    top = int(size.max()) if len(size) else 0
+    out = []
+    for k in range(0, top + 1):
+        hyp = (size > k) & ~pruned
+        n_hyp = int(hyp.sum())
+        n_ok = int((hyp & correct).sum())
+        precision = n_ok / n_hyp if n_hyp else 1.0
+        recall = int((hyp & correct & relevant).sum()) / n_rel if n_rel else 0.0
+        out.append({"s_max": k, "precision": precision, "recall": recall, "hypotheses": n_hyp})
+    return out
+
+
+def recall_at_precision(curve: list[dict], level: float) -> float:
+    ok = [c["recall"] for c in curve if c["precision"] >= level - 1e-12 and c["hypotheses"] > 0]
+    return max(ok) if ok else 0.0
+
+
+def map_accuracy(landmarks_world: np.ndarray, objects_world: np.ndarray) -> dict:
+    """Per ground-truth object its nearest landmark (horizontally)."""
+    from scipy.spatial import cKDTree
+    if len(landmarks_world) == 0 or len(objects_world) == 0:
+        return {"rmse_xy_m": None, "rmse_m": None, "objects_within_0.2m_xy": 0.0, "objects": len(objects_world)}
+    tree = cKDTree(landmarks_world[:, :2])
+    dxy, idx = tree.query(objects_world[:, :2])
+    d3 = np.linalg.norm(landmarks_world[idx] - objects_world, axis=1)
+    near = dxy < 0.5
+    return {"rmse_xy_m": float(np.sqrt(np.mean(dxy[near] ** 2))) if near.any() else None,
+            "rmse_m": float(np.sqrt(np.mean(d3[near] ** 2))) if near.any() else None,
+            "objects_within_0.2m_xy": float(np.mean(dxy < 0.2)),
+            "objects": int(len(objects_world)), "objects_matched_within_0.5m": int(near.sum())}
+
+
+def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
+    """The evaluation JSON of a search result between two runs with ground truth."""
+    seq_a, seq_b = run_a.sequence(), run_b.sequence()
+    for run, seq in ((run_a, seq_a), (run_b, seq_b)):
+        if seq.groundtruth is None:
+            raise EvaluationError(f"{seq.root / 'groundtruth.json'}: missing; the evaluation needs ground truth "
+                                  f"for both runs (run {run.root})")
+    Twa, Twb = seq_a.groundtruth.T_world_odom, seq_b.groundtruth.T_world_odom
+    t_true = np.linalg.inv(Twa) @ Twb
+    pa, pb = world_points(run_a.map.mu, Twa), world_points(run_b.map.mu, Twb)
+    hulls_a = [_hull(pa[m, :2]) for m in match.submaps_a.members]
+    hulls_b = [_hull(pb[m, :2]) for m in match.submaps_b.members]
+    p = match.pairs
+    iou = footprint_iou(hulls_a, hulls_b, p["sub_a"], p["sub_b"])
+    relevant = iou > prm.overlap_threshold
+    correct = np.zeros(len(iou), bool)
+    for k in np.flatnonzero(p["size"] >= 3):
+        rpy, trans = transform_error(p["T_ab"][k], t_true)
+        correct[k] = (rpy[0] < prm.max_roll_pitch_error and rpy[1] < prm.max_roll_pitch_error
+                      and rpy[2] < prm.max_yaw_error and trans < prm.max_translation_error)
+    curve = pr_curve(p["size"], p["pruned"], correct, relevant)
+    secs = p["seconds"]
+    out = {
+        "recall_at_precision": {str(int(100 * lv)): recall_at_precision(curve, lv) for lv in (1.0, 0.9, 0.8)},
+        "pr_curve": curve,
+        "n_pairs": int(len(iou)), "n_relevant": int(relevant.sum()),
+        "n_correct": int(correct.sum()),
+        "time_per_pair_ms": {"mean": float(1000 * secs.mean()) if len(secs) else 0.0,
+                             "std": float(1000 * secs.std()) if len(secs) else 0.0},
+        "map_bytes": {"a": run_a.info.get("map_bytes"), "b": run_b.info.get("map_bytes")},
+        "landmarks": {"a": len(run_a.map), "b": len(run_b.map)},
+        "map_accuracy": {"a": map_accuracy(pa, seq_a.groundtruth.centers()),
+                         "b": map_accuracy(pb, seq_b.groundtruth.centers())},
+        "submaps": {"a": len(match.submaps_a), "b": len(match.submaps_b)},
+    }
+    return out
+
+
+def plot_pr(result: dict, path: str | os.PathLike, title: str = "") -> None:
+    """The precision-recall curve as a PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from vista_core.io_utils import atomic_write_bytes
+    import io
+    curve = [c for c in result["pr_curve"] if c["hypotheses"] > 0]
+    fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
+    ax.plot([c["recall"] for c in curve], [c["precision"] for c in curve], "o-", ms=3)
+    for c in curve[:: max(1, len(curve) // 8)]:
+        ax.annotate(str(c["s_max"]), (c["recall"], c["precision"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    r = result["recall_at_precision"]
+    ax.set_title(title or f"R@100 {r['100']:.2f}  R@90 {r['90']:.2f}  R@80 {r['80']:.2f}", fontsize=9)
+    ax.grid(alpha=0.3)
+    buf = io.BytesIO()
+    fig.tight_layout()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def run_evaluate(match_path: str | os.PathLike, json_path=None, plot_path=None,
+                 params: VistaParams | None = None) -> dict:
+    """``vista evaluate``: evaluate MATCH against the ground truth of its two runs."""
+    from vista_core.io_utils import atomic_write_text
+    from vista_core.mapping import load_run
+    from vista_core.params import from_dict
+    from vista_core.search import load_match
+    match = load_match(match_path)
+    prm = params if params is not None else from_dict(match.info.get("params", {}))
+    run_a, run_b = load_run(match.info["run_a"]), load_run(match.info["run_b"])
+    result = evaluate(match, run_a, run_b, prm.evaluation)
+    if json_path:
+        atomic_write_text(json_path, json.dumps(result, indent=2) + "\n")
+    if plot_path:
+        plot_pr(result, plot_path, f"{Path(match.info['run_a']).name} vs {Path(match.info['run_b']).name}")
+    return result

@@ -1,0 +1,30 @@
+"""Rigid registration of matched points: Arun's SVD method with the reflection fix."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vista_core.geometry import make_pose, roll_pitch_yaw
+
+
+def arun(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The 4x4 rigid transform T minimising sum |T source_i - target_i|² (Arun et al. 1987).
+
+    Needs at least 3 point pairs; a reflection in the SVD solution is flipped to a rotation.
+    """
+    source = np.asarray(source, float).reshape(-1, 3)
+    target = np.asarray(target, float).reshape(-1, 3)
+    if len(source) != len(target) or len(source) < 3:
+        raise ValueError("arun needs at least 3 matched point pairs")
+    cs, ct = source.mean(0), target.mean(0)
+    h = (source - cs).T @ (target - ct)
+    u, _, vt = np.linalg.svd(h)
+    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T)) or 1.0])
+    r = vt.T @ fix @ u.T
+    return make_pose(r, ct - r @ cs)
+
+
+def transform_error(t_est: np.ndarray, t_true: np.ndarray) -> tuple[np.ndarray, float]:
+    """(|roll|, |pitch|, |yaw|) in degrees and translation (m) of inv(t_true) @ t_est."""
+    err = np.linalg.inv(t_true) @ t_est
+    return np.abs(np.degrees(roll_pitch_yaw(err[:3, :3]))), float(np.linalg.norm(err[:3, 3]))

@@ -1,0 +1,89 @@
+"""Geometric submaps (paper §III-B): a Mahalanobis inlier filter, then sliding w x w windows."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vista_core.params import SubmapParams
+
+
+@dataclass(frozen=True)
+class Submaps:
+    """Submap k holds landmarks ``members[k]`` (indices into the map), window centred at ``centers[k]``."""
+
+    centers: np.ndarray            # (K, 2) xy in the map's frame (m)
+    members: tuple[np.ndarray, ...]
+    window_size: float
+    inliers: np.ndarray            # (N,) bool, the filter's verdict per landmark
+
+    def __len__(self) -> int:
+        return len(self.members)
+
+
+def mahalanobis_inliers(points: np.ndarray, percentile: float) -> np.ndarray:
+    """Landmarks whose Mahalanobis distance to the mean (under the sample covariance) lies
+    within the ``percentile``-th percentile (Ω) of all such distances."""
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, bool)
+    if n < 5:
+        return np.ones(n, bool)
+    centred = points - points.mean(0)
+    cov = np.cov(centred.T) + 1e-9 * np.eye(3)
+    d = np.sqrt(np.einsum("ni,ij,nj->n", centred, np.linalg.inv(cov), centred))
+    return d <= np.percentile(d, percentile)
+
+
+def build(points: np.ndarray, prm: SubmapParams, oblique: bool = False) -> Submaps:
+    """Submaps of landmark positions ``points`` (N, 3).
+
+    Centres lie on a grid of spacing α over the inliers' xy extent; each submap holds the
+    inliers inside its w x w window, at most the n_max closest to its centre; submaps with
+    fewer than ``min_landmarks`` landmarks are dropped.
+    """
+    points = np.asarray(points, float).reshape(-1, 3)
+    inl = mahalanobis_inliers(points, prm.inlier_percentile_oblique if oblique else prm.inlier_percentile)
+    idx = np.flatnonzero(inl)
+    if len(idx) == 0:
+        return Submaps(np.zeros((0, 2)), (), prm.window_size, inl)
+    xy = points[idx, :2]
+    lo, hi = xy.min(0), xy.max(0)
+    step = prm.window_step
+    gx = lo[0] + step * np.arange(int(np.floor((hi[0] - lo[0]) / step)) + 1)
+    gy = lo[1] + step * np.arange(int(np.floor((hi[1] - lo[1]) / step)) + 1)
+    centers = np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
+    half = prm.window_size / 2
+    keep_c, members = [], []
+    for c in centers:  # per window (hundreds), vectorised over landmarks
+        inside = np.flatnonzero(np.all(np.abs(xy - c) <= half, axis=1))
+        if len(inside) < prm.min_landmarks:
+            continue
+        if len(inside) > prm.max_landmarks:
+            dist = np.linalg.norm(xy[inside] - c, axis=1)
+            inside = inside[np.argsort(dist, kind="stable")[:prm.max_landmarks]]
+        keep_c.append(c)
+        members.append(np.sort(idx[inside]))
+    return Submaps(np.array(keep_c).reshape(-1, 2), tuple(members), prm.window_size, inl)
+
+
+def by_id_order(points: np.ndarray, ids: np.ndarray, prm: SubmapParams, oblique: bool = False) -> Submaps:
+    """SOS-Match style submaps: runs of consecutive landmark ids instead of geometric windows.
+
+    Each holds n_max landmarks, consecutive windows overlapping by half (a baseline).
+    """
+    points = np.asarray(points, float).reshape(-1, 3)
+    inl = mahalanobis_inliers(points, prm.inlier_percentile_oblique if oblique else prm.inlier_percentile)
+    idx = np.flatnonzero(inl)
+    idx = idx[np.argsort(ids[idx], kind="stable")]
+    n = prm.max_landmarks
+    step = max(1, n // 2)
+    members, centers = [], []
+    for s in range(0, max(1, len(idx) - n + step), step):
+        mem = idx[s:s + n]
+        if len(mem) < prm.min_landmarks:
+            continue
+        members.append(np.sort(mem))
+        centers.append(points[mem, :2].mean(0))
+    return Submaps(np.array(centers).reshape(-1, 2), tuple(members), prm.window_size, inl)
