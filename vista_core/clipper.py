@@ -267,7 +267,9 @@ class _SymmetricOperator:
         key = np.packbits(support).tobytes()
         if key != self._key:
             self._cols = np.flatnonzero(support)
-            self._slice = self.full[:, self._cols] if len(self._cols) < 0.7 * len(x) else None
+            # slicing pays off on large graphs only; small ones are cheaper to multiply whole
+            small = len(self._cols) < 0.7 * len(x) and self.full.nnz > 200_000
+            self._slice = self.full[:, self._cols] if small else None
             self._key = key
         if self._slice is None:
             return self.full @ x
