@@ -20,7 +20,7 @@ def runs(make_sequence, tmp_path_factory):
     a = make_sequence(scene="highbay-1", camera="nadir", frames=300, drift=0.0)
     b = make_sequence(scene="highbay-1", camera="nadir", trajectory="lawnmower-cross", frames=300, drift=0.0)
     for name, seq in (("a", a), ("b", b)):
-        assert main(["map", str(seq), "--out", str(root / name), "--quiet"]) == 0
+        assert main(["map", str(seq), "--out", str(root / name), "--quiet", "--tracker", "groundtruth"]) == 0
     return root
 
 
@@ -115,7 +115,7 @@ def test_cli_match_and_evaluate_and_their_refusals(runs, tmp_path, capsys):
 def test_evaluate_refuses_runs_without_ground_truth(make_sequence, tmp_path, capsys):
     seq = tmp_path / "seq"
     shutil.copytree(make_sequence(scene="highbay-0", camera="nadir", frames=80), seq)
-    assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet"]) == 0
+    assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet", "--tracker", "groundtruth"]) == 0
     run = load_run(tmp_path / "r")
     keep = np.all(np.abs(run.map.mu[:, :2] - np.median(run.map.mu[:, :2], 0)) < 1.0, axis=1)
     LM.save(run.map.subset(keep), tmp_path / "r" / "map.vmap")  # a small map: a short search
@@ -133,9 +133,9 @@ def test_map_refuses_sequences_where_nothing_triangulates(small_sequence, tmp_pa
     shutil.copytree(small_sequence, seq)
     for m in (seq / "masks").iterdir():
         cv2.imwrite(str(m), np.zeros((480, 640), np.uint16))
-    assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet", "--tracker", "groundtruth"]) == 2
     assert "no track could be triangulated" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
     (seq / "masks" / sorted(p.name for p in (seq / "masks").iterdir())[0]).unlink()
-    assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet", "--tracker", "groundtruth"]) == 2
     assert "no mask for image" in capsys.readouterr().err

@@ -104,6 +104,35 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_track_quality(args: argparse.Namespace) -> int:
+    import json
+    import cv2
+    from vista_core.io_utils import atomic_write_text
+    from vista_core.mapping import RunError, load_run
+    from vista_core.track_quality import track_quality
+    run = load_run(args.run)
+    masks = run.root / "masks"
+    if not masks.is_dir():
+        raise RunError(f"{masks}: missing (only the classical tracker writes its masks)")
+    seq = run.sequence()
+    if seq.mask_paths is None:
+        raise RunError(f"{seq.root / 'masks'}: the sequence has no ground-truth masks to compare with")
+    prm = load_params(args)
+
+    def pairs():
+        for i in range(len(seq)):
+            m = cv2.imread(str(masks / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+            if m is None:
+                raise RunError(f"{masks / f'{i:06d}.png'}: missing or unreadable")
+            yield m, seq.mask(i)
+
+    q = track_quality(pairs(), prm.mapping.min_detections)
+    print(", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in q.items()))
+    if args.json:
+        atomic_write_text(args.json, json.dumps(q, indent=2) + "\n")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from vista_core.dataset import load_sequence, summary
     from vista_core.simulation.simulate import SimulationConfig, simulate
@@ -164,7 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("map", help="track objects and triangulate them into a landmark map")
     p.add_argument("sequence", type=Path)
     p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--tracker", default="groundtruth", choices=("groundtruth",))
+    p.add_argument("--tracker", default="classical", choices=("classical", "groundtruth"),
+                   help="classical: segment and track the images (default); groundtruth: tracks from masks/")
     _add_params_args(p)
     p.add_argument("--workers", type=int, default=0)
     p.add_argument("--overwrite", action="store_true")
@@ -187,6 +217,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=Path, default=None, help="precision-recall curve, PNG")
     _add_params_args(p)
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("track-quality", help="purity, id switches, fragmentation, coverage of a run's tracks")
+    p.add_argument("run", type=Path)
+    p.add_argument("--json", type=Path, default=None)
+    _add_params_args(p)
+    p.set_defaults(func=cmd_track_quality)
 
     p = sub.add_parser("demo", help="simulate the default scene and show what was made")
     p.add_argument("--data", type=Path, default=Path("data"), help="where simulated sequences are cached")

@@ -8,6 +8,7 @@
       map.vmap             the landmark map (see vista_core.landmark_map)
       map.ply              landmark positions, for other tools
       map_ellipsoids.glb   2-sigma covariance ellipsoids
+      masks/               classical tracker only: per frame a 16-bit PNG, pixel = track id, 0 = none
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from vista_core.dataset import Sequence, load_sequence
 from vista_core.params import VistaParams, to_dict
 from vista_core.triangulation import OK, triangulate_tracks
 
-TRACKERS = ("groundtruth",)
+TRACKERS = ("classical", "groundtruth")
 
 
 class RunError(ValueError):
@@ -57,9 +58,16 @@ def camera_tilt_deg(poses: np.ndarray) -> float:
     return float(np.median(np.degrees(np.arccos(np.clip(-poses[:, 2, 2], -1, 1)))))
 
 
-def make_tracks(seq: Sequence, tracker: str, params: VistaParams, progress: bool = False) -> tracks_mod.Tracks:
+def make_tracks(seq: Sequence, tracker: str, params: VistaParams, masks_dir: Path | None = None,
+                progress: bool = False) -> tuple[tracks_mod.Tracks, dict]:
+    """Tracks and timings; the classical tracker also writes its label images to ``masks_dir``."""
     if tracker == "groundtruth":
-        return tracks_mod.groundtruth_tracks(seq, params.tracking.min_track_area, progress)
+        return tracks_mod.groundtruth_tracks(seq, params.tracking.min_track_area, progress), {}
+    if tracker == "classical":
+        from vista_core.tracking import track_sequence
+        if masks_dir is not None:
+            masks_dir.mkdir(parents=True, exist_ok=True)
+        return track_sequence(seq, params.tracking, masks_dir, progress)
     raise ValueError(f"unknown tracker {tracker!r} (known: {', '.join(TRACKERS)})")
 
 
@@ -84,7 +92,7 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
     return lm, stats
 
 
-def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaParams, tracker: str = "groundtruth",
+def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaParams, tracker: str = "classical",
             overwrite: bool = False, workers: int = 0, progress: bool = True) -> dict:
     """``vista map``: write RUN from SEQUENCE; returns run.json's content."""
     from vista_core.io_utils import atomic_directory, atomic_write_text
@@ -92,14 +100,14 @@ def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaPa
     seq = load_sequence(sequence)
     if Path(out).exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
-    t_track = time.perf_counter()
-    tr = make_tracks(seq, tracker, params, progress)
-    t_track = time.perf_counter() - t_track
-    lm, stats = build_map(seq, tr, params, workers, progress)
-    if len(lm) == 0:
-        reasons = ", ".join(f"{k} {v}" for k, v in stats["discarded"].items() if v)
-        raise RunError(f"{seq.root}: no track could be triangulated ({reasons or 'no tracks'}); nothing written")
     with atomic_directory(out, overwrite) as tmp:
+        t_track = time.perf_counter()
+        tr, timing = make_tracks(seq, tracker, params, tmp / "masks", progress)
+        t_track = time.perf_counter() - t_track
+        lm, stats = build_map(seq, tr, params, workers, progress)
+        if len(lm) == 0:
+            reasons = ", ".join(f"{k} {v}" for k, v in stats["discarded"].items() if v)
+            raise RunError(f"{seq.root}: no track could be triangulated ({reasons or 'no tracks'}); nothing written")
         tracks_mod.save(tr, tmp / "tracks.npz")
         map_bytes = landmark_map.save(lm, tmp / "map.vmap")
         landmark_map.export_ply(lm, tmp / "map.ply")
@@ -108,7 +116,8 @@ def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaPa
                 "camera_tilt_deg": lm.meta["camera_tilt_deg"], "oblique": lm.meta["oblique"],
                 "has_groundtruth": seq.groundtruth is not None, **stats,
                 "map_bytes": map_bytes, "map_bytes_per_landmark": round(map_bytes / len(lm), 2),
-                "tracking_s": round(t_track, 3), "total_s": round(time.perf_counter() - t0, 3),
+                "tracking_s": round(t_track, 3), "tracking_timing": {k: round(v, 3) for k, v in timing.items()},
+                "total_s": round(time.perf_counter() - t0, 3),
                 "params": to_dict(params)}
         atomic_write_text(tmp / "run.json", json.dumps(info, indent=2) + "\n")
     return info

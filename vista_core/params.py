@@ -36,7 +36,7 @@ class TrackingParams:
     min_mask_area: int = _p(60, "", "px", "smallest mask kept by the segmenter", 1, 10**7)
     max_mask_area_fraction: float = _p(0.2, "", "fraction", "largest mask kept, as a share of the image", 0.0, 1.0)
     nms_iou: float = _p(0.7, "", "IoU", "de-duplication threshold between masks", 0.0, 1.0)
-    stability_threshold: float = _p(0.85, "", "IoU", "minimum stability score of a mask", 0.0, 1.0)
+    stability_threshold: float = _p(0.5, "", "IoU", "minimum stability score of a mask (IoU of its region at a strict and a loose edge threshold)", 0.0, 1.0)
     prompt: str = _p("mask", "", "", "how an object is handed to the propagator", choices=("mask", "box", "point"))
     min_track_area: int = _p(30, "", "px", "a track ends when its mask shrinks below this", 1, 10**7)
 

@@ -1,0 +1,106 @@
+"""Segment-everything without model weights: grid prompts over colour-coherent regions.
+
+In the spirit of SAM's automatic mask generator: a regular grid of point prompts; each
+prompt grows the region of coherent colour around it (all pixels reachable without
+crossing a colour edge, i.e. the connected component of low-gradient pixels that holds
+it); prompts landing in the same region yield one mask (de-duplication); masks outside
+the area limits are dropped; a stability score (IoU of the region grown at a stricter and
+a looser edge threshold) rejects regions that leak. Regions are then grown back over their
+boundary ring, which the edge detector took from them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vista_core.params import TrackingParams
+
+EDGE_THRESHOLD = 30.0     # Lab gradient magnitude (per pixel, after smoothing) that separates regions
+STABILITY_SPREAD = 1.35   # the looser threshold for the stability score is this multiple
+SMOOTHING_SIGMA = 1.2     # px
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    labels: np.ndarray     # (H, W) int32, 0 = no mask, k = mask k
+    scores: np.ndarray     # (K + 1,) stability per mask (index 0 unused)
+    areas: np.ndarray      # (K + 1,) px
+
+    @property
+    def count(self) -> int:
+        return len(self.areas) - 1
+
+
+def edge_strength(rgb: np.ndarray) -> np.ndarray:
+    """Largest Lab gradient magnitude over the channels, after Gaussian smoothing."""
+    sm = cv2.GaussianBlur(rgb, (0, 0), SMOOTHING_SIGMA)
+    lab = cv2.cvtColor(sm, cv2.COLOR_RGB2LAB).astype(np.float32)
+    g = np.zeros(rgb.shape[:2], np.float32)
+    for c in range(3):
+        gx = cv2.Sobel(lab[..., c], cv2.CV_32F, 1, 0, ksize=3)
+        gy = cv2.Sobel(lab[..., c], cv2.CV_32F, 0, 1, ksize=3)
+        np.maximum(g, cv2.magnitude(gx, gy), out=g)
+    return g
+
+
+def regions(edges: np.ndarray, threshold: float = EDGE_THRESHOLD) -> tuple[int, np.ndarray]:
+    """Connected components of pixels below the edge threshold (0 = edge pixels)."""
+    return cv2.connectedComponents((edges < threshold).astype(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+
+
+def grid_prompts(width: int, height: int, per_side: int) -> np.ndarray:
+    """(per_side², 2) pixel coordinates of a regular grid, as SAM's automatic generator lays them."""
+    xs = (np.arange(per_side) + 0.5) * width / per_side
+    ys = (np.arange(per_side) + 0.5) * height / per_side
+    gx, gy = np.meshgrid(xs, ys)
+    return np.stack([gx.ravel(), gy.ravel()], 1).astype(int)
+
+
+def grow_back(labels: np.ndarray, px: int = 2) -> np.ndarray:
+    """Give unlabelled pixels within ``px`` of a mask to that mask (the edge ring)."""
+    if px <= 0:
+        return labels
+    k = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
+    grown = cv2.dilate(labels.astype(np.float32), k).astype(np.int32)
+    return np.where(labels > 0, labels, grown)
+
+
+def segment(rgb: np.ndarray, prm: TrackingParams, edges: np.ndarray | None = None) -> Segmentation:
+    """Masks of distinct objects in an RGB image, as one label image."""
+    h, w = rgb.shape[:2]
+    edges = edge_strength(rgb) if edges is None else edges
+    n, comp = regions(edges, EDGE_THRESHOLD)
+    n2, loose = regions(edges, EDGE_THRESHOLD * STABILITY_SPREAD)
+    pts = grid_prompts(w, h, prm.grid_points)
+    hit = np.unique(comp[pts[:, 1], pts[:, 0]])
+    hit = hit[hit > 0]
+    area = np.bincount(comp.ravel(), minlength=n)
+    ok = hit[(area[hit] >= prm.min_mask_area) & (area[hit] <= prm.max_mask_area_fraction * h * w)]
+    if len(ok) == 0:
+        return Segmentation(np.zeros((h, w), np.int32), np.zeros(1), np.zeros(1, np.int64))
+    # stability: IoU between the strict region and the looser region containing it
+    sel = np.zeros(n, bool)
+    sel[ok] = True
+    flat_c, flat_l = comp.ravel(), loose.ravel()
+    m = sel[flat_c]
+    joint = np.bincount(flat_c[m].astype(np.int64) * n2 + flat_l[m], minlength=0)
+    pair = np.flatnonzero(joint)
+    c_of, l_of = pair // n2, pair % n2
+    inter = np.zeros(n)
+    partner = np.zeros(n, np.int64)
+    order = np.argsort(joint[pair])  # the largest overlap wins
+    inter[c_of[order]] = joint[pair][order]
+    partner[c_of[order]] = l_of[order]
+    loose_area = np.bincount(flat_l, minlength=n2)
+    stab = inter[ok] / (area[ok] + loose_area[partner[ok]] - inter[ok])
+    stab[partner[ok] == 0] = 0.0
+    keep = ok[stab >= prm.stability_threshold]
+    lut = np.zeros(n, np.int32)
+    lut[keep] = np.arange(1, len(keep) + 1)
+    labels = grow_back(lut[comp])
+    scores = np.concatenate([[0.0], stab[stab >= prm.stability_threshold]])
+    areas = np.bincount(labels.ravel(), minlength=len(keep) + 1)
+    return Segmentation(labels, scores, areas)

@@ -1,0 +1,215 @@
+"""The auto-segmentation tracker (paper §III-A) with the embedded, weight-free backends.
+
+Frames are processed in groups of g. The first frame of a group is segmented and its
+masks become the tracks carried through the group; whenever tracked masks cover less than
+θ_a of the image, the frame is segmented again and only new masks lying mostly on
+unsegmented area are added; existing tracks are never reassigned. Duplicates across
+groups are left to the correspondence search, as in the paper.
+
+The ``flow`` propagator carries every mask at once: dense DIS optical flow from the next
+frame back to the current one warps the label image, and each warped mask snaps to the
+colour-coherent region of the next frame it mostly covers (that region replaces it), so
+masks follow the image instead of drifting with the flow. With ``prompt = box`` an object is
+carried as its bounding box (moved by the median flow inside it) and becomes the region
+filling most of the moved box; with ``prompt = point`` as its centroid (moved by the flow
+there) and becomes the region under the moved point.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from vista_core import segmentation as seg
+from vista_core.params import TrackingParams
+from vista_core.tracks import Tracks, from_detections, mask_centroids
+
+MAX_TRACKS = 65535  # track label images are 16-bit
+
+
+class FlowPropagator:
+    """Masks in frame k -> masks in frame k+1, from optical flow and the next frame's regions."""
+
+    def __init__(self, prm: TrackingParams):
+        self.prm = prm
+        self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
+
+    def flow_back(self, gray_next: np.ndarray, gray_prev: np.ndarray) -> np.ndarray:
+        """For each pixel of the next frame, where it was in the previous one (H, W, 2)."""
+        return self.dis.calc(gray_next, gray_prev, None)
+
+    def propagate(self, labels: np.ndarray, flow: np.ndarray, regions_next: np.ndarray) -> np.ndarray:
+        h, w = labels.shape
+        gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        if self.prm.prompt == "mask":
+            warped = cv2.remap(labels.astype(np.float32), gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_NEAREST,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(np.int32)
+            return _snap(warped, regions_next)
+        ids, cent, area, _ = mask_centroids(labels, border=0)
+        out = np.zeros_like(labels)
+        taken = np.zeros(int(regions_next.max()) + 1, bool)
+        taken[0] = True
+        for k, tid in enumerate(ids):  # per object (hundreds), not per pixel
+            if self.prm.prompt == "point":
+                x, y = cent[k]
+                xi, yi = int(round(x)), int(round(y))
+                fx, fy = flow[min(max(yi, 0), h - 1), min(max(xi, 0), w - 1)]
+                nx, ny = int(round(x - fx)), int(round(y - fy))
+                if not (0 <= nx < w and 0 <= ny < h):
+                    continue
+                r = regions_next[ny, nx]
+            else:
+                ys, xs = np.nonzero(labels == tid)
+                x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+                fb = flow[y0:y1, x0:x1].reshape(-1, 2)
+                dx, dy = -np.median(fb[:, 0]), -np.median(fb[:, 1])
+                bx0, bx1 = int(max(0, x0 + dx)), int(min(w, x1 + dx))
+                by0, by1 = int(max(0, y0 + dy)), int(min(h, y1 + dy))
+                if bx1 <= bx0 or by1 <= by0:
+                    continue
+                box = regions_next[by0:by1, bx0:bx1].ravel()
+                counts = np.bincount(box[box > 0])
+                if len(counts) == 0:
+                    continue
+                r = int(np.argmax(counts))
+                full = int((regions_next == r).sum())
+                if counts[r] < 0.5 * full:  # the region must lie mostly inside the moved box
+                    continue
+            if r == 0 or taken[r]:
+                continue
+            taken[r] = True
+            out[regions_next == r] = tid
+        return out
+
+
+def _snap(warped: np.ndarray, regions_next: np.ndarray, min_iou: float = 0.4) -> np.ndarray:
+    """Each warped mask is replaced by the next frame's region it matches (IoU), if any."""
+    n_t = int(warped.max()) + 1
+    n_r = int(regions_next.max()) + 1
+    joint = np.bincount(warped.ravel().astype(np.int64) * n_r + regions_next.ravel(), minlength=n_t * n_r).reshape(n_t, n_r)
+    joint[0, :] = 0
+    joint[:, 0] = 0
+    a_t = np.bincount(warped.ravel(), minlength=n_t)
+    a_r = np.bincount(regions_next.ravel(), minlength=n_r)
+    best = joint.argmax(1)
+    inter = joint[np.arange(n_t), best]
+    iou = inter / np.maximum(a_t + a_r[best] - inter, 1)
+    # a region goes to the one track that matches it best
+    claim = np.zeros(n_r, np.int64)
+    score = np.zeros(n_r)
+    for t in np.flatnonzero(iou >= min_iou):  # tracks present in this frame only
+        r = best[t]
+        if iou[t] > score[r]:
+            score[r], claim[r] = iou[t], t
+    snapped_region = claim[regions_next]
+    keep_warp = (warped > 0) & ~np.isin(warped, claim[claim > 0])
+    out = np.where(snapped_region > 0, snapped_region, 0)
+    out = np.where(keep_warp & (out == 0), warped, out)
+    # masks that found no region are only cleaned
+    return cv2.medianBlur(out.astype(np.uint16), 3).astype(np.int32) if keep_warp.any() else out.astype(np.int32)
+
+
+class Tracker:
+    """Runs the paper's procedure over a sequence; returns tracks and per-frame label images."""
+
+    def __init__(self, prm: TrackingParams):
+        self.prm = prm
+        self.propagator = FlowPropagator(prm)
+        self.timing = {"segmentation_s": 0.0, "propagation_s": 0.0, "frames": 0}
+
+    def _segment(self, rgb, edges):
+        import time
+        t0 = time.perf_counter()
+        s = seg.segment(rgb, self.prm, edges)
+        self.timing["segmentation_s"] += time.perf_counter() - t0
+        return s
+
+    def run(self, frames, progress: bool = False):
+        """``frames``: an iterable of RGB images. Yields (index, track label image) per frame."""
+        import time
+        prm = self.prm
+        next_id = 1
+        labels = None
+        prev_gray = None
+        for k, rgb in enumerate(frames):
+            gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+            edges = seg.edge_strength(rgb)
+            if k % prm.group_size == 0 or labels is None:
+                s = self._segment(rgb, edges)
+                labels = np.where(s.labels > 0, s.labels + next_id - 1, 0).astype(np.int32)
+                next_id += s.count
+            else:
+                t0 = time.perf_counter()
+                _, regions_next = seg.regions(edges, seg.EDGE_THRESHOLD)
+                regions_next = seg.grow_back(regions_next * _area_ok(regions_next, prm, rgb.shape), 2)
+                flow = self.propagator.flow_back(gray, prev_gray)
+                labels = self.propagator.propagate(labels, flow, regions_next)
+                labels = _drop_collapsed(labels, prm.min_track_area)
+                self.timing["propagation_s"] += time.perf_counter() - t0
+                if (labels > 0).mean() < prm.area_threshold:
+                    s = self._segment(rgb, edges)
+                    labels, next_id = _add_new(labels, s, next_id, prm.new_mask_max_overlap)
+            if next_id > MAX_TRACKS:
+                raise ValueError(f"more than {MAX_TRACKS} tracks: use a larger group size")
+            prev_gray = gray
+            self.timing["frames"] += 1
+            yield k, labels
+
+
+def _area_ok(regions_: np.ndarray, prm: TrackingParams, shape) -> np.ndarray:
+    area = np.bincount(regions_.ravel())
+    ok = (area >= prm.min_mask_area) & (area <= prm.max_mask_area_fraction * shape[0] * shape[1])
+    ok[0] = False
+    return ok[regions_].astype(regions_.dtype)
+
+
+def _drop_collapsed(labels: np.ndarray, min_area: int) -> np.ndarray:
+    area = np.bincount(labels.ravel())
+    small = area < min_area
+    small[0] = False
+    return np.where(small[labels], 0, labels) if small.any() else labels
+
+
+def _add_new(labels: np.ndarray, s: seg.Segmentation, next_id: int, max_overlap: float):
+    """Add the segmentation's masks that lie mostly on unsegmented area (the spatial filter)."""
+    if s.count == 0:
+        return labels, next_id
+    tracked = labels > 0
+    overlap = np.bincount(s.labels[tracked], minlength=s.count + 1)
+    frac = overlap / np.maximum(s.areas, 1)
+    new = np.flatnonzero(frac <= max_overlap)
+    new = new[new > 0]
+    lut = np.zeros(s.count + 1, np.int32)
+    lut[new] = np.arange(next_id, next_id + len(new))
+    add = lut[s.labels]
+    out = np.where(tracked, labels, add)
+    return out, next_id + len(new)
+
+
+def track_sequence(sequence, prm: TrackingParams, masks_dir=None, progress: bool = False) -> tuple[Tracks, dict]:
+    """Track a sequence with the embedded backends; optionally write per-frame label PNGs."""
+    import time
+    t0 = time.perf_counter()
+    tracker = Tracker(prm)
+    frames = (sequence.image(i) for i in range(len(sequence)))
+    it = tracker.run(frames)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, total=len(sequence), desc="tracking", unit="frame", leave=False)
+    cols: list[list[np.ndarray]] = [[], [], [], []]
+    for k, labels in it:
+        ids, c, area, edge = mask_centroids(labels)
+        keep = ~edge & (area >= prm.min_track_area)
+        cols[0].append(ids[keep])
+        cols[1].append(np.full(int(keep.sum()), k))
+        cols[2].append(c[keep])
+        cols[3].append(area[keep])
+        if masks_dir is not None:
+            cv2.imwrite(str(masks_dir / f"{k:06d}.png"), labels.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    meta = {"tracker": "classical", "frames": len(sequence), "width": sequence.camera.width,
+            "height": sequence.camera.height, "prompt": prm.prompt}
+    tracks = from_detections(np.concatenate(cols[0]), np.concatenate(cols[1]), np.concatenate(cols[2]).reshape(-1, 2),
+                             np.concatenate(cols[3]), None, meta)
+    timing = dict(tracker.timing)
+    timing["total_s"] = time.perf_counter() - t0
+    return tracks, timing
