@@ -5,7 +5,7 @@ import pytest
 
 from vista_core import landmark_map as LM, submaps, tracks as T
 from vista_core.evaluation import footprint_iou, map_accuracy, pr_curve, recall_at_precision
-from vista_core.geometry import make_pose, roll_pitch_yaw, rot_z
+from vista_core.geometry import make_pose, rot_z
 from vista_core.params import MappingParams, SubmapParams, VistaParams
 from vista_core.registration import arun, transform_error
 from vista_core.search import match_submaps

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import io
 import json
-import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ import numpy as np
 
 from vista_core import clipper, submaps as submaps_mod
 from vista_core.geometry import roll_pitch_yaw
+from vista_core.parallel import parallel_map
 from vista_core.params import VistaParams, to_dict
 from vista_core.registration import arun
 
@@ -103,26 +103,9 @@ def search(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submap
     jobs = [(int(i), int(j)) for i, j in pairs]
     t0 = time.perf_counter()
     workers = workers or params.search.workers or os.cpu_count() or 1
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), desc="matching submap pairs", unit="pair", leave=False)
-    out = []
     state = (points_a, points_b, sub_a.members, sub_b.members, params)
-    if workers > 1 and len(jobs) > 64:
-        with mp.get_context("spawn").Pool(workers, _init, state) as pool:
-            for r in pool.imap(_pair, jobs, chunksize=max(1, min(64, len(jobs) // (8 * workers)))):
-                out.append(r)
-                if bar:
-                    bar.update()
-    else:
-        _init(*state)
-        for jb in jobs:
-            out.append(_pair(jb))
-            if bar:
-                bar.update()
-    if bar:
-        bar.close()
+    out = parallel_map(_pair, jobs, _init, state, workers, min_jobs=64,
+                       progress="matching submap pairs" if progress else None, unit="pair")
     wall = time.perf_counter() - t0
     sizes = np.array([r[2] for r in out], np.int64)
     secs = np.array([r[7] for r in out], float)

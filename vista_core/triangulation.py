@@ -9,13 +9,12 @@ reprojection error fails a chi-square gate (dynamic or badly tracked objects).
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from vista_core.dataset import Camera
+from vista_core.parallel import parallel_map
 from vista_core.params import MappingParams
 
 OK, TOO_FEW, DEGENERATE, BEHIND, NOT_CONVERGED, REPROJECTION = range(6)
@@ -141,26 +140,8 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     for t in range(len(tracks)):
         frames, uv = tracks.detections(t)
         jobs.append((frames.astype(np.int64), undistort(camera, uv)))
-    workers = workers or os.cpu_count() or 1
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), desc="triangulating", unit="track", leave=False)
-    out = []
-    if workers > 1 and len(jobs) > 200:
-        with mp.get_context("spawn").Pool(workers, _init, (poses, K, prm)) as pool:
-            for r in pool.imap(_work, jobs, chunksize=32):
-                out.append(r)
-                if bar:
-                    bar.update()
-    else:
-        _init(poses, K, prm)
-        for j in jobs:
-            out.append(_work(j))
-            if bar:
-                bar.update()
-    if bar:
-        bar.close()
+    out = parallel_map(_work, jobs, _init, (poses, K, prm), workers, min_jobs=200, chunksize=32,
+                       progress="triangulating" if progress else None, unit="track")
     n = len(out)
     status = np.array([r[0] for r in out], np.int8).reshape(n)
     pos = np.array([r[1] for r in out], float).reshape(n, 3)

@@ -112,6 +112,15 @@ class _MeshBuilder:
         self.obj.append(np.full(len(f), obj_index, np.int32))
         self.mat.append(np.full(len(f), material, np.int8))
 
+    def add_object(self, index: int, label: str, parts, color, xy, yaw: float) -> "SceneObject":
+        """Add an object made of (mesh, material, offset) parts standing at ``xy``; its ground truth."""
+        first = len(self.v)
+        for part, mat, off in parts:
+            self.add(part, index, mat, np.array([xy[0], xy[1], 0.0]) + off, yaw)
+        v = np.concatenate(self.v[first:])
+        lo, hi = v.min(0), v.max(0)
+        return SceneObject(index + 1, label, (lo + hi) / 2, hi - lo, np.asarray(color, float) / 255)
+
     def arrays(self) -> tuple[np.ndarray, ...]:
         if not self.v:
             return (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32),
@@ -233,14 +242,7 @@ def _highbay(name: str, seed: int) -> Layout:
     objects: list[SceneObject] = []
 
     def add_mesh_object(label: str, parts, color, xy, yaw) -> None:
-        idx = len(objects)
-        vs = []
-        for part, mat, off in parts:
-            mb.add(part, idx, mat, np.array([xy[0], xy[1], 0.0]) + off, yaw)
-            vs.append(mb.v[-1])
-        v = np.concatenate(vs)
-        lo, hi = v.min(0), v.max(0)
-        objects.append(SceneObject(idx + 1, label, (lo + hi) / 2, hi - lo, np.asarray(color, float) / 255))
+        objects.append(mb.add_object(len(objects), label, parts, color, xy, yaw))
 
     pad_colours = [(40, 70, 160), (60, 60, 70), (200, 90, 30), (150, 30, 40), (30, 120, 90), (90, 60, 140)]
     for _ in range(18):
@@ -297,15 +299,8 @@ def _forest(seed: int) -> Layout:
     mb = _MeshBuilder()
     objects: list[SceneObject] = []
 
-    def add_mesh_object(label, parts, color, xy, yaw):
-        idx = len(objects)
-        vs = []
-        for part, mat, off in parts:
-            mb.add(part, idx, mat, np.array([xy[0], xy[1], 0.0]) + off, yaw)
-            vs.append(mb.v[-1])
-        v = np.concatenate(vs)
-        lo, hi = v.min(0), v.max(0)
-        objects.append(SceneObject(idx + 1, label, (lo + hi) / 2, hi - lo, np.asarray(color, float) / 255))
+    def add_mesh_object(label: str, parts, color, xy, yaw) -> None:
+        objects.append(mb.add_object(len(objects), label, parts, color, xy, yaw))
 
     for _ in range(320):
         conifer = rng.uniform() < 0.55
