@@ -68,11 +68,15 @@ def grow_back(labels: np.ndarray, px: int = 2) -> np.ndarray:
     return np.where(labels > 0, labels, grown)
 
 
-def segment(rgb: np.ndarray, prm: TrackingParams, edges: np.ndarray | None = None) -> Segmentation:
-    """Masks of distinct objects in an RGB image, as one label image."""
+def segment(rgb: np.ndarray, prm: TrackingParams, edges: np.ndarray | None = None,
+            strict: tuple[int, np.ndarray] | None = None) -> Segmentation:
+    """Masks of distinct objects in an RGB image, as one label image.
+
+    ``edges`` and ``strict`` (= ``regions(edges)``) may be passed when already computed.
+    """
     h, w = rgb.shape[:2]
     edges = edge_strength(rgb) if edges is None else edges
-    n, comp = regions(edges, EDGE_THRESHOLD)
+    n, comp = regions(edges, EDGE_THRESHOLD) if strict is None else strict
     n2, loose = regions(edges, EDGE_THRESHOLD * STABILITY_SPREAD)
     pts = grid_prompts(w, h, prm.grid_points)
     hit = np.unique(comp[pts[:, 1], pts[:, 0]])

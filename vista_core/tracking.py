@@ -38,10 +38,16 @@ class FlowPropagator:
         """For each pixel of the next frame, where it was in the previous one (H, W, 2)."""
         return self.dis.calc(gray_next, gray_prev, None)
 
+    def _grid(self, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+        if getattr(self, "_grid_shape", None) != (h, w):
+            self._grid_shape = (h, w)
+            self._grid_xy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        return self._grid_xy
+
     def propagate(self, labels: np.ndarray, flow: np.ndarray, regions_next: np.ndarray) -> np.ndarray:
         h, w = labels.shape
-        gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
         if self.prm.prompt == "mask":
+            gx, gy = self._grid(h, w)
             warped = cv2.remap(labels.astype(np.float32), gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_NEAREST,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(np.int32)
             return _snap(warped, regions_next)
@@ -117,10 +123,10 @@ class Tracker:
         self.propagator = FlowPropagator(prm)
         self.timing = {"segmentation_s": 0.0, "propagation_s": 0.0, "frames": 0}
 
-    def _segment(self, rgb, edges):
+    def _segment(self, rgb, edges, strict=None):
         import time
         t0 = time.perf_counter()
-        s = seg.segment(rgb, self.prm, edges)
+        s = seg.segment(rgb, self.prm, edges, strict)
         self.timing["segmentation_s"] += time.perf_counter() - t0
         return s
 
@@ -140,14 +146,14 @@ class Tracker:
                 next_id += s.count
             else:
                 t0 = time.perf_counter()
-                _, regions_next = seg.regions(edges, seg.EDGE_THRESHOLD)
-                regions_next = seg.grow_back(regions_next * _area_ok(regions_next, prm, rgb.shape), 2)
+                strict = seg.regions(edges, seg.EDGE_THRESHOLD)
+                regions_next = seg.grow_back(strict[1] * _area_ok(strict[1], prm, rgb.shape), 2)
                 flow = self.propagator.flow_back(gray, prev_gray)
                 labels = self.propagator.propagate(labels, flow, regions_next)
                 labels = _drop_collapsed(labels, prm.min_track_area)
                 self.timing["propagation_s"] += time.perf_counter() - t0
                 if (labels > 0).mean() < prm.area_threshold:
-                    s = self._segment(rgb, edges)
+                    s = self._segment(rgb, edges, strict)
                     labels, next_id = _add_new(labels, s, next_id, prm.new_mask_max_overlap)
             if next_id > MAX_TRACKS:
                 raise ValueError(f"more than {MAX_TRACKS} tracks: use a larger group size")

@@ -13,6 +13,7 @@ File format ``tracks.npz`` (numpy, loaded without pickle)::
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import os
@@ -107,13 +108,21 @@ def load(path: str | os.PathLike) -> Tracks:
 
 # ----------------------------------------------------------------------------- groundtruth tracker
 
+@functools.lru_cache(maxsize=4)
+def _pixel_coordinates(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    ys, xs = np.divmod(np.arange(h * w), w)
+    ys.setflags(write=False)
+    xs.setflags(write=False)
+    return ys, xs
+
+
 def mask_centroids(mask: np.ndarray, border: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per object id in a label image: (ids, centroids (K, 2), areas, touches_border)."""
     h, w = mask.shape
     flat = mask.ravel().astype(np.int64)
     n = int(flat.max()) + 1 if flat.size else 1
     count = np.bincount(flat, minlength=n)
-    ys, xs = np.divmod(np.arange(flat.size), w)
+    ys, xs = _pixel_coordinates(h, w)
     sx = np.bincount(flat, weights=xs, minlength=n)
     sy = np.bincount(flat, weights=ys, minlength=n)
     edge = np.zeros(n, bool)
