@@ -33,12 +33,12 @@ class TrackingParams:
     area_threshold: float = _p(0.5, "θ_a", "fraction", "re-segment when tracked masks cover less of the image than this", 0.0, 1.0)
     grid_points: int = _p(32, "", "points per side", "grid of point prompts for segment-everything", 2, 256)
     new_mask_max_overlap: float = _p(0.2, "", "fraction", "spatial filter: a new mask may overlap tracked masks by at most this share of its area", 0.0, 1.0)
-    min_mask_area: int = _p(8, "", "px", "smallest region kept by the segmenter (its interior, before it takes back its edge ring)", 1, 10**7)
+    min_mask_area: int = _p(4, "", "px", "smallest region kept by the segmenter (its interior, before it takes back its edge ring)", 1, 10**7)
     max_mask_area_fraction: float = _p(0.2, "", "fraction", "largest mask kept, as a share of the image", 0.0, 1.0)
     nms_iou: float = _p(0.7, "", "IoU", "de-duplication threshold between masks", 0.0, 1.0)
     stability_threshold: float = _p(0.5, "", "IoU", "minimum stability score of a mask (IoU of its region at a strict and a loose edge threshold)", 0.0, 1.0)
     prompt: str = _p("mask", "", "", "how an object is handed to the propagator", choices=("mask", "box", "point"))
-    min_track_area: int = _p(12, "", "px", "a track ends when its mask shrinks below this", 1, 10**7)
+    min_track_area: int = _p(10, "", "px", "a track ends when its mask shrinks below this", 1, 10**7)
 
 
 @dataclass(frozen=True)

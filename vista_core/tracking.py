@@ -8,8 +8,9 @@ groups are left to the correspondence search, as in the paper.
 
 The ``flow`` propagator carries every mask at once: dense DIS optical flow from the next
 frame back to the current one warps the label image, and each warped mask snaps to the
-colour-coherent region of the next frame it mostly covers (that region replaces it), so
-masks follow the image instead of drifting with the flow. With ``prompt = box`` an object is
+colour-coherent region of the next frame it matches (that region replaces it), so masks
+follow the image instead of drifting with the flow; a mask that matches no region ends its
+track. With ``prompt = box`` an object is
 carried as its bounding box (moved by the median flow inside it) and becomes the region
 filling most of the moved box; with ``prompt = point`` as its centroid (moved by the flow
 there) and becomes the region under the moved point.
@@ -89,7 +90,11 @@ class FlowPropagator:
 
 
 def _snap(warped: np.ndarray, regions_next: np.ndarray, min_iou: float = 0.4) -> np.ndarray:
-    """Each warped mask is replaced by the next frame's region it matches (IoU), if any."""
+    """Each warped mask is replaced by the next frame's region it matches best (IoU >= min_iou).
+
+    A mask that matches no region ends its track: carrying the bare warp on lets it drift
+    onto neighbours and the floor.
+    """
     n_t = int(warped.max()) + 1
     n_r = int(regions_next.max()) + 1
     joint = np.bincount(warped.ravel().astype(np.int64) * n_r + regions_next.ravel(), minlength=n_t * n_r).reshape(n_t, n_r)
@@ -107,12 +112,7 @@ def _snap(warped: np.ndarray, regions_next: np.ndarray, min_iou: float = 0.4) ->
         r = best[t]
         if iou[t] > score[r]:
             score[r], claim[r] = iou[t], t
-    snapped_region = claim[regions_next]
-    keep_warp = (warped > 0) & ~np.isin(warped, claim[claim > 0])
-    out = np.where(snapped_region > 0, snapped_region, 0)
-    out = np.where(keep_warp & (out == 0), warped, out)
-    # masks that found no region are only cleaned
-    return cv2.medianBlur(out.astype(np.uint16), 3).astype(np.int32) if keep_warp.any() else out.astype(np.int32)
+    return claim[regions_next].astype(np.int32)
 
 
 class Tracker:
