@@ -12,6 +12,14 @@ def _add_params_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", type=Path, default=None, help="YAML or TOML parameter file (over the preset)")
 
 
+def _add_stage_args(p: argparse.ArgumentParser) -> None:
+    """Options shared by the stages that write a folder: parameters, pool size, overwrite, quiet."""
+    _add_params_args(p)
+    p.add_argument("--workers", type=int, default=0, help="processes (0 = all cores)")
+    p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    p.add_argument("--quiet", action="store_true")
+
+
 def load_params(args: argparse.Namespace):
     from vista_core import params as P
     base = P.preset(args.preset) if getattr(args, "preset", None) else P.VistaParams()
@@ -147,6 +155,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vista_core.mapping import TRACKERS
     from vista_core.simulation.scenes import SCENES, SEASONS
     from vista_core.simulation.trajectories import TRAJECTORIES
 
@@ -193,22 +202,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("map", help="track objects and triangulate them into a landmark map")
     p.add_argument("sequence", type=Path)
     p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--tracker", default="classical", choices=("classical", "groundtruth"),
+    p.add_argument("--tracker", default="classical", choices=TRACKERS,
                    help="classical: segment and track the images (default); groundtruth: tracks from masks/")
-    _add_params_args(p)
-    p.add_argument("--workers", type=int, default=0)
-    p.add_argument("--overwrite", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    _add_stage_args(p)
     p.set_defaults(func=cmd_map)
 
     p = sub.add_parser("match", help="all-to-all submap correspondence search between two runs")
     p.add_argument("run_a", type=Path)
     p.add_argument("run_b", type=Path)
     p.add_argument("--out", required=True, type=Path)
-    _add_params_args(p)
-    p.add_argument("--workers", type=int, default=0)
-    p.add_argument("--overwrite", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    _add_stage_args(p)
     p.set_defaults(func=cmd_match)
 
     p = sub.add_parser("evaluate", help="precision/recall and map accuracy of a match against ground truth")

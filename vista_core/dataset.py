@@ -345,7 +345,7 @@ def load_sequence(root: str | os.PathLike) -> Sequence:
         gt = read_groundtruth(root / "groundtruth.json")
     gt_poses = None
     if (root / "groundtruth_poses.txt").exists():
-        gt_stamps, gt_poses = read_tum(root / "groundtruth_poses.txt")
+        _, gt_poses = read_tum(root / "groundtruth_poses.txt")
         if len(gt_poses) != len(images):
             raise DatasetError(root / "groundtruth_poses.txt", f"{len(gt_poses)} poses for {len(images)} images")
     masks = None
