@@ -39,6 +39,11 @@ class TrackingParams:
     stability_threshold: float = _p(0.5, "", "IoU", "minimum stability score of a mask (IoU of its region at a strict and a loose edge threshold)", 0.0, 1.0)
     prompt: str = _p("mask", "", "", "how an object is handed to the propagator", choices=("mask", "box", "point"))
     min_track_area: int = _p(10, "", "px", "a track ends when its mask shrinks below this", 1, 10**7)
+    segmenter: str = _p("classical", "", "", "segment-everything backend: embedded (no weights) or SAM in ONNX", choices=("classical", "sam"))
+    propagator: str = _p("flow", "", "", "mask propagation backend: embedded optical flow or SAM 2 video in ONNX", choices=("flow", "sam2"))
+    sam_encoder: str = _p("", "", "path", "segmenter sam: the image encoder .onnx file")
+    sam_decoder: str = _p("", "", "path", "segmenter sam: the prompt/mask decoder .onnx file")
+    sam2_models: str = _p("", "", "path", "propagator sam2: folder with image_encoder, memory_attention, memory_encoder, mask_decoder .onnx")
 
 
 @dataclass(frozen=True)

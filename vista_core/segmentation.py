@@ -12,6 +12,7 @@ boundary ring, which the edge detector took from them.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -32,6 +33,41 @@ class Segmentation:
     @property
     def count(self) -> int:
         return len(self.areas) - 1
+
+
+class Frame:
+    """One RGB frame and the derived images the embedded stages share (computed once, on demand)."""
+
+    def __init__(self, rgb: np.ndarray):
+        self.rgb = rgb
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.rgb.shape[:2]
+
+    @cached_property
+    def gray(self) -> np.ndarray:
+        return cv2.cvtColor(self.rgb, cv2.COLOR_RGB2GRAY)
+
+    @cached_property
+    def edges(self) -> np.ndarray:
+        return edge_strength(self.rgb)
+
+    @cached_property
+    def strict_regions(self) -> tuple[int, np.ndarray]:
+        return regions(self.edges, EDGE_THRESHOLD)
+
+
+class ClassicalSegmenter:
+    """The embedded segment-everything backend (no weights)."""
+
+    name = "classical"
+
+    def __init__(self, prm: TrackingParams):
+        self.prm = prm
+
+    def segment(self, frame: Frame) -> Segmentation:
+        return segment(frame.rgb, self.prm, frame.edges, frame.strict_regions)
 
 
 def edge_strength(rgb: np.ndarray) -> np.ndarray:

@@ -18,6 +18,8 @@ there) and becomes the region under the moved point.
 
 from __future__ import annotations
 
+import time
+
 import cv2
 import numpy as np
 
@@ -29,11 +31,36 @@ MAX_TRACKS = 65535  # track label images are 16-bit
 
 
 class FlowPropagator:
-    """Masks in frame k -> masks in frame k+1, from optical flow and the next frame's regions."""
+    """Masks in frame k -> masks in frame k+1, from optical flow and the next frame's regions.
+
+    The propagator interface the tracker uses (shared with the SAM 2 backend):
+    ``start(frame, labels)`` begins a group with the objects of ``labels``; ``add(frame,
+    labels)`` hands over the current frame's labels after new objects were added to it;
+    ``step(frame, labels)`` returns the objects of ``labels`` (the previous frame's) in
+    ``frame``, with the same ids.
+    """
+
+    name = "flow"
 
     def __init__(self, prm: TrackingParams):
         self.prm = prm
         self.dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
+        self._prev_gray: np.ndarray | None = None
+
+    def start(self, frame: seg.Frame, labels: np.ndarray) -> None:
+        self._prev_gray = frame.gray
+
+    def add(self, frame: seg.Frame, labels: np.ndarray) -> None:
+        self._prev_gray = frame.gray
+
+    def step(self, frame: seg.Frame, labels: np.ndarray) -> np.ndarray:
+        if self._prev_gray is None:
+            raise RuntimeError("FlowPropagator.step before start")
+        strict = frame.strict_regions[1]
+        regions_next = seg.grow_back(strict * _area_ok(strict, self.prm, frame.shape), 2)
+        flow = self.flow_back(frame.gray, self._prev_gray)
+        self._prev_gray = frame.gray
+        return self.propagate(labels, flow, regions_next)
 
     def flow_back(self, gray_next: np.ndarray, gray_prev: np.ndarray) -> np.ndarray:
         """For each pixel of the next frame, where it was in the previous one (H, W, 2)."""
@@ -115,49 +142,68 @@ def _snap(warped: np.ndarray, regions_next: np.ndarray, min_iou: float = 0.4) ->
     return claim[regions_next].astype(np.int32)
 
 
-class Tracker:
-    """Runs the paper's procedure over a sequence; returns tracks and per-frame label images."""
+def make_segmenter(prm: TrackingParams):
+    """The segmenter named by ``prm.segmenter``."""
+    if prm.segmenter == "classical":
+        return seg.ClassicalSegmenter(prm)
+    if prm.segmenter == "sam":
+        from vista_core.sam import SamSegmenter
+        return SamSegmenter(prm.sam_encoder, prm.sam_decoder, prm)
+    raise ValueError(f"unknown segmenter {prm.segmenter!r}")
 
-    def __init__(self, prm: TrackingParams):
+
+def make_propagator(prm: TrackingParams):
+    """The propagator named by ``prm.propagator``."""
+    if prm.propagator == "flow":
+        return FlowPropagator(prm)
+    if prm.propagator == "sam2":
+        from vista_core.sam2 import Sam2Propagator
+        return Sam2Propagator(prm.sam2_models, prm)
+    raise ValueError(f"unknown propagator {prm.propagator!r}")
+
+
+class Tracker:
+    """Runs the paper's procedure over a sequence; yields per-frame track label images."""
+
+    def __init__(self, prm: TrackingParams, segmenter=None, propagator=None):
         self.prm = prm
-        self.propagator = FlowPropagator(prm)
+        self.segmenter = segmenter if segmenter is not None else make_segmenter(prm)
+        self.propagator = propagator if propagator is not None else make_propagator(prm)
         self.timing = {"segmentation_s": 0.0, "propagation_s": 0.0, "frames": 0}
 
-    def _segment(self, rgb, edges, strict=None):
-        import time
+    def _segment(self, frame: seg.Frame) -> seg.Segmentation:
         t0 = time.perf_counter()
-        s = seg.segment(rgb, self.prm, edges, strict)
+        s = self.segmenter.segment(frame)
         self.timing["segmentation_s"] += time.perf_counter() - t0
         return s
 
-    def run(self, frames, progress: bool = False):
+    def run(self, frames):
         """``frames``: an iterable of RGB images. Yields (index, track label image) per frame."""
-        import time
         prm = self.prm
         next_id = 1
         labels = None
-        prev_gray = None
         for k, rgb in enumerate(frames):
-            gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-            edges = seg.edge_strength(rgb)
+            frame = seg.Frame(rgb)
             if k % prm.group_size == 0 or labels is None:
-                s = self._segment(rgb, edges)
+                s = self._segment(frame)
                 labels = np.where(s.labels > 0, s.labels + next_id - 1, 0).astype(np.int32)
                 next_id += s.count
+                self.propagator.start(frame, labels)
             else:
                 t0 = time.perf_counter()
-                strict = seg.regions(edges, seg.EDGE_THRESHOLD)
-                regions_next = seg.grow_back(strict[1] * _area_ok(strict[1], prm, rgb.shape), 2)
-                flow = self.propagator.flow_back(gray, prev_gray)
-                labels = self.propagator.propagate(labels, flow, regions_next)
+                labels = self.propagator.step(frame, labels)
                 labels = _drop_collapsed(labels, prm.min_track_area)
                 self.timing["propagation_s"] += time.perf_counter() - t0
                 if (labels > 0).mean() < prm.area_threshold:
-                    s = self._segment(rgb, edges, strict)
-                    labels, next_id = _add_new(labels, s, next_id, prm.new_mask_max_overlap)
+                    s = self._segment(frame)
+                    labels, added = _add_new(labels, s, next_id, prm.new_mask_max_overlap)
+                    if added > next_id:
+                        t0 = time.perf_counter()
+                        self.propagator.add(frame, labels)
+                        self.timing["propagation_s"] += time.perf_counter() - t0
+                    next_id = added
             if next_id > MAX_TRACKS:
                 raise ValueError(f"more than {MAX_TRACKS} tracks: use a larger group size")
-            prev_gray = gray
             self.timing["frames"] += 1
             yield k, labels
 
@@ -193,8 +239,7 @@ def _add_new(labels: np.ndarray, s: seg.Segmentation, next_id: int, max_overlap:
 
 
 def track_sequence(sequence, prm: TrackingParams, masks_dir=None, progress: bool = False) -> tuple[Tracks, dict]:
-    """Track a sequence with the embedded backends; optionally write per-frame label PNGs."""
-    import time
+    """Track a sequence with the backends ``prm`` names; optionally write per-frame label PNGs."""
     t0 = time.perf_counter()
     tracker = Tracker(prm)
     frames = (sequence.image(i) for i in range(len(sequence)))
@@ -212,7 +257,7 @@ def track_sequence(sequence, prm: TrackingParams, masks_dir=None, progress: bool
         cols[3].append(area[keep])
         if masks_dir is not None:
             cv2.imwrite(str(masks_dir / f"{k:06d}.png"), labels.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 3])
-    meta = {"tracker": "classical", "frames": len(sequence), "width": sequence.camera.width,
+    meta = {"tracker": "classical", "segmenter": prm.segmenter, "propagator": prm.propagator, "frames": len(sequence), "width": sequence.camera.width,
             "height": sequence.camera.height, "prompt": prm.prompt}
     tracks = from_detections(np.concatenate(cols[0]), np.concatenate(cols[1]), np.concatenate(cols[2]).reshape(-1, 2),
                              np.concatenate(cols[3]), None, meta)
