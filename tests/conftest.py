@@ -37,3 +37,22 @@ def make_sequence(sim_root):
 @pytest.fixture(scope="session")
 def small_sequence(make_sequence) -> Path:
     return make_sequence(scene="highbay-1", camera="nadir", frames=8)
+
+
+@pytest.fixture(scope="session")
+def viewer_runs(make_sequence, tmp_path_factory) -> dict[str, Path]:
+    """Small nadir and oblique highbay-1 runs (default tracker, with masks) and their match."""
+    from vista_core.mapping import run_map
+    from vista_core.params import VistaParams
+    from vista_core.search import run_match
+    root = tmp_path_factory.mktemp("viewer")
+    params = VistaParams().replace(submaps={"max_landmarks": 15})
+    out = {}
+    for camera, trajectory in (("nadir", "lawnmower"), ("oblique", "loop")):
+        seq = make_sequence(scene="highbay-1", camera=camera, trajectory=trajectory, frames=60, drift=0.0)
+        run_map(seq, root / camera, params, progress=False)
+        out[camera] = root / camera
+    run_match(out["nadir"], out["oblique"], root / "match", params, progress=False)
+    out["match"] = root / "match"
+    out["params"] = params
+    return out

@@ -141,19 +141,6 @@ def cmd_track_quality(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from vista_core.dataset import load_sequence, summary
-    from vista_core.simulation.simulate import SimulationConfig, simulate
-    out = args.data / "highbay-1-nadir"
-    if (out / "simulation.json").exists() and not args.fresh:
-        print(f"using the cached sequence {out} (--fresh to render it again)")
-    else:
-        res = simulate(SimulationConfig(scene="highbay-1", camera="nadir"), out, overwrite=True)
-        print(f"simulated {res.frames} frames in {res.seconds:.1f} s ({res.render_fps:.1f} frames/s)")
-    print(summary(load_sequence(out)))
-    return 0
-
-
 def build_parser() -> argparse.ArgumentParser:
     from vista_core.mapping import TRACKERS
     from vista_core.simulation.scenes import SCENES, SEASONS
@@ -227,11 +214,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params_args(p)
     p.set_defaults(func=cmd_track_quality)
 
-    p = sub.add_parser("demo", help="simulate the default scene and show what was made")
-    p.add_argument("--data", type=Path, default=Path("data"), help="where simulated sequences are cached")
-    p.add_argument("--fresh", action="store_true", help="simulate again even when cached")
-    p.set_defaults(func=cmd_demo)
-
+    # commands of other packages (the viewer's `view` and `demo`): the core does not import them
+    from importlib.metadata import entry_points
+    for ep in sorted(entry_points(group="vista.commands"), key=lambda e: e.name):
+        ep.load()(sub)
     return parser
 
 

@@ -112,6 +112,51 @@ def map_accuracy(landmarks_world: np.ndarray, objects_world: np.ndarray) -> dict
             "objects": int(len(objects_world)), "objects_matched_within_0.5m": int(near.sum())}
 
 
+def true_transform(seq_a, seq_b) -> np.ndarray:
+    """T_AB from ground truth: B's odometry frame into A's."""
+    return np.linalg.inv(seq_a.groundtruth.T_world_odom) @ seq_b.groundtruth.T_world_odom
+
+
+def pair_labels(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm: EvaluationParams
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per submap pair of ``match``: footprint IoU, relevant (IoU > θ_o), correct (T_AB within the error limits)."""
+    Twa, Twb = seq_a.groundtruth.T_world_odom, seq_b.groundtruth.T_world_odom
+    t_true = true_transform(seq_a, seq_b)
+    pa, pb = world_points(mu_a, Twa), world_points(mu_b, Twb)
+    hulls_a = [_hull(pa[m, :2]) for m in match.submaps_a.members]
+    hulls_b = [_hull(pb[m, :2]) for m in match.submaps_b.members]
+    p = match.pairs
+    iou = footprint_iou(hulls_a, hulls_b, p["sub_a"], p["sub_b"])
+    relevant = iou > prm.overlap_threshold
+    correct = np.zeros(len(iou), bool)
+    for k in np.flatnonzero(p["size"] >= 3):  # pairs with a transform: a small share
+        rpy, trans = transform_error(p["T_ab"][k], t_true)
+        correct[k] = (rpy[0] < prm.max_roll_pitch_error and rpy[1] < prm.max_roll_pitch_error
+                      and rpy[2] < prm.max_yaw_error and trans < prm.max_translation_error)
+    return iou, relevant, correct
+
+
+def association_errors(mu_a: np.ndarray, mu_b: np.ndarray, assoc_a: np.ndarray, assoc_b: np.ndarray,
+                       t_true: np.ndarray) -> np.ndarray:
+    """Distance (m) between each associated landmark of A and its partner of B moved by the true T_AB."""
+    pb = mu_b[assoc_b] @ t_true[:3, :3].T + t_true[:3, 3]
+    return np.linalg.norm(mu_a[assoc_a] - pb, axis=1)
+
+
+def summarize(size: np.ndarray, pruned: np.ndarray, correct: np.ndarray, relevant: np.ndarray,
+              s_max: int) -> dict:
+    """Curve, recall at 100/90/80 % precision, and the counts at one S_max."""
+    curve = pr_curve(size, pruned, correct, relevant)
+    hyp = (size > s_max) & ~pruned
+    n_hyp = int(hyp.sum())
+    return {"pr_curve": curve,
+            "recall_at_precision": {str(int(100 * lv)): recall_at_precision(curve, lv) for lv in (1.0, 0.9, 0.8)},
+            "hypotheses": n_hyp, "correct_hypotheses": int((hyp & correct).sum()),
+            "precision": float((hyp & correct).sum() / n_hyp) if n_hyp else None,
+            "recall": float((hyp & correct & relevant).sum() / relevant.sum()) if relevant.any() else None,
+            "n_relevant": int(relevant.sum())}
+
+
 def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     """The evaluation JSON of a search result between two runs with ground truth."""
     seq_a, seq_b = run_a.sequence(), run_b.sequence()
@@ -120,18 +165,9 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
             raise EvaluationError(f"{seq.root / 'groundtruth.json'}: missing; the evaluation needs ground truth "
                                   f"for both runs (run {run.root})")
     Twa, Twb = seq_a.groundtruth.T_world_odom, seq_b.groundtruth.T_world_odom
-    t_true = np.linalg.inv(Twa) @ Twb
     pa, pb = world_points(run_a.map.mu, Twa), world_points(run_b.map.mu, Twb)
-    hulls_a = [_hull(pa[m, :2]) for m in match.submaps_a.members]
-    hulls_b = [_hull(pb[m, :2]) for m in match.submaps_b.members]
+    iou, relevant, correct = pair_labels(match, run_a.map.mu, run_b.map.mu, seq_a, seq_b, prm)
     p = match.pairs
-    iou = footprint_iou(hulls_a, hulls_b, p["sub_a"], p["sub_b"])
-    relevant = iou > prm.overlap_threshold
-    correct = np.zeros(len(iou), bool)
-    for k in np.flatnonzero(p["size"] >= 3):
-        rpy, trans = transform_error(p["T_ab"][k], t_true)
-        correct[k] = (rpy[0] < prm.max_roll_pitch_error and rpy[1] < prm.max_roll_pitch_error
-                      and rpy[2] < prm.max_yaw_error and trans < prm.max_translation_error)
     curve = pr_curve(p["size"], p["pruned"], correct, relevant)
     secs = p["seconds"]
     out = {

@@ -149,6 +149,19 @@ def ellipsoid_mesh(mu: np.ndarray, cov: np.ndarray, k_sigma: float = 2.0, subdiv
     return verts.reshape(-1, 3), faces
 
 
+def ellipsoid_instances(cov: np.ndarray, k_sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per landmark, the rotation (wxyz quaternion, (N, 4)) and per-axis radii ((N, 3), m) that
+    turn a unit sphere into its k-sigma covariance ellipsoid."""
+    from vista_core.geometry import matrix_to_quat
+    cov = np.asarray(cov, float).reshape(-1, 3, 3)
+    if len(cov) == 0:
+        return np.zeros((0, 4)), np.zeros((0, 3))
+    w, v = np.linalg.eigh(cov)
+    v = v * np.where(np.linalg.det(v) < 0, -1.0, 1.0)[:, None, None]  # a proper rotation
+    xyzw = matrix_to_quat(v)
+    return xyzw[:, [3, 0, 1, 2]], k_sigma * np.sqrt(np.clip(w, 0, None))
+
+
 def export_ellipsoids_glb(m: LandmarkMap, path: str | os.PathLike, k_sigma: float = 2.0) -> None:
     """Covariance ellipsoids (k-sigma) as one GLB mesh."""
     import trimesh

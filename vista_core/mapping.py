@@ -52,6 +52,24 @@ class Run:
     def tracks(self) -> tracks_mod.Tracks:
         return tracks_mod.load(self.root / "tracks.npz")
 
+    def labels(self, frame: int, sequence: Sequence | None = None) -> np.ndarray | None:
+        """Frame ``frame``'s track label image (pixel = track id, 0 = none), or None if not kept.
+
+        The auto-segmentation tracker writes them to masks/; groundtruth-tracker track ids
+        are the ground-truth object ids, so the sequence's masks serve.
+        """
+        path = self.root / "masks" / f"{frame:06d}.png"
+        if path.exists():
+            import cv2
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise RunError(f"{path}: unreadable label image")
+            return img.astype(np.int32)
+        if self.info.get("tracker") == "groundtruth":
+            seq = sequence if sequence is not None else self.sequence()
+            return seq.mask(frame).astype(np.int32) if seq.mask_paths is not None else None
+        return None
+
 
 def camera_tilt_deg(poses: np.ndarray) -> float:
     """Median angle (deg) between the optical axis and straight down, from gravity-aligned poses."""

@@ -97,6 +97,7 @@ class EvaluationParams:
     max_yaw_error: float = _p(30.0, "θ_Y", "deg", "largest yaw error of a correct transform", 0.0, 180.0)
     max_translation_error: float = _p(1.5, "T_max", "m", "largest translation error of a correct transform", 0.0, 1e6)
     max_roll_pitch_error: float = _p(6.0, "θ_RP", "deg", "largest roll/pitch error of a correct transform", 0.0, 180.0)
+    max_association_error: float = _p(0.3, "", "m", "an association is correct when its landmarks lie this close under the true T_AB", 0.0, 1e6)
 
 
 @dataclass(frozen=True)
@@ -206,7 +207,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "submaps": {"inlier_percentile": 95.0, "inlier_percentile_oblique": 90.0,
                     "window_size": 40.0, "window_step": 20.0},
         "clipper": {"sigma": 0.75, "epsilon": 1.5, "min_pair_distance": 3.0},
-        "evaluation": {"max_translation_error": 20.0},
+        "evaluation": {"max_translation_error": 20.0, "max_association_error": 4.0},
     },
 }
 

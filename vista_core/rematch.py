@@ -1,0 +1,186 @@
+"""Re-matching for interactive tuning: rerun only what a parameter change invalidates.
+
+The landmark filter and submaps depend on Ω, w, α, n_max; a pair's CLIPPER result on σ, ε,
+γ and the two submaps' member sets; pruning on θ_RP only (from the cached roll and pitch);
+the hypotheses on S_max only. Pair results are cached by (CLIPPER parameters, members of
+A's submap, members of B's submap), so a change that leaves most windows as they were (Ω,
+n_max) reruns few pairs, and going back to earlier values reruns none. Long searches run on
+a persistent process pool in small batches and stop early when asked to.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from vista_core import submaps as submaps_mod
+from vista_core.params import ClipperParams, SubmapParams, VistaParams
+from vista_core.search import PairResult, SearchResult, match_submaps
+
+MAX_CACHED_PAIRS = 500_000
+
+
+class Cancelled(Exception):
+    """A newer request made this one stale."""
+
+
+def _clipper_key(c: ClipperParams) -> tuple:
+    return (c.sigma, c.epsilon, c.min_pair_distance, c.rounding)
+
+
+def _submap_key(p: SubmapParams, oblique: bool) -> tuple:
+    return (p.inlier_percentile_oblique if oblique else p.inlier_percentile, p.window_size, p.window_step,
+            p.max_landmarks, p.min_landmarks)
+
+
+def _pair_job(job: tuple) -> PairResult:
+    points_a, points_b, params = job
+    return match_submaps(points_a, points_b, params)
+
+
+def is_pruned(rpy_deg: np.ndarray, max_roll_pitch: float) -> np.ndarray:
+    """θ_RP pruning from roll/pitch (deg, (P, 3)); pairs without a transform (NaN) are pruned."""
+    rpy = np.asarray(rpy_deg, float).reshape(-1, 3)
+    with np.errstate(invalid="ignore"):
+        return np.isnan(rpy[:, 0]) | (np.abs(rpy[:, 0]) > max_roll_pitch) | (np.abs(rpy[:, 1]) > max_roll_pitch)
+
+
+@dataclass
+class Progress:
+    done: int
+    total: int
+    cached: int
+
+
+class Rematcher:
+    """Submaps and all-to-all search of two maps, recomputed incrementally as parameters change."""
+
+    def __init__(self, points_a: np.ndarray, points_b: np.ndarray, oblique_a: bool = False,
+                 oblique_b: bool = False, workers: int = 0):
+        self.points_a = np.asarray(points_a, float).reshape(-1, 3)
+        self.points_b = np.asarray(points_b, float).reshape(-1, 3)
+        self.oblique = (oblique_a, oblique_b)
+        self.workers = workers or os.cpu_count() or 1
+        self._pairs: dict[tuple, PairResult] = {}
+        self._submaps: dict[tuple, submaps_mod.Submaps] = {}
+        self._pool = None
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ submaps
+    def submaps(self, params: VistaParams) -> tuple[submaps_mod.Submaps, submaps_mod.Submaps]:
+        """A's and B's submaps under ``params`` (cached per submap parameters)."""
+        out = []
+        for pts, obl in ((self.points_a, self.oblique[0]), (self.points_b, self.oblique[1])):
+            key = (pts is self.points_b,) + _submap_key(params.submaps, obl)
+            if key not in self._submaps:
+                self._submaps[key] = submaps_mod.build(pts, params.submaps, obl)
+            out.append(self._submaps[key])
+        return out[0], out[1]
+
+    # ------------------------------------------------------------------ pairs
+    def _key(self, params: VistaParams, ma: np.ndarray, mb: np.ndarray) -> tuple:
+        return _clipper_key(params.clipper) + (ma.tobytes(), mb.tobytes())
+
+    def seed(self, result: SearchResult, params: VistaParams) -> int:
+        """Fill the cache from a saved search made with ``params``; returns the pairs taken."""
+        p = result.pairs
+        off = p["assoc_offsets"]
+        ma_all, mb_all = result.submaps_a.members, result.submaps_b.members
+        for k in range(len(p["size"])):
+            ma, mb = ma_all[p["sub_a"][k]], mb_all[p["sub_b"][k]]
+            la = np.searchsorted(ma, p["assoc_a"][off[k]:off[k + 1]])
+            lb = np.searchsorted(mb, p["assoc_b"][off[k]:off[k + 1]])
+            self._pairs[self._key(params, ma, mb)] = PairResult(
+                int(p["size"][k]), float(p["score"][k]), p["T_ab"][k], p["rpy_deg"][k], bool(p["pruned"][k]),
+                float(p["seconds"][k]), np.stack([la, lb], 1).astype(np.int64))
+        return len(p["size"])
+
+    def match_pair(self, params: VistaParams, i: int, j: int) -> PairResult:
+        """One pair (submap i of A, submap j of B), in this process."""
+        sa, sb = self.submaps(params)
+        ma, mb = sa.members[i], sb.members[j]
+        key = self._key(params, ma, mb)
+        hit = self._pairs.get(key)
+        if hit is None:
+            hit = match_submaps(self.points_a[ma], self.points_b[mb], params)
+            self._store(key, hit)
+        return hit
+
+    def _store(self, key: tuple, value: PairResult) -> None:
+        with self._lock:
+            if len(self._pairs) >= MAX_CACHED_PAIRS:
+                self._pairs.clear()
+            self._pairs[key] = value
+
+    def _get_pool(self):
+        if self._pool is None:
+            self._pool = mp.get_context("spawn").Pool(self.workers)
+        return self._pool
+
+    def search(self, params: VistaParams, should_stop: Callable[[], bool] | None = None,
+               on_progress: Callable[[Progress], None] | None = None, batch: int = 0) -> SearchResult:
+        """All-to-all search under ``params``; raises Cancelled as soon as ``should_stop()`` is true."""
+        t0 = time.perf_counter()
+        sa, sb = self.submaps(params)
+        n_a, n_b = len(sa), len(sb)
+        keys = [[self._key(params, sa.members[i], sb.members[j]) for j in range(n_b)] for i in range(n_a)]
+        todo = [(i, j) for i in range(n_a) for j in range(n_b) if keys[i][j] not in self._pairs]
+        total = n_a * n_b
+        cached = total - len(todo)
+        if on_progress:
+            on_progress(Progress(cached, total, cached))
+        batch = batch or 16 * self.workers
+        done = cached
+        for s in range(0, len(todo), batch):
+            if should_stop and should_stop():
+                raise Cancelled()
+            chunk = todo[s:s + batch]
+            jobs = [(self.points_a[sa.members[i]], self.points_b[sb.members[j]], params) for i, j in chunk]
+            if self.workers > 1 and len(todo) > batch:
+                results = self._get_pool().map(_pair_job, jobs, chunksize=max(1, len(jobs) // (4 * self.workers)))
+            else:
+                results = [_pair_job(j) for j in jobs]
+            for (i, j), r in zip(chunk, results):
+                self._store(keys[i][j], r)
+            done += len(chunk)
+            if on_progress:
+                on_progress(Progress(done, total, cached))
+        return self._assemble(params, sa, sb, keys, time.perf_counter() - t0, cached)
+
+    def _assemble(self, params, sa, sb, keys, wall: float, cached: int) -> SearchResult:
+        n_a, n_b = len(sa), len(sb)
+        res = [self._pairs[keys[i][j]] for i in range(n_a) for j in range(n_b)]
+        sizes = np.array([r.size for r in res], np.int64)
+        rpy = np.array([r.rpy_deg for r in res], float).reshape(-1, 3)
+        ii, jj = np.meshgrid(np.arange(n_a), np.arange(n_b), indexing="ij")
+        ii, jj = ii.ravel(), jj.ravel()
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        assoc_a = [sa.members[i][r.assoc[:, 0]] for i, r in zip(ii, res)]
+        assoc_b = [sb.members[j][r.assoc[:, 1]] for j, r in zip(jj, res)]
+        secs = np.array([r.seconds for r in res], float)
+        pairs = {
+            "sub_a": ii.astype(np.int64), "sub_b": jj.astype(np.int64), "size": sizes,
+            "score": np.array([r.score for r in res], float),
+            "T_ab": np.array([r.T_ab for r in res], float).reshape(-1, 4, 4), "rpy_deg": rpy,
+            "pruned": is_pruned(rpy, params.search.max_roll_pitch) | (sizes < 3), "seconds": secs,
+            "assoc_offsets": offsets,
+            "assoc_a": np.concatenate(assoc_a).astype(np.int64) if res else np.zeros(0, np.int64),
+            "assoc_b": np.concatenate(assoc_b).astype(np.int64) if res else np.zeros(0, np.int64),
+        }
+        info = {"n_pairs": len(res), "submaps_a": n_a, "submaps_b": n_b, "wall_s": round(wall, 3),
+                "pairs_from_cache": cached, "workers": self.workers,
+                "time_per_pair_ms": {"mean": float(1000 * secs.mean()) if len(secs) else 0.0,
+                                     "std": float(1000 * secs.std()) if len(secs) else 0.0}}
+        return SearchResult(pairs, sa, sb, info)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None

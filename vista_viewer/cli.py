@@ -1,0 +1,53 @@
+"""The viewer's ``vista`` sub-commands (``view``, ``demo``), registered through the ``vista.commands`` entry points."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _server_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--workers", type=int, default=0, help="processes for re-matching (0 = all cores)")
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from vista_core.cli import load_params
+    from vista_viewer.app import serve
+    params = load_params(args) if (args.preset or args.params) else None
+    serve(args.run_a, args.run_b, args.match, params, args.host, args.port, args.workers)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from vista_core import demo
+    from vista_core.cli import load_params
+    paths = demo.prepare(args.data, load_params(args), fresh=args.fresh, workers=args.workers)
+    if args.no_view:
+        return 0
+    from vista_viewer.app import serve
+    serve(paths.run("nadir"), paths.run("oblique"), paths.match, None, args.host, args.port, args.workers)
+    return 0
+
+
+def register_view(sub) -> None:
+    from vista_core.cli import _add_params_args
+    p = sub.add_parser("view", help="inspect runs and their match in the browser")
+    p.add_argument("run_a", type=Path, metavar="RUN_A")
+    p.add_argument("run_b", type=Path, nargs="?", default=None, metavar="RUN_B")
+    p.add_argument("--match", type=Path, default=None, help="a `vista match` folder of RUN_A x RUN_B")
+    _add_params_args(p)
+    _server_args(p)
+    p.set_defaults(func=cmd_view)
+
+
+def register_demo(sub) -> None:
+    from vista_core.cli import _add_params_args
+    p = sub.add_parser("demo", help="simulate, map, match and evaluate the default pair, then open the inspector")
+    p.add_argument("--data", type=Path, default=Path("data"), help="where the demo's sequences and results are cached")
+    p.add_argument("--fresh", action="store_true", help="make everything again even when cached")
+    p.add_argument("--no-view", action="store_true", help="prepare everything, do not start the inspector")
+    _add_params_args(p)
+    _server_args(p)
+    p.set_defaults(func=cmd_demo)
