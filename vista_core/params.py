@@ -39,6 +39,7 @@ class TrackingParams:
     stability_threshold: float = _p(0.5, "", "IoU", "minimum stability score of a mask (IoU of its region at a strict and a loose edge threshold)", 0.0, 1.0)
     prompt: str = _p("mask", "", "", "how an object is handed to the propagator", choices=("mask", "box", "point"))
     min_track_area: int = _p(10, "", "px", "a track ends when its mask shrinks below this", 1, 10**7)
+    snap_min_iou: float = _p(0.5, "", "IoU", "flow propagator: a warped mask becomes the next frame's region it overlaps this much; below it the track ends", 0.0, 1.0)
     segmenter: str = _p("classical", "", "", "segment-everything backend: embedded (no weights) or SAM in ONNX", choices=("classical", "sam"))
     propagator: str = _p("flow", "", "", "mask propagation backend: embedded optical flow or SAM 2 video in ONNX", choices=("flow", "sam2"))
     sam_encoder: str = _p("", "", "path", "segmenter sam: the image encoder .onnx file")

@@ -78,7 +78,7 @@ class FlowPropagator:
             gx, gy = self._grid(h, w)
             warped = cv2.remap(labels.astype(np.float32), gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_NEAREST,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(np.int32)
-            return _snap(warped, regions_next)
+            return _snap(warped, regions_next, self.prm.snap_min_iou)
         ids, cent, area, _ = mask_centroids(labels, border=0)
         out = np.zeros_like(labels)
         taken = np.zeros(int(regions_next.max()) + 1, bool)
@@ -116,7 +116,7 @@ class FlowPropagator:
         return out
 
 
-def _snap(warped: np.ndarray, regions_next: np.ndarray, min_iou: float = 0.4) -> np.ndarray:
+def _snap(warped: np.ndarray, regions_next: np.ndarray, min_iou: float) -> np.ndarray:
     """Each warped mask is replaced by the next frame's region it matches best (IoU >= min_iou).
 
     A mask that matches no region ends its track: carrying the bare warp on lets it drift
