@@ -29,7 +29,10 @@ def _runs(d):
     return sorted(out)
 
 
-def _check_runs(d, M, C):
+BACKENDS = pytest.mark.parametrize("backend", ["auto", "numpy"])  # auto = the numba loop when C is M's pattern
+
+
+def _check_runs(d, M, C, backend="auto"):
     m = M.shape[0]
     for tag in _runs(d):
         rescale = not tag.endswith("_norescale")
@@ -37,7 +40,7 @@ def _check_runs(d, M, C):
         u0 = d[f"u0_{u0_name}"] if f"u0_{u0_name}" in d else np.ones(m)
         settings = clipper.SolverSettings(rescale_u0=rescale)
         for ref_name, ours in ROUNDINGS.items():
-            res = clipper.solve(M, C, u0=u0, rounding=ours, settings=settings)
+            res = clipper.solve(M, C, u0=u0, rounding=ours, settings=settings, backend=backend)
             expected = d[f"out_{tag}_{ref_name}_nodes"]
             if ours == "dsd_heu":  # the reference lists these by decreasing u: same order
                 assert res.selected.tolist() == expected.tolist(), (tag, ref_name)
@@ -49,8 +52,9 @@ def _check_runs(d, M, C):
 
 
 @needs_reference
+@BACKENDS
 @pytest.mark.parametrize("name", ["pts_n20_s0", "pts_n50_s0"])
-def test_point_cloud_cases_match_the_reference(name):
+def test_point_cloud_cases_match_the_reference(name, backend):
     d = _load(name)
     prm = json.loads(str(d["params_json"]))
     D1, D2, A = d["D1"].T, d["D2"].T, d["A"]
@@ -60,7 +64,7 @@ def test_point_cloud_cases_match_the_reference(name):
     ref = ref + ref.T + np.eye(m)
     assert np.abs(M.toarray() - ref).max() < 1e-9
     assert np.array_equal(C.toarray() > 0, ref > 0)
-    _check_runs(d, M, C)
+    _check_runs(d, M, C, backend)
     # the true inliers are found
     res = clipper.solve(M, C, u0=d["u0_ones"], rounding="nonzero")
     assert set(res.selected.tolist()) == set(d["gt_idx"].tolist())
@@ -77,11 +81,12 @@ def test_weighted_matrix_case_matches_the_reference():
 
 
 @needs_reference
-def test_unit_case_matches_the_reference():
+@BACKENDS
+def test_unit_case_matches_the_reference(backend):
     d = _load("unittest_4x3")
     M, C = clipper.euclidean_affinity(d["D1"].T, d["D2"].T, d["A"], 0.01, 0.06)
     assert np.abs(M.toarray() - d["M_full"]).max() < 1e-9
-    _check_runs(d, M, C)
+    _check_runs(d, M, C, backend)
 
 
 def _random_problem(rng, n, inliers, noise=0.01, side=10.0):
@@ -127,3 +132,27 @@ def test_subset_of_associations_and_empty_inputs():
         clipper.euclidean_affinity(a, b, np.array([[0, 99]]), 0.05, 0.1)
     with pytest.raises(ValueError, match="rounding"):
         clipper.solve(M, C, rounding="best")
+
+
+def test_compiled_loop_gives_the_numpy_loops_iterates():
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(5)
+    for n, inl in ((8, 4), (25, 10), (40, 6), (50, 30)):
+        a, b = _random_problem(rng, n, inl, side=3.0)
+        g = clipper.consistency_graph(a, b, clipper.all_to_all(n, n), 0.05, 0.1, 0.2)
+        for u0 in (np.ones(g.size), rng.uniform(0, 1, g.size)):
+            fast = clipper.solve_graph(g, u0=u0)
+            slow = clipper.solve_graph(g, u0=u0, backend="numpy")
+            assert np.array_equal(fast.u, slow.u) and fast.selected.tolist() == slow.selected.tolist()
+            assert fast.iterations == slow.iterations and fast.score == slow.score and fast.d == slow.d
+    with pytest.raises(ValueError):
+        clipper.solve_graph(g, backend="fortran")
+
+
+def test_compiled_sum_is_numpys_pairwise_sum():
+    pytest.importorskip("numba")
+    from vista_core.clipper_jit import _pairwise_sum
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 7, 8, 9, 127, 128, 129, 200, 1000, 2500, 10007):
+        a = rng.uniform(0, 1, n) * 10.0 ** rng.uniform(-8, 8, n)
+        assert _pairwise_sum(a, 0, n) == a.sum(), n

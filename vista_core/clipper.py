@@ -197,26 +197,27 @@ def _k_largest(u: np.ndarray, k: int) -> np.ndarray:
 
 
 def solve(M, C, u0: np.ndarray | None = None, rounding: str = "dsd_heu",
-          settings: SolverSettings = SolverSettings(), seed: int = 0) -> ClipperResult:
+          settings: SolverSettings = SolverSettings(), seed: int = 0, backend: str = "auto") -> ClipperResult:
     """Densest consistent set of the graph (M, C): CLIPPER's projected gradient ascent.
 
     M and C are symmetric (dense or scipy.sparse); their diagonals are taken as 1. ``u0``
     defaults to a uniform random vector drawn with ``seed``. ``rounding``: ``dsd_heu`` keeps
     the round(F) largest entries of u, ``nonzero`` every positive entry, ``dsd`` the densest
-    subgraph among the positive entries.
+    subgraph among the positive entries. ``backend``: ``auto`` runs the loop compiled with
+    numba when C is M's pattern and numba is installed, ``numpy`` always the numpy loop.
     """
     mu, cu = _strict_upper(M), _strict_upper(C)
     if mu.shape != cu.shape or mu.shape[0] != mu.shape[1]:
         raise ValueError("M and C must be square and of the same size")
     same = mu.nnz == cu.nnz and np.array_equal(mu.indptr, cu.indptr) and np.array_equal(mu.indices, cu.indices)
     unit = same and bool(np.all(cu.data == 1.0))
-    return _solve_upper(mu, None if unit else cu, u0, rounding, settings, seed)
+    return _solve_upper(mu, None if unit else cu, u0, rounding, settings, seed, backend)
 
 
 def solve_graph(graph: ConsistencyGraph, u0: np.ndarray | None = None, rounding: str = "dsd_heu",
-                settings: SolverSettings = SolverSettings(), seed: int = 0) -> ClipperResult:
+                settings: SolverSettings = SolverSettings(), seed: int = 0, backend: str = "auto") -> ClipperResult:
     """``solve`` on a consistency graph (C = the pattern of M), without building full matrices."""
-    return _solve_upper(graph.upper, None, u0, rounding, settings, seed)
+    return _solve_upper(graph.upper, None, u0, rounding, settings, seed, backend)
 
 
 def _symmetric_csc(upper: sp.csr_matrix) -> sp.csc_matrix:
@@ -277,9 +278,11 @@ class _SymmetricOperator:
 
 
 def _solve_upper(mu: sp.csr_matrix, cu: sp.csr_matrix | None, u0, rounding: str,
-                 st: SolverSettings, seed: int) -> ClipperResult:
+                 st: SolverSettings, seed: int, backend: str = "auto") -> ClipperResult:
     if rounding not in ("dsd_heu", "nonzero", "dsd"):
         raise ValueError(f"unknown rounding {rounding!r} (use dsd_heu, nonzero or dsd)")
+    if backend not in ("auto", "numpy"):
+        raise ValueError(f"unknown backend {backend!r} (use auto or numpy)")
     n = mu.shape[0]
     if n == 0:
         return ClipperResult(np.zeros(0, np.int64), np.zeros(0), 0.0, 0, 0.0)
@@ -290,6 +293,11 @@ def _solve_upper(mu: sp.csr_matrix, cu: sp.csr_matrix | None, u0, rounding: str,
         raise ValueError(f"u0 must have {n} entries")
     eps = st.eps
     sym = _symmetric_csc(mu)
+    if cu is None and backend != "numpy" and _jit() is not None:
+        u, F, i, d = _jit().solve_unit(sym.indptr.astype(np.int64), sym.indices.astype(np.int64), sym.data, u0, eps,
+                                       st.tol_u, st.tol_F, st.max_inner_iterations, st.max_outer_iterations,
+                                       st.beta, st.max_line_search_iterations, st.rescale_u0)
+        return _rounded(mu, u, float(F), int(i), float(d), rounding)
     Mop = _SymmetricOperator(sym, sym.data)
     if cu is None:  # C is M's pattern: one structure for M, C and K = M_off + d C_off
         Cop = _SymmetricOperator(sym, np.ones_like(sym.data))
@@ -357,6 +365,10 @@ def _solve_upper(mu: sp.csr_matrix, cu: sp.csr_matrix | None, u0, rounding: str,
     else:
         i = st.max_outer_iterations
 
+    return _rounded(mu, u, F, i, d, rounding)
+
+
+def _rounded(mu: sp.csr_matrix, u: np.ndarray, F: float, i: int, d: float, rounding: str) -> ClipperResult:
     if rounding == "nonzero":
         nodes = np.flatnonzero(u > 0.0)
     elif rounding == "dsd":
@@ -364,6 +376,20 @@ def _solve_upper(mu: sp.csr_matrix, cu: sp.csr_matrix | None, u0, rounding: str,
     else:
         nodes = _k_largest(u, int(np.round(F)))
     return ClipperResult(nodes.astype(np.int64), u, F, i, d)
+
+
+_JIT: list = []
+
+
+def _jit():
+    """The compiled solver loop (vista_core.clipper_jit), or None when numba is unavailable."""
+    if not _JIT:
+        try:
+            from vista_core import clipper_jit
+        except ImportError:  # numba missing: the numpy loop gives the same answers, slower
+            clipper_jit = None
+        _JIT.append(clipper_jit)
+    return _JIT[0]
 
 
 # ----------------------------------------------------------------------------- densest subgraph
