@@ -222,3 +222,23 @@ def test_bad_states_are_reported_not_fatal(viewer_runs, app_factory, tmp_path):
     nogt = app_factory(viewer_runs["nadir"], run, viewer_runs["match"])
     assert "precision and recall unavailable" in nogt.results_md.content
     assert nogt.displayed_hypotheses is not None
+
+
+def test_demo_reuses_a_shipped_match_only_for_identical_inputs(viewer_runs, tmp_path):
+    from vista_core import demo
+    paths = demo.DemoPaths(tmp_path / "data")
+    shutil.copytree(viewer_runs["nadir"], paths.run("nadir"))
+    shutil.copytree(viewer_runs["oblique"], paths.run("oblique"))
+    shutil.copytree(viewer_runs["match"], paths.match)
+    params = viewer_runs["params"]
+    demo.export_asset(paths, params, out=tmp_path / "assets")
+    asset = tmp_path / "assets" / "match"
+    map_a, map_b = paths.run("nadir") / "map.vmap", paths.run("oblique") / "map.vmap"
+    assert demo.asset_match_usable(asset, map_a, map_b, params)
+    assert not demo.asset_match_usable(asset, map_b, map_a, params)
+    assert not demo.asset_match_usable(asset, map_a, map_b, params.replace(clipper={"sigma": 0.06}))
+    data = bytearray(map_a.read_bytes())
+    data[-10] ^= 1
+    map_a.write_bytes(bytes(data))
+    assert not demo.asset_match_usable(asset, map_a, map_b, params)
+    assert not demo.asset_match_usable(tmp_path / "nowhere", map_a, map_b, params)

@@ -91,6 +91,13 @@ def cmd_match(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from vista_core.experiments import run_experiment
+    run_experiment(args.name, args.out, args.workers, args.quiet)
+    print(f"wrote {args.out / 'results.md'} and {args.out / 'results.json'}")
+    return 0
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from vista_core.evaluation import run_evaluate
     params = load_params(args) if (args.preset or args.params) else None
@@ -207,6 +214,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=Path, default=None, help="precision-recall curve, PNG")
     _add_params_args(p)
     p.set_defaults(func=cmd_evaluate)
+
+    from vista_core.experiments import EXPERIMENTS
+    p = sub.add_parser("experiment", help="run a named experiment end to end (resumable): tables, curves, JSON")
+    p.add_argument("name", choices=tuple(EXPERIMENTS))
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--workers", type=int, default=0, help="processes (0 = all cores)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("track-quality", help="purity, id switches, fragmentation, coverage of a run's tracks")
     p.add_argument("run", type=Path)

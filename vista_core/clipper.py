@@ -294,7 +294,7 @@ def _solve_upper(mu: sp.csr_matrix, cu: sp.csr_matrix | None, u0, rounding: str,
     eps = st.eps
     sym = _symmetric_csc(mu)
     if cu is None and backend != "numpy" and _jit() is not None:
-        u, F, i, d = _jit().solve_unit(sym.indptr.astype(np.int64), sym.indices.astype(np.int64), sym.data, u0, eps,
+        u, F, i, d = _jit().solve_unit(sym.indptr.astype(np.int64), sym.indices.astype(np.int32), sym.data, u0, eps,
                                        st.tol_u, st.tol_F, st.max_inner_iterations, st.max_outer_iterations,
                                        st.beta, st.max_line_search_iterations, st.rescale_u0)
         return _rounded(mu, u, float(F), int(i), float(d), rounding)

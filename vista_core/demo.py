@@ -39,8 +39,19 @@ class DemoPaths:
         return self.match / "evaluation.json"
 
 
+SEARCH_CODE = ("clipper.py", "clipper_jit.py", "search.py", "submaps.py", "registration.py")
+
+
 def file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def search_code_digest() -> str:
+    """Digest of the modules a search result depends on: a changed search never reuses an old result."""
+    h = hashlib.sha256()
+    for name in SEARCH_CODE:
+        h.update((Path(__file__).parent / name).read_bytes())
+    return h.hexdigest()
 
 
 def _log(msg: str, quiet: bool) -> None:
@@ -49,13 +60,13 @@ def _log(msg: str, quiet: bool) -> None:
 
 
 def asset_match_usable(asset: Path, map_a: Path, map_b: Path, params: VistaParams) -> bool:
-    """Whether the shipped search result was made from these exact maps and parameters."""
+    """Whether the shipped search result was made from these exact maps, parameters and search code."""
     try:
         meta = json.loads((asset / "inputs.json").read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError):
         return False
     return (meta.get("map_a_sha256") == file_digest(map_a) and meta.get("map_b_sha256") == file_digest(map_b)
-            and meta.get("params") == to_dict(params))
+            and meta.get("params") == to_dict(params) and meta.get("search_code_sha256") == search_code_digest())
 
 
 def prepare(data: str | Path = "data", params: VistaParams | None = None, fresh: bool = False,
@@ -128,5 +139,6 @@ def export_asset(paths: DemoPaths, params: VistaParams, out: Path = ASSETS) -> N
         for name in ("pairs.npz", "submaps.npz", "match.json"):
             shutil.copyfile(paths.match / name, tmp / name)
         meta = {"map_a_sha256": file_digest(paths.run("nadir") / "map.vmap"),
-                "map_b_sha256": file_digest(paths.run("oblique") / "map.vmap"), "params": to_dict(params)}
+                "map_b_sha256": file_digest(paths.run("oblique") / "map.vmap"), "params": to_dict(params),
+                "search_code_sha256": search_code_digest()}
         atomic_write_text(tmp / "inputs.json", json.dumps(meta, indent=2) + "\n")
