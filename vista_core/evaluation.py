@@ -186,30 +186,43 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     return out
 
 
-def plot_pr(result: dict, path: str | os.PathLike, title: str = "") -> None:
-    """The precision-recall curve as a PNG."""
+def plot_pr_curves(curves: dict[str, list[dict]], path: str | os.PathLike, title: str = "",
+                   annotate: bool = False) -> None:
+    """Precision-recall curves (label -> pr_curve) in one PNG; ``annotate`` marks S_max values."""
+    import io
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from vista_core.io_utils import atomic_write_bytes
-    import io
-    curve = [c for c in result["pr_curve"] if c["hypotheses"] > 0]
     fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
-    ax.plot([c["recall"] for c in curve], [c["precision"] for c in curve], "o-", ms=3)
-    for c in curve[:: max(1, len(curve) // 8)]:
-        ax.annotate(str(c["s_max"]), (c["recall"], c["precision"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    for label, curve in curves.items():
+        pts = [c for c in curve if c["hypotheses"] > 0]
+        ax.plot([c["recall"] for c in pts], [c["precision"] for c in pts], "o-", ms=2 if len(curves) > 1 else 3,
+                label=label)
+        if annotate:
+            for c in pts[:: max(1, len(pts) // 8)]:
+                ax.annotate(str(c["s_max"]), (c["recall"], c["precision"]), fontsize=7, xytext=(3, 3),
+                            textcoords="offset points")
     ax.set_xlim(0, 1.02)
     ax.set_ylim(0, 1.02)
     ax.set_xlabel("recall")
     ax.set_ylabel("precision")
-    r = result["recall_at_precision"]
-    ax.set_title(title or f"R@100 {r['100']:.2f}  R@90 {r['90']:.2f}  R@80 {r['80']:.2f}", fontsize=9)
+    ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
+    if len(curves) > 1:
+        ax.legend(fontsize=7)
     buf = io.BytesIO()
     fig.tight_layout()
     fig.savefig(buf, format="png")
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_pr(result: dict, path: str | os.PathLike, title: str = "") -> None:
+    """The precision-recall curve of one evaluation as a PNG."""
+    r = result["recall_at_precision"]
+    plot_pr_curves({"VISTA": result["pr_curve"]}, path,
+                   title or f"R@100 {r['100']:.2f}  R@90 {r['90']:.2f}  R@80 {r['80']:.2f}", annotate=True)
 
 
 def run_evaluate(match_path: str | os.PathLike, json_path=None, plot_path=None,

@@ -265,27 +265,8 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
 # ----------------------------------------------------------------------------- reporting
 
 def _plot(path: Path, title: str, row: dict) -> None:
-    import io
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from vista_core.io_utils import atomic_write_bytes
-    fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
-    for method, res in row.items():
-        curve = [c for c in res["pr_curve"] if c["hypotheses"] > 0]
-        ax.plot([c["recall"] for c in curve], [c["precision"] for c in curve], "o-", ms=2, label=METHOD_LABELS[method])
-    ax.set_xlim(0, 1.02)
-    ax.set_ylim(0, 1.02)
-    ax.set_xlabel("recall")
-    ax.set_ylabel("precision")
-    ax.set_title(title, fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    buf = io.BytesIO()
-    fig.tight_layout()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    from vista_core.evaluation import plot_pr_curves
+    plot_pr_curves({METHOD_LABELS[m]: r["pr_curve"] for m, r in row.items()}, path, title)
 
 
 def _pct(v) -> str:

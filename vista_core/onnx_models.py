@@ -247,6 +247,14 @@ PIXEL_MEAN = np.array([123.675, 116.28, 103.53], np.float32)
 PIXEL_STD = np.array([58.395, 57.12, 57.375], np.float32)
 
 
+def rgb_uint8(rgb: np.ndarray) -> np.ndarray:
+    """The frame as (H, W, 3) uint8 RGB; a clear error for anything else."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"expected an (H, W, 3) RGB image, got shape {rgb.shape}")
+    return rgb if rgb.dtype == np.uint8 else np.clip(rgb, 0, 255).astype(np.uint8)
+
+
 def resize_rgb(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
     """Bilinear resize; area averaging when shrinking (close to the PIL resize SAM uses)."""
     if (width, height) == (rgb.shape[1], rgb.shape[0]):

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from vista_core.onnx_models import (Layout, ModelError, Tensor, is_symbolic, normalise, open_bound, resize_rgb,
+from vista_core.onnx_models import (Layout, ModelError, Tensor, is_symbolic, normalise, open_bound, resize_rgb, rgb_uint8,
                                     static_dim)
 from vista_core.params import TrackingParams
 from vista_core.segmentation import Frame, Segmentation, grid_prompts
@@ -284,11 +284,7 @@ class SamSegmenter:
 
     # ---------------------------------------------------------------- segment
     def segment(self, frame: Frame) -> Segmentation:
-        rgb = np.asarray(frame.rgb)
-        if rgb.ndim != 3 or rgb.shape[2] != 3:
-            raise ValueError(f"expected an (H, W, 3) RGB image, got shape {rgb.shape}")
-        if rgb.dtype != np.uint8:
-            rgb = np.clip(rgb, 0, 255).astype(np.uint8)
+        rgb = rgb_uint8(frame.rgb)
         prm = self.prm
         h, w = rgb.shape[:2]
         feats, rh, rw = self._encode(rgb)

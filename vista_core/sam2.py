@@ -83,7 +83,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from vista_core.onnx_models import Layout, ModelError, Tensor, normalise, open_bound, resize_rgb, static_dim
+from vista_core.onnx_models import Layout, ModelError, Tensor, normalise, open_bound, resize_rgb, rgb_uint8, static_dim
 from vista_core.params import TrackingParams
 from vista_core.segmentation import Frame
 
@@ -219,11 +219,7 @@ class Sam2Propagator:
     def _encode(self, frame: Frame) -> _Encoded:
         if self._enc is not None and self._enc.frame is frame:
             return self._enc
-        rgb = np.asarray(frame.rgb)
-        if rgb.ndim != 3 or rgb.shape[2] != 3:
-            raise ValueError(f"expected an (H, W, 3) RGB image, got shape {rgb.shape}")
-        if rgb.dtype != np.uint8:
-            rgb = np.clip(rgb, 0, 255).astype(np.uint8)
+        rgb = rgb_uint8(frame.rgb)
         s = self.input_size
         x = normalise(resize_rgb(rgb, s, s))
         out = self.encoder.run({"image": x})
