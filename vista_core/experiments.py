@@ -11,7 +11,9 @@ that folder exists, so an interrupted run resumes where it stopped::
     DIR/results.json, DIR/results.md, DIR/pr-CMP.png
 
 Simulation and mapping run in parallel over sequences (one process each); the searches
-then use all cores in turn.
+then use all cores in turn. A nadir/nadir pair is the same lawnmower flown twice (another
+odometry frame, drift and sensor noise: ``seed``): the camera-footprint relevance test of
+the ORB baseline needs similar headings (a footprint turned by 90° never reaches IoU 0.667).
 """
 
 from __future__ import annotations
@@ -102,12 +104,12 @@ class Comparison:
 
 def _highbay(scene: str, exp: str, methods=("vista", "sos-match", "orb"), frames=None) -> list[Comparison]:
     n = Seq(scene, "nadir", "lawnmower", frames=frames)
-    return [Comparison(f"{scene} nadir/nadir", n, Seq(scene, "nadir", "lawnmower-cross", seed=1, frames=frames), exp, methods),
+    return [Comparison(f"{scene} nadir/nadir", n, Seq(scene, "nadir", "lawnmower", seed=1, frames=frames), exp, methods),
             Comparison(f"{scene} nadir/oblique", n, Seq(scene, "oblique", "loop", seed=1, frames=frames), exp, methods)]
 
 
 def _season(a: str, b: str) -> Comparison:
-    return Comparison(f"{a} vs {b}", Seq("forest", "nadir", "lawnmower", a), Seq("forest", "nadir", "lawnmower-cross", b, seed=1),
+    return Comparison(f"{a} vs {b}", Seq("forest", "nadir", "lawnmower", a), Seq("forest", "nadir", "lawnmower", b, seed=1),
                       "forest")
 
 
@@ -120,7 +122,7 @@ EXPERIMENTS: dict[str, list[Comparison]] = {
                             ("vista", "vista-box", "vista-point", "id-order"))],
     # small versions of every table, for the tests: 60 frames, small submaps
     "quick": [Comparison("highbay-1 nadir/nadir", Seq("highbay-1", "nadir", "lawnmower", frames=60),
-                         Seq("highbay-1", "nadir", "lawnmower-cross", seed=1, frames=60), "exp1",
+                         Seq("highbay-1", "nadir", "lawnmower", seed=1, frames=60), "exp1",
                          ("vista", "vista-point", "id-order", "sos-match", "orb"),
                          (("submaps", "max_landmarks", 15),))],
 }
@@ -186,9 +188,10 @@ def _match_method(out: Path, cmp: Comparison, method: str, workers: int, quiet: 
             from vista_core.baselines.sos_match import SosParams, sos_search
             res = sos_search(ra, rb, params, SosParams(), workers, progress=not quiet)
         else:
-            if method == "id-order":
-                sa = submaps_mod.by_id_order(ra.map.mu, ra.map.track, params.submaps, ra.oblique)
-                sb = submaps_mod.by_id_order(rb.map.mu, rb.map.track, params.submaps, rb.oblique)
+            if method == "id-order":  # SOS-Match's submaps (creation order), VISTA's plain consistency
+                from vista_core.baselines.sos_match import landmark_order
+                sa = submaps_mod.by_id_order(ra.map.mu, landmark_order(ra.map), params.submaps, ra.oblique)
+                sb = submaps_mod.by_id_order(rb.map.mu, landmark_order(rb.map), params.submaps, rb.oblique)
             else:
                 sa = submaps_mod.build(ra.map.mu, params.submaps, ra.oblique)
                 sb = submaps_mod.build(rb.map.mu, params.submaps, rb.oblique)

@@ -55,14 +55,19 @@ def match_submaps(points_a: np.ndarray, points_b: np.ndarray, params: VistaParam
     graph = clipper.consistency_graph(points_a, points_b, assoc, c.sigma, c.epsilon, c.min_pair_distance)
     res = clipper.solve_graph(graph, u0=np.ones(graph.size), rounding=c.rounding)
     sel = assoc[res.selected]
-    T = np.eye(4)
-    rpy = np.full(3, np.nan)
-    pruned = True
-    if len(sel) >= 3:
-        T = arun(points_b[sel[:, 1]], points_a[sel[:, 0]])
-        rpy = np.degrees(roll_pitch_yaw(T[:3, :3]))
-        pruned = bool(abs(rpy[0]) > params.search.max_roll_pitch or abs(rpy[1]) > params.search.max_roll_pitch)
+    T, rpy, pruned = transform_of(points_a, points_b, sel, params.search.max_roll_pitch)
     return PairResult(len(sel), float(res.score), T, rpy, pruned, time.perf_counter() - t0, sel)
+
+
+def transform_of(points_a: np.ndarray, points_b: np.ndarray, sel: np.ndarray, max_roll_pitch: float
+                 ) -> tuple[np.ndarray, np.ndarray, bool]:
+    """T_AB by Arun's method on the selected associations, its roll/pitch/yaw (deg), and whether
+    θ_RP prunes it (fewer than 3 associations: identity, NaN, pruned)."""
+    if len(sel) < 3:
+        return np.eye(4), np.full(3, np.nan), True
+    T = arun(points_b[sel[:, 1]], points_a[sel[:, 0]])
+    rpy = np.degrees(roll_pitch_yaw(T[:3, :3]))
+    return T, rpy, bool(abs(rpy[0]) > max_roll_pitch or abs(rpy[1]) > max_roll_pitch)
 
 
 # ----------------------------------------------------------------------------- the pool
