@@ -17,7 +17,7 @@ def quick(tmp_path_factory):
 
 
 def test_quick_experiment_writes_every_table(quick):
-    res = json.loads((quick / "results.json").read_text())
+    res = json.loads((quick / "results-quick.json").read_text())
     row = res["comparisons"]["highbay-1 nadir/nadir"]["methods"]
     assert set(row) == {"vista", "vista-point", "id-order", "sos-match", "orb"}
     for method, r in row.items():
@@ -26,10 +26,10 @@ def test_quick_experiment_writes_every_table(quick):
         assert r["map_mb"][0] > 0
     # the orb map stores descriptors: far larger than an object map
     assert row["orb"]["map_mb"][0] > 5 * row["vista"]["map_mb"][0]
-    md = (quick / "results.md").read_text()
+    md = (quick / "results-quick.md").read_text()
     for heading in ("Recall at precision", "Ablation", "Map size and search time"):
         assert heading in md
-    assert (quick / "pr-highbay-1_nadir-nadir.png").stat().st_size > 5000
+    assert (quick / "pr-quick-highbay-1_nadir-nadir.png").stat().st_size > 5000
 
 
 def test_quick_experiment_resumes_without_redoing_work(quick):

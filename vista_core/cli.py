@@ -94,7 +94,7 @@ def cmd_match(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     from vista_core.experiments import run_experiment
     run_experiment(args.name, args.out, args.workers, args.quiet)
-    print(f"wrote {args.out / 'results.md'} and {args.out / 'results.json'}")
+    print(f"wrote {args.out / f'results-{args.name}.md'} and {args.out / f'results-{args.name}.json'}")
     return 0
 
 

@@ -8,7 +8,10 @@ that folder exists, so an interrupted run resumes where it stopped::
     DIR/runs/NAME-PROMPT/        maps (`vista map`, the default tracker with that prompt)
     DIR/matches/CMP-METHOD/      searches (`vista match` or a baseline) + evaluation.json
     DIR/orb/CMP/                 the ORB + RANSAC baseline
-    DIR/results.json, DIR/results.md, DIR/pr-CMP.png
+    DIR/results-NAME.json, DIR/results-NAME.md, DIR/pr-NAME-CMP.png
+
+Experiments may share DIR: what one has made (e.g. highbay's maps and searches) is reused
+by the next (ablation, cost).
 
 Simulation and mapping run in parallel over sequences (one process each); the searches
 then use all cores in turn. A nadir/nadir pair is the same lawnmower flown twice (another
@@ -214,16 +217,20 @@ def _match_method(out: Path, cmp: Comparison, method: str, workers: int, quiet: 
 
 def _orb_method(out: Path, cmp: Comparison, workers: int, quiet: bool) -> dict:
     from vista_core.baselines.orb_ransac import OrbParams, run_orb
+    from vista_core.io_utils import atomic_write_text
     folder = out / "orb" / cmp.slug
-    if not (folder / "result.json").exists():
+    if not (folder / "wall.json").exists():
         t0 = time.perf_counter()
         run_orb(out / "sequences" / cmp.a.name, out / "sequences" / cmp.b.name, folder, OrbParams(),
                 cmp.params().evaluation, workers, progress=not quiet)
-        _log(f"{cmp.name}: ORB + RANSAC done in {time.perf_counter() - t0:.0f} s", quiet)
+        wall = round(time.perf_counter() - t0, 2)
+        atomic_write_text(folder / "wall.json", json.dumps({"wall_s": wall}) + "\n")
+        _log(f"{cmp.name}: ORB + RANSAC done in {wall:.0f} s", quiet)
     res = json.loads((folder / "result.json").read_text(encoding="utf-8"))
+    res["wall_s"] = json.loads((folder / "wall.json").read_text(encoding="utf-8"))["wall_s"]
     return {"recall": _recall_table(res["pr_curve"]), "pr_curve": res["pr_curve"], "n_pairs": res["n_pairs"],
             "n_relevant": res["n_relevant"], "time_per_pair_ms": res["time_per_pair_ms"],
-            "map_mb": [res["map_bytes"]["a"] / 1e6, res["map_bytes"]["b"] / 1e6]}
+            "map_mb": [res["map_bytes"]["a"] / 1e6, res["map_bytes"]["b"] / 1e6], "wall_s": res["wall_s"]}
 
 
 def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: bool = False) -> dict:
@@ -256,12 +263,12 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
             row[method] = _orb_method(out, cmp, workers, quiet) if method == "orb" else \
                 _match_method(out, cmp, method, workers, quiet)
         results["comparisons"][cmp.name] = {"a": cmp.a.name, "b": cmp.b.name, "preset": cmp.preset, "methods": row}
-        _plot(out / f"pr-{cmp.slug}.png", cmp.name, row)
+        _plot(out / f"pr-{name}-{cmp.slug}.png", cmp.name, row)
     results["wall_s"] = round(time.perf_counter() - t0, 1)
     results["machine"] = {"cores": os.cpu_count()}
-    atomic_write_text(out / "results.json", json.dumps(results, indent=2) + "\n")
-    atomic_write_text(out / "results.md", markdown(results, TABLES[name]))
-    _log(f"{name}: results in {out / 'results.md'} ({results['wall_s']:.0f} s)", quiet)
+    atomic_write_text(out / f"results-{name}.json", json.dumps(results, indent=2) + "\n")
+    atomic_write_text(out / f"results-{name}.md", markdown(results, TABLES[name]))
+    _log(f"{name}: results in {out / f'results-{name}.md'} ({results['wall_s']:.0f} s)", quiet)
     return results
 
 
@@ -305,14 +312,16 @@ def markdown(results: dict, tables: tuple[str, ...]) -> str:
         lines.append("")
     if "cost" in tables:
         lines += ["## Map size and search time", "",
-                  "| comparison | method | map size (MB, A / B) | time per comparison (ms, mean ± std) | comparisons |",
-                  "|---|---|---|---|---|"]
+                  "| comparison | method | map size (MB, A / B) | time per comparison (ms, mean ± std) | comparisons "
+                  "| whole search (s, 2 cores) |",
+                  "|---|---|---|---|---|---|"]
         for name, c in comps.items():
             for method, r in c["methods"].items():
                 t = r["time_per_pair_ms"]
                 lines.append(f"| {name} | {METHOD_LABELS[method]} | {r['map_mb'][0]:.3f} / {r['map_mb'][1]:.3f} "
-                             f"| {t['mean']:.1f} ± {t['std']:.1f} | {r['n_pairs']} |")
-        lines += ["", "The paper's figures (real data; map size MB, runtime per comparison s ± std): " +
+                             f"| {t['mean']:.1f} ± {t['std']:.1f} | {r['n_pairs']} | {r.get('wall_s') or 0:.0f} |")
+        lines += ["", "A comparison is one submap pair (VISTA, SOS-Match) or one keyframe pair (ORB). "
+                  "The paper's figures (real data; map size MB, runtime per comparison s ± std): " +
                   "; ".join(f"{k} {v[0]} MB, {v[1]} ± {v[2]} s" for k, v in PAPER_COST.items()), ""]
     lines.append(f"Wall time {results['wall_s']:.0f} s on {results['machine']['cores']} cores.")
     return "\n".join(lines) + "\n"
