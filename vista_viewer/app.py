@@ -643,7 +643,8 @@ class ViewerApp:
     def _draw_pair(self) -> None:
         with self.server.atomic():
             self._set_b_frame()
-            for name in ("/matches/lines", "/map_a/selected_window", "/map_b/selected_window"):
+            for name in ("/matches/lines", "/map_a/selected_window", "/map_b/selected_window", "/map_a/matched",
+                         "/map_b/matched"):
                 self.server.scene.remove_by_name(name)
             if self.selected_pair is None or self.result is None:
                 self.pair_md.content = "no pair selected" if self.result is not None else "no search result yet"
@@ -677,6 +678,11 @@ class ViewerApp:
                     text.append(f"\ntransform error: {trans:.2f} m, yaw {rot[2]:.1f}°, roll {rot[0]:.1f}°, "
                                 f"pitch {rot[1]:.1f}° → {verdict}")
             if len(segs):
+                # the matched landmarks themselves, larger, so an aligned pair (short lines) still shows
+                self.server.scene.add_point_cloud("/map_a/matched", self.maps[0].mu[la].astype(np.float32), colors,
+                                                  point_size=0.1, point_shape="diamond")
+                self.server.scene.add_point_cloud("/map_b/matched", self.maps[1].mu[lb].astype(np.float32), colors,
+                                                  point_size=0.1, point_shape="diamond")
                 colors = np.repeat(colors[:, None, :], 2, axis=1)  # one colour per segment end
                 self.server.scene.add_line_segments("/matches/lines", segs.astype(np.float32), colors, thickness=3.0,
                                                     thickness_units="screen")
