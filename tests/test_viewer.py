@@ -237,8 +237,16 @@ def test_demo_reuses_a_shipped_match_only_for_identical_inputs(viewer_runs, tmp_
     assert demo.asset_match_usable(asset, map_a, map_b, params)
     assert not demo.asset_match_usable(asset, map_b, map_a, params)
     assert not demo.asset_match_usable(asset, map_a, map_b, params.replace(clipper={"sigma": 0.06}))
-    data = bytearray(map_a.read_bytes())
-    data[-10] ^= 1
-    map_a.write_bytes(bytes(data))
+    # the header names the sequence's path: moving the data elsewhere keeps the asset usable
+    from vista_core import landmark_map as LM
+    m = LM.load(map_a)
+    LM.save(LM.LandmarkMap(m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame,
+                           {**m.meta, "sequence": "/elsewhere"}), map_a)
+    assert demo.asset_match_usable(asset, map_a, map_b, params)
+    mu = m.mu.copy()
+    mu[0, 0] += 0.01
+    LM.save(LM.LandmarkMap(m.ids, mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame, m.meta), map_a)
+    assert not demo.asset_match_usable(asset, map_a, map_b, params)
+    map_b.write_bytes(b"damaged")
     assert not demo.asset_match_usable(asset, map_a, map_b, params)
     assert not demo.asset_match_usable(tmp_path / "nowhere", map_a, map_b, params)

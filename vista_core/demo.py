@@ -14,6 +14,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from vista_core.params import VistaParams, to_dict
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets" / "demo"
@@ -42,8 +44,14 @@ class DemoPaths:
 SEARCH_CODE = ("clipper.py", "clipper_jit.py", "search.py", "submaps.py", "registration.py")
 
 
-def file_digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def map_digest(path: Path) -> str:
+    """Digest of a map's landmarks (not its header, which names the source sequence's path)."""
+    from vista_core.landmark_map import load
+    m = load(path)
+    h = hashlib.sha256()
+    for arr in (m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()
 
 
 def search_code_digest() -> str:
@@ -61,11 +69,13 @@ def _log(msg: str, quiet: bool) -> None:
 
 def asset_match_usable(asset: Path, map_a: Path, map_b: Path, params: VistaParams) -> bool:
     """Whether the shipped search result was made from these exact maps, parameters and search code."""
+    from vista_core.landmark_map import MapFormatError
     try:
         meta = json.loads((asset / "inputs.json").read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
+        digests = (map_digest(map_a), map_digest(map_b))
+    except (OSError, json.JSONDecodeError, MapFormatError):
         return False
-    return (meta.get("map_a_sha256") == file_digest(map_a) and meta.get("map_b_sha256") == file_digest(map_b)
+    return (meta.get("map_a_sha256") == digests[0] and meta.get("map_b_sha256") == digests[1]
             and meta.get("params") == to_dict(params) and meta.get("search_code_sha256") == search_code_digest())
 
 
@@ -138,7 +148,7 @@ def export_asset(paths: DemoPaths, params: VistaParams, out: Path = ASSETS) -> N
     with atomic_directory(out / "match", overwrite=True) as tmp:
         for name in ("pairs.npz", "submaps.npz", "match.json"):
             shutil.copyfile(paths.match / name, tmp / name)
-        meta = {"map_a_sha256": file_digest(paths.run("nadir") / "map.vmap"),
-                "map_b_sha256": file_digest(paths.run("oblique") / "map.vmap"), "params": to_dict(params),
+        meta = {"map_a_sha256": map_digest(paths.run("nadir") / "map.vmap"),
+                "map_b_sha256": map_digest(paths.run("oblique") / "map.vmap"), "params": to_dict(params),
                 "search_code_sha256": search_code_digest()}
         atomic_write_text(tmp / "inputs.json", json.dumps(meta, indent=2) + "\n")
