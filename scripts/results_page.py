@@ -2,8 +2,8 @@
 
     python scripts/results_page.py RESULTS_ROOT [--out docs/results_tables.md]
 
-RESULTS_ROOT holds one folder per experiment (highbay/, seasons/, ablation/, ...), each made
-by `vista experiment NAME --out RESULTS_ROOT/NAME`. The tables are written to ``--out`` and
+RESULTS_ROOT is the folder the experiments shared (`vista experiment NAME --out RESULTS_ROOT`),
+holding results-NAME.md and pr-NAME-*.png. The tables are written to ``--out`` and
 the precision-recall plots copied to docs/images/results/; docs/RESULTS.md includes them with
 the commentary around them.
 """
@@ -11,6 +11,7 @@ the commentary around them.
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -27,17 +28,15 @@ def main() -> int:
     images.mkdir(parents=True, exist_ok=True)
     parts = []
     for name in ("highbay", "seasons", "cost", "ablation"):
-        folder = args.root / name
-        md = folder / "results.md"
+        md = args.root / f"results-{name}.md"
         if not md.exists():
+            parts.append(f"## Experiment `{name}`\n\nNot run yet: `vista experiment {name} --out {args.root}`.\n")
             continue
-        text = md.read_text(encoding="utf-8").replace("# Experiment", "## Experiment", 1)
-        text = text.replace("\n## ", "\n### ").replace("\n### Experiment", "\n## Experiment")
+        text = re.sub(r"^(#+) ", r"#\1 ", md.read_text(encoding="utf-8"), flags=re.M)  # one level down
         parts.append(text)
-        for png in sorted(folder.glob("pr-*.png")):
-            target = images / f"{name}-{png.name}"
-            shutil.copyfile(png, target)
-            parts.append(f"![{png.stem}](images/results/{target.name})\n")
+        for png in sorted(args.root.glob(f"pr-{name}-*.png")):
+            shutil.copyfile(png, images / png.name)
+            parts.append(f"![{png.stem}](images/results/{png.name})\n")
     from vista_core.io_utils import atomic_write_text
     atomic_write_text(args.out, "\n".join(parts))
     print(f"wrote {args.out}")

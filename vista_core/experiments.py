@@ -256,18 +256,24 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
     _log(f"{name}: {len(jobs)} sequences to simulate and map, {sum(len(c.methods) for c in comparisons)} searches", quiet)
     parallel_map(_simulate_and_map, jobs, _noop_init, (), workers, min_jobs=2, chunksize=1,
                  progress=None if quiet else "simulating and mapping", unit="sequence")
-    results: dict = {"experiment": name, "comparisons": {}}
+    results: dict = {"experiment": name, "comparisons": {}, "machine": {"cores": os.cpu_count()},
+                     "pending": [c.name for c in comparisons]}
+
+    def write() -> None:  # after every comparison, so an interrupted run still shows what it has
+        results["wall_s"] = round(time.perf_counter() - t0, 1)
+        atomic_write_text(out / f"results-{name}.json", json.dumps(results, indent=2) + "\n")
+        atomic_write_text(out / f"results-{name}.md", markdown(results, TABLES[name]))
+
     for cmp in comparisons:
         row = {}
         for method in cmp.methods:
             row[method] = _orb_method(out, cmp, workers, quiet) if method == "orb" else \
                 _match_method(out, cmp, method, workers, quiet)
         results["comparisons"][cmp.name] = {"a": cmp.a.name, "b": cmp.b.name, "preset": cmp.preset, "methods": row}
+        results["pending"].remove(cmp.name)
         _plot(out / f"pr-{name}-{cmp.slug}.png", cmp.name, row)
-    results["wall_s"] = round(time.perf_counter() - t0, 1)
-    results["machine"] = {"cores": os.cpu_count()}
-    atomic_write_text(out / f"results-{name}.json", json.dumps(results, indent=2) + "\n")
-    atomic_write_text(out / f"results-{name}.md", markdown(results, TABLES[name]))
+        write()
+    write()
     _log(f"{name}: results in {out / f'results-{name}.md'} ({results['wall_s']:.0f} s)", quiet)
     return results
 
@@ -323,5 +329,8 @@ def markdown(results: dict, tables: tuple[str, ...]) -> str:
         lines += ["", "A comparison is one submap pair (VISTA, SOS-Match) or one keyframe pair (ORB). "
                   "The paper's figures (real data; map size MB, runtime per comparison s ± std): " +
                   "; ".join(f"{k} {v[0]} MB, {v[1]} ± {v[2]} s" for k, v in PAPER_COST.items()), ""]
+    if results.get("pending"):
+        lines.append(f"Not run yet (the command resumes): {', '.join(results['pending'])}.")
+        lines.append("")
     lines.append(f"Wall time {results['wall_s']:.0f} s on {results['machine']['cores']} cores.")
     return "\n".join(lines) + "\n"
