@@ -27,7 +27,9 @@ def test_quick_experiment_writes_every_table(quick):
     # the orb map stores descriptors: far larger than an object map
     assert row["orb"]["map_mb"][0] > 5 * row["vista"]["map_mb"][0]
     md = (quick / "results-quick.md").read_text()
-    for heading in ("Recall at precision", "Ablation", "Map size and search time"):
+    top = row["vista"]["top"]
+    assert 0 <= top["correct"] <= top["k"] <= 10
+    for heading in ("Recall at precision", "Ablation", "Map size and search time", "top-10 hypotheses correct"):
         assert heading in md
     assert (quick / "pr-quick-highbay-1_nadir-nadir.png").stat().st_size > 5000
 

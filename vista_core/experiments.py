@@ -27,6 +27,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from vista_core.params import VistaParams, preset
 
 METHODS = ("vista", "vista-box", "vista-point", "id-order", "sos-match", "orb")
@@ -207,12 +209,26 @@ def _match_method(out: Path, cmp: Comparison, method: str, workers: int, quiet: 
         atomic_write_text(folder / "evaluation.json", json.dumps(ev, indent=2) + "\n")
         _log(f"{cmp.name}: {METHOD_LABELS[method]} done in {ev['wall_s']:.0f} s", quiet)
     ev = json.loads((folder / "evaluation.json").read_text(encoding="utf-8"))
+    top = top_hypotheses(load_match(folder), ra, rb, params)
     secs = ev["time_per_pair_ms"]
     n_pairs = ev["n_pairs"]
     return {"recall": _recall_table(ev["pr_curve"]), "pr_curve": ev["pr_curve"], "n_pairs": n_pairs,
             "n_relevant": ev["n_relevant"], "time_per_pair_ms": secs,
             "map_mb": [ev["map_bytes"]["a"] / 1e6, ev["map_bytes"]["b"] / 1e6],
-            "map_accuracy": ev.get("map_accuracy"), "wall_s": ev.get("wall_s")}
+            "map_accuracy": ev.get("map_accuracy"), "wall_s": ev.get("wall_s"), "top": top}
+
+
+def top_hypotheses(match, run_a, run_b, params: VistaParams, k: int = 10) -> dict:
+    """How many of the k strongest hypotheses (largest |S|, then score; not pruned) carry a correct
+    T_AB: the question a user asks (where does B sit in A?), whatever the relevance test says."""
+    from vista_core.evaluation import pair_labels
+    _, _, correct = pair_labels(match, run_a.map.mu, run_b.map.mu, run_a.sequence(), run_b.sequence(),
+                                params.evaluation)
+    p = match.pairs
+    idx = np.flatnonzero(~p["pruned"] & (p["size"] >= 3))
+    idx = idx[np.lexsort((-p["score"][idx], -p["size"][idx]))][:k]
+    return {"k": int(len(idx)), "correct": int(correct[idx].sum()),
+            "first_correct": bool(correct[idx[0]]) if len(idx) else False}
 
 
 def _orb_method(out: Path, cmp: Comparison, workers: int, quiet: bool) -> dict:
@@ -297,14 +313,17 @@ def markdown(results: dict, tables: tuple[str, ...]) -> str:
         lines += ["## Recall at precision (%)", ""]
         for name, c in comps.items():
             lines += [f"### {name}", "", f"`{c['a']}` vs `{c['b']}` (preset {c['preset']})", "",
-                      "| method | R@100 | R@90 | R@80 | relevant / pairs | source |", "|---|---|---|---|---|---|"]
+                      "| method | R@100 | R@90 | R@80 | relevant / pairs | top-10 hypotheses correct | source |",
+                      "|---|---|---|---|---|---|---|"]
             for method, r in c["methods"].items():
                 rec = r["recall"]
+                top = r.get("top")
+                tops = "–" if not top else f"{top['correct']} / {top['k']}" + (" (1st ✓)" if top["first_correct"] else "")
                 lines.append(f"| {METHOD_LABELS[method]} | {_pct(rec['100'])} | {_pct(rec['90'])} | {_pct(rec['80'])} "
-                             f"| {r['n_relevant']} / {r['n_pairs']} | measured |")
+                             f"| {r['n_relevant']} / {r['n_pairs']} | {tops} | measured |")
             for method, vals in PAPER.get(name, {}).items():
                 cells = " | ".join("–" if v is None else f"{v:.1f}" for v in vals)
-                lines.append(f"| {method} | {cells} | | paper (real data) |")
+                lines.append(f"| {method} | {cells} | | | paper (real data) |")
             lines.append("")
     if "ablation" in tables:
         lines += ["## Ablation: prompts and submaps (recall %, at 100 / 90 / 50 % precision)", "",
