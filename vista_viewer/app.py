@@ -103,6 +103,9 @@ class ViewerApp:
             params = from_dict(saved) if saved else VistaParams()
         self.params = params
         self.k_sigma = 2.0
+        # drawing sizes follow the map's extent: 1 for the ~10 m highbay, 16 for the 160 m forest
+        mu = self.maps[0].mu
+        self.unit = max(float(np.ptp(mu[:, :2], axis=0).max()) / 10.0, 0.1) if len(mu) >= 2 else 1.0
         self.result: SearchResult | None = None
         self.labels: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.summary: dict | None = None
@@ -263,7 +266,7 @@ class ViewerApp:
                 return self.result.pairs["T_ab"][k]
         if choice == PLACEMENTS[2] and self.t_true is not None:
             return self.t_true
-        return S.beside_transform(self.maps[0].mu, self.maps[1].mu)
+        return S.beside_transform(self.maps[0].mu, self.maps[1].mu, gap=2.0 * self.unit)
 
     def _draw_maps(self) -> None:
         with self.server.atomic():
@@ -275,7 +278,7 @@ class ViewerApp:
                 color = np.array(S.MAP_COLORS[m.key], np.uint8)
                 pts = m.mu if len(m.mu) else np.zeros((0, 3))
                 self.server.scene.add_point_cloud(f"{self._root(m)}/landmarks", pts.astype(np.float32),
-                                                  np.tile(color, (len(pts), 1)), point_size=0.04, point_shape="circle")
+                                                  np.tile(color, (len(pts), 1)), point_size=0.04 * self.unit, point_shape="circle")
             self._draw_trajectories()
             self._draw_ellipsoids()
         self._draw_frame()
@@ -318,7 +321,7 @@ class ViewerApp:
                 for k in S.subsample(len(poses), MAX_FRUSTUMS):
                     wxyz, pos = S.pose_wxyz_position(poses[k])
                     self.server.scene.add_camera_frustum(f"{root}/frustums/f{k:06d}", fov=float(fov),
-                                                         aspect=cam.width / cam.height, scale=0.15, wxyz=wxyz,
+                                                         aspect=cam.width / cam.height, scale=0.15 * self.unit, wxyz=wxyz,
                                                          position=pos, color=S.MAP_COLORS[m.key],
                                                          thickness=1.5, thickness_units="screen")
 
@@ -341,7 +344,7 @@ class ViewerApp:
                 grey = np.full((len(m.mu), 3), 110, np.uint8)
                 grey[sm.inliers] = S.MAP_COLORS[m.key]
                 self.server.scene.add_point_cloud(f"{self._root(m)}/landmarks", m.mu.astype(np.float32), grey,
-                                                  point_size=0.04, point_shape="circle")
+                                                  point_size=0.04 * self.unit, point_shape="circle")
 
     def _submaps(self):
         if self.result is not None:
@@ -385,7 +388,7 @@ class ViewerApp:
             wxyz, pos = S.pose_wxyz_position(m.sequence.poses[k])
             self.server.scene.add_camera_frustum(f"{self._root(m)}/current_camera",
                                                  fov=float(2 * np.arctan2(cam.height / 2, cam.fy)),
-                                                 aspect=cam.width / cam.height, scale=0.4, wxyz=wxyz, position=pos,
+                                                 aspect=cam.width / cam.height, scale=0.4 * self.unit, wxyz=wxyz, position=pos,
                                                  image=img[::4, ::4], color=S.HIGHLIGHT, thickness=2.0,
                                                  thickness_units="screen")
         n_tracks = len(ids)
@@ -423,7 +426,7 @@ class ViewerApp:
             if lm is not None:
                 p = m.mu[lm]
                 self.server.scene.add_point_cloud(f"{root}/landmark", p[None].astype(np.float32),
-                                                  np.array([S.HIGHLIGHT], np.uint8), point_size=0.12,
+                                                  np.array([S.HIGHLIGHT], np.uint8), point_size=0.12 * self.unit,
                                                   point_shape="circle")
                 wxyz, radii = ellipsoid_instances(m.run.map.cov[lm][None], float(self.ksigma.value))
                 import trimesh
@@ -441,7 +444,7 @@ class ViewerApp:
                 wxyz, pos = S.pose_wxyz_position(m.sequence.poses[f])
                 self.server.scene.add_camera_frustum(f"{root}/cameras/f{int(f):06d}",
                                                      fov=float(2 * np.arctan2(cam.height / 2, cam.fy)),
-                                                     aspect=cam.width / cam.height, scale=0.12, wxyz=wxyz,
+                                                     aspect=cam.width / cam.height, scale=0.12 * self.unit, wxyz=wxyz,
                                                      position=pos, color=S.HIGHLIGHT, thickness=1.5,
                                                      thickness_units="screen")
             if lm is not None:
@@ -680,9 +683,9 @@ class ViewerApp:
             if len(segs):
                 # the matched landmarks themselves, larger, so an aligned pair (short lines) still shows
                 self.server.scene.add_point_cloud("/map_a/matched", self.maps[0].mu[la].astype(np.float32), colors,
-                                                  point_size=0.1, point_shape="diamond")
+                                                  point_size=0.1 * self.unit, point_shape="diamond")
                 self.server.scene.add_point_cloud("/map_b/matched", self.maps[1].mu[lb].astype(np.float32), colors,
-                                                  point_size=0.1, point_shape="diamond")
+                                                  point_size=0.1 * self.unit, point_shape="diamond")
                 colors = np.repeat(colors[:, None, :], 2, axis=1)  # one colour per segment end
                 self.server.scene.add_line_segments("/matches/lines", segs.astype(np.float32), colors, thickness=3.0,
                                                     thickness_units="screen")
