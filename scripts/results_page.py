@@ -34,7 +34,7 @@ def main() -> int:
             continue
         text = re.sub(r"^(#+) ", r"#\1 ", md.read_text(encoding="utf-8"), flags=re.M)  # one level down
         parts.append(text)
-        for png in sorted(args.root.glob(f"pr-{name}-*.png")):
+        for png in sorted(args.root.glob(f"pr-{name}-*.png")) if name != "cost" else ():  # cost: highbay's curves
             shutil.copyfile(png, images / png.name)
             parts.append(f"![{png.stem}](images/results/{png.name})\n")
     from vista_core.io_utils import atomic_write_text
