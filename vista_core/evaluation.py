@@ -159,6 +159,7 @@ def summarize(size: np.ndarray, pruned: np.ndarray, correct: np.ndarray, relevan
 
 def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     """The evaluation JSON of a search result between two runs with ground truth."""
+    from vista_core.search import time_stats
     seq_a, seq_b = run_a.sequence(), run_b.sequence()
     for run, seq in ((run_a, seq_a), (run_b, seq_b)):
         if seq.groundtruth is None:
@@ -169,14 +170,12 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     iou, relevant, correct = pair_labels(match, run_a.map.mu, run_b.map.mu, seq_a, seq_b, prm)
     p = match.pairs
     curve = pr_curve(p["size"], p["pruned"], correct, relevant)
-    secs = p["seconds"]
     out = {
         "recall_at_precision": {str(int(100 * lv)): recall_at_precision(curve, lv) for lv in (1.0, 0.9, 0.8)},
         "pr_curve": curve,
         "n_pairs": int(len(iou)), "n_relevant": int(relevant.sum()),
         "n_correct": int(correct.sum()),
-        "time_per_pair_ms": {"mean": float(1000 * secs.mean()) if len(secs) else 0.0,
-                             "std": float(1000 * secs.std()) if len(secs) else 0.0},
+        "time_per_pair_ms": time_stats(p["seconds"]),
         "map_bytes": {"a": run_a.info.get("map_bytes"), "b": run_b.info.get("map_bytes")},
         "landmarks": {"a": len(run_a.map), "b": len(run_b.map)},
         "map_accuracy": {"a": map_accuracy(pa, seq_a.groundtruth.centers()),

@@ -21,7 +21,7 @@ import numpy as np
 
 from vista_core import submaps as submaps_mod
 from vista_core.params import ClipperParams, SubmapParams, VistaParams
-from vista_core.search import PairResult, SearchResult, match_submaps
+from vista_core.search import PairResult, SearchResult, match_submaps, pair_arrays, time_stats
 
 MAX_CACHED_PAIRS = 500_000
 
@@ -156,27 +156,13 @@ class Rematcher:
     def _assemble(self, params, sa, sb, keys, wall: float, cached: int) -> SearchResult:
         n_a, n_b = len(sa), len(sb)
         res = [self._pairs[keys[i][j]] for i in range(n_a) for j in range(n_b)]
-        sizes = np.array([r.size for r in res], np.int64)
-        rpy = np.array([r.rpy_deg for r in res], float).reshape(-1, 3)
         ii, jj = np.meshgrid(np.arange(n_a), np.arange(n_b), indexing="ij")
-        ii, jj = ii.ravel(), jj.ravel()
-        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        assoc_a = [sa.members[i][r.assoc[:, 0]] for i, r in zip(ii, res)]
-        assoc_b = [sb.members[j][r.assoc[:, 1]] for j, r in zip(jj, res)]
-        secs = np.array([r.seconds for r in res], float)
-        pairs = {
-            "sub_a": ii.astype(np.int64), "sub_b": jj.astype(np.int64), "size": sizes,
-            "score": np.array([r.score for r in res], float),
-            "T_ab": np.array([r.T_ab for r in res], float).reshape(-1, 4, 4), "rpy_deg": rpy,
-            "pruned": is_pruned(rpy, params.search.max_roll_pitch) | (sizes < 3), "seconds": secs,
-            "assoc_offsets": offsets,
-            "assoc_a": np.concatenate(assoc_a).astype(np.int64) if res else np.zeros(0, np.int64),
-            "assoc_b": np.concatenate(assoc_b).astype(np.int64) if res else np.zeros(0, np.int64),
-        }
+        rpy = np.array([r.rpy_deg for r in res], float).reshape(-1, 3)
+        sizes = np.array([r.size for r in res], np.int64)
+        pruned = is_pruned(rpy, params.search.max_roll_pitch) | (sizes < 3)  # under this θ_RP, not the cached one
+        pairs = pair_arrays(ii.ravel(), jj.ravel(), res, sa.members, sb.members, pruned)
         info = {"n_pairs": len(res), "submaps_a": n_a, "submaps_b": n_b, "wall_s": round(wall, 3),
-                "pairs_from_cache": cached, "workers": self.workers,
-                "time_per_pair_ms": {"mean": float(1000 * secs.mean()) if len(secs) else 0.0,
-                                     "std": float(1000 * secs.std()) if len(secs) else 0.0}}
+                "pairs_from_cache": cached, "workers": self.workers, "time_per_pair_ms": time_stats(pairs["seconds"])}
         return SearchResult(pairs, sa, sb, info)
 
     def close(self) -> None:

@@ -79,11 +79,39 @@ def _init(pa, pb, ma, mb, params) -> None:
     _W.update(pa=pa, pb=pb, ma=ma, mb=mb, params=params)
 
 
-def _pair(job: tuple[int, int]):
+def _pair(job: tuple[int, int]) -> tuple[int, int, PairResult]:
     i, j = job
     ma, mb = _W["ma"][i], _W["mb"][j]
-    r = match_submaps(_W["pa"][ma], _W["pb"][mb], _W["params"])
-    return i, j, r.size, r.score, r.T_ab, r.rpy_deg, r.pruned, r.seconds, ma[r.assoc[:, 0]], mb[r.assoc[:, 1]]
+    return i, j, match_submaps(_W["pa"][ma], _W["pb"][mb], _W["params"])
+
+
+def time_stats(seconds: np.ndarray) -> dict:
+    """Mean and standard deviation of per-pair times, in ms."""
+    secs = np.asarray(seconds, float)
+    return {"mean": float(1000 * secs.mean()) if len(secs) else 0.0,
+            "std": float(1000 * secs.std()) if len(secs) else 0.0}
+
+
+def pair_arrays(sub_a: np.ndarray, sub_b: np.ndarray, results: list[PairResult], members_a, members_b,
+                pruned: np.ndarray | None = None) -> dict:
+    """The arrays of pairs.npz from per-pair results (local associations become landmark indices).
+
+    ``pruned`` replaces the results' own pruning flags (e.g. under another θ_RP).
+    """
+    sub_a, sub_b = np.asarray(sub_a, np.int64), np.asarray(sub_b, np.int64)
+    sizes = np.array([r.size for r in results], np.int64)
+    assoc_a = [members_a[i][r.assoc[:, 0]] for i, r in zip(sub_a, results)]
+    assoc_b = [members_b[j][r.assoc[:, 1]] for j, r in zip(sub_b, results)]
+    return {
+        "sub_a": sub_a, "sub_b": sub_b, "size": sizes, "score": np.array([r.score for r in results], float),
+        "T_ab": np.array([r.T_ab for r in results], float).reshape(-1, 4, 4),
+        "rpy_deg": np.array([r.rpy_deg for r in results], float).reshape(-1, 3),
+        "pruned": np.array([r.pruned for r in results], bool) if pruned is None else np.asarray(pruned, bool),
+        "seconds": np.array([r.seconds for r in results], float),
+        "assoc_offsets": np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+        "assoc_a": np.concatenate(assoc_a).astype(np.int64) if results else np.zeros(0, np.int64),
+        "assoc_b": np.concatenate(assoc_b).astype(np.int64) if results else np.zeros(0, np.int64),
+    }
 
 
 @dataclass(frozen=True)
@@ -112,23 +140,11 @@ def search(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submap
     out = parallel_map(_pair, jobs, _init, state, workers, min_jobs=64,
                        progress="matching submap pairs" if progress else None, unit="pair")
     wall = time.perf_counter() - t0
-    sizes = np.array([r[2] for r in out], np.int64)
-    secs = np.array([r[7] for r in out], float)
-    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    arrays = {
-        "sub_a": np.array([r[0] for r in out], np.int64), "sub_b": np.array([r[1] for r in out], np.int64),
-        "size": sizes, "score": np.array([r[3] for r in out], float),
-        "T_ab": np.array([r[4] for r in out], float).reshape(-1, 4, 4),
-        "rpy_deg": np.array([r[5] for r in out], float).reshape(-1, 3),
-        "pruned": np.array([r[6] for r in out], bool), "seconds": secs, "assoc_offsets": offsets,
-        "assoc_a": np.concatenate([r[8] for r in out]).astype(np.int64) if out else np.zeros(0, np.int64),
-        "assoc_b": np.concatenate([r[9] for r in out]).astype(np.int64) if out else np.zeros(0, np.int64),
-    }
+    arrays = pair_arrays([r[0] for r in out], [r[1] for r in out], [r[2] for r in out], sub_a.members, sub_b.members)
     info = {"n_pairs": len(out), "submaps_a": len(sub_a), "submaps_b": len(sub_b), "wall_s": round(wall, 3),
-            "workers": workers,
-            "time_per_pair_ms": {"mean": float(1000 * secs.mean()) if len(secs) else 0.0,
-                                 "std": float(1000 * secs.std()) if len(secs) else 0.0},
-            "hypotheses_at_default_s_max": int(((sizes > params.search.min_correspondences) & ~arrays["pruned"]).sum())}
+            "workers": workers, "time_per_pair_ms": time_stats(arrays["seconds"]),
+            "hypotheses_at_default_s_max": int(((arrays["size"] > params.search.min_correspondences)
+                                                & ~arrays["pruned"]).sum())}
     return SearchResult(arrays, sub_a, sub_b, info)
 
 

@@ -302,13 +302,13 @@ def pair_labels(hulls_a: list[np.ndarray], hulls_b: list[np.ndarray], ka: np.nda
 def summarize(score: np.ndarray, seconds: np.ndarray, relevant: np.ndarray, correct: np.ndarray) -> dict:
     """The evaluation keys VISTA's result has: curve over the inlier threshold, recall at precision, counts, time."""
     from vista_core.evaluation import pr_curve, recall_at_precision
+    from vista_core.search import time_stats
     curve = pr_curve(score, np.zeros(len(score), bool), correct, relevant)
     recall = {str(int(round(100 * lv))): recall_at_precision(curve, lv) for lv in PRECISION_LEVELS}
     return {"recall_at_precision": recall,
             "pr_curve": curve, "n_pairs": int(len(score)), "n_relevant": int(relevant.sum()),
             "n_correct": int(correct.sum()),
-            "time_per_pair_ms": {"mean": float(1000 * seconds.mean()) if len(seconds) else 0.0,
-                                 "std": float(1000 * seconds.std()) if len(seconds) else 0.0}}
+            "time_per_pair_ms": time_stats(seconds)}
 
 
 # ----------------------------------------------------------------------------- the entry point

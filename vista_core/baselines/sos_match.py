@@ -33,7 +33,7 @@ import numpy as np
 
 from vista_core import clipper
 from vista_core.params import ParameterError, VistaParams, _check_field, _p
-from vista_core.search import PairResult, SearchError, SearchResult, transform_of
+from vista_core.search import PairResult, SearchError, SearchResult, pair_arrays, time_stats, transform_of
 
 
 @dataclass(frozen=True)
@@ -167,8 +167,7 @@ def _pair(job: tuple[int, int]):
     i, j = job
     ma, mb = _W["ma"][i], _W["mb"][j]
     r, kept = match_submaps(_W["pa"][ma], _W["pb"][mb], _W["sa"][ma], _W["sb"][mb], _W["params"], _W["sos"])
-    return (i, j, r.size, r.score, r.T_ab, r.rpy_deg, r.pruned, r.seconds, ma[r.assoc[:, 0]], mb[r.assoc[:, 1]],
-            kept / max(1, len(ma) * len(mb)))
+    return i, j, r, kept / max(1, len(ma) * len(mb))
 
 
 def sos_search(run_a, run_b, params: VistaParams, sos: SosParams, workers: int = 0, progress: bool = False,
@@ -197,25 +196,14 @@ def sos_search(run_a, run_b, params: VistaParams, sos: SosParams, workers: int =
     out = parallel_map(_pair, jobs, _init, state, workers, min_jobs=64,
                        progress="matching id-order submap pairs" if progress else None, unit="pair")
     wall = time.perf_counter() - t0
-    sizes = np.array([r[2] for r in out], np.int64)
-    secs = np.array([r[7] for r in out], float)
-    arrays = {
-        "sub_a": np.array([r[0] for r in out], np.int64), "sub_b": np.array([r[1] for r in out], np.int64),
-        "size": sizes, "score": np.array([r[3] for r in out], float),
-        "T_ab": np.array([r[4] for r in out], float).reshape(-1, 4, 4),
-        "rpy_deg": np.array([r[5] for r in out], float).reshape(-1, 3),
-        "pruned": np.array([r[6] for r in out], bool), "seconds": secs,
-        "assoc_offsets": np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
-        "assoc_a": np.concatenate([r[8] for r in out]).astype(np.int64) if out else np.zeros(0, np.int64),
-        "assoc_b": np.concatenate([r[9] for r in out]).astype(np.int64) if out else np.zeros(0, np.int64),
-    }
-    kept = np.array([r[10] for r in out], float)
+    arrays = pair_arrays([r[0] for r in out], [r[1] for r in out], [r[2] for r in out], sub_a.members, sub_b.members)
+    kept = np.array([r[3] for r in out], float)
     info = {"method": "sos-match", "sos": asdict(sos),
             "n_pairs": len(out), "submaps_a": len(sub_a), "submaps_b": len(sub_b), "wall_s": round(wall, 3),
             "workers": workers,
-            "time_per_pair_ms": {"mean": float(1000 * secs.mean()) if len(secs) else 0.0,
-                                 "std": float(1000 * secs.std()) if len(secs) else 0.0},
-            "hypotheses_at_default_s_max": int(((sizes > params.search.min_correspondences) & ~arrays["pruned"]).sum()),
+            "time_per_pair_ms": time_stats(arrays["seconds"]),
+            "hypotheses_at_default_s_max": int(((arrays["size"] > params.search.min_correspondences)
+                                                & ~arrays["pruned"]).sum()),
             "associations_kept_by_size": float(kept.mean()) if len(kept) else 0.0,
             "object_size_m_median": {"a": float(np.nanmedian(size_a)) if np.isfinite(size_a).any() else None,
                                      "b": float(np.nanmedian(size_b)) if np.isfinite(size_b).any() else None}}
