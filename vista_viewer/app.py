@@ -326,10 +326,10 @@ class ViewerApp:
                                                          thickness=1.5, thickness_units="screen")
 
     def _draw_windows(self) -> None:
+        subs = self._submaps()
         with self.server.atomic():
             for k, m in enumerate(self.maps):
                 name = f"{self._root(m)}/windows"
-                subs = self._submaps()
                 if not self.show_windows.value or subs is None or len(m.mu) == 0:
                     self.server.scene.remove_by_name(name)
                     continue
