@@ -21,7 +21,7 @@ import numpy as np
 
 from vista_core import submaps as submaps_mod
 from vista_core.params import ClipperParams, SubmapParams, VistaParams
-from vista_core.search import PairResult, SearchResult, match_submaps, pair_arrays, time_stats
+from vista_core.search import PairResult, SearchResult, is_pruned, match_submaps, pair_arrays, time_stats
 
 MAX_CACHED_PAIRS = 500_000
 
@@ -42,13 +42,6 @@ def _submap_key(p: SubmapParams, oblique: bool) -> tuple:
 def _pair_job(job: tuple) -> PairResult:
     points_a, points_b, params = job
     return match_submaps(points_a, points_b, params)
-
-
-def is_pruned(rpy_deg: np.ndarray, max_roll_pitch: float) -> np.ndarray:
-    """θ_RP pruning from roll/pitch (deg, (P, 3)); pairs without a transform (NaN) are pruned."""
-    rpy = np.asarray(rpy_deg, float).reshape(-1, 3)
-    with np.errstate(invalid="ignore"):
-        return np.isnan(rpy[:, 0]) | (np.abs(rpy[:, 0]) > max_roll_pitch) | (np.abs(rpy[:, 1]) > max_roll_pitch)
 
 
 @dataclass

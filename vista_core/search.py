@@ -67,7 +67,14 @@ def transform_of(points_a: np.ndarray, points_b: np.ndarray, sel: np.ndarray, ma
         return np.eye(4), np.full(3, np.nan), True
     T = arun(points_b[sel[:, 1]], points_a[sel[:, 0]])
     rpy = np.degrees(roll_pitch_yaw(T[:3, :3]))
-    return T, rpy, bool(abs(rpy[0]) > max_roll_pitch or abs(rpy[1]) > max_roll_pitch)
+    return T, rpy, bool(is_pruned(rpy, max_roll_pitch)[0])
+
+
+def is_pruned(rpy_deg: np.ndarray, max_roll_pitch: float) -> np.ndarray:
+    """θ_RP pruning from roll/pitch (deg, (P, 3)); pairs without a transform (NaN) are pruned."""
+    rpy = np.asarray(rpy_deg, float).reshape(-1, 3)
+    with np.errstate(invalid="ignore"):
+        return np.isnan(rpy[:, 0]) | (np.abs(rpy[:, 0]) > max_roll_pitch) | (np.abs(rpy[:, 1]) > max_roll_pitch)
 
 
 # ----------------------------------------------------------------------------- the pool
