@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from vista_core import clipper, submaps
-from vista_core.mapping import load_run, run_map
+from vista_core.matching import clipper
+from vista_core.matching import submaps
+from vista_core.mapping.runs import load_run, run_map
 from vista_core.params import VistaParams
-from vista_core.search import search
+from vista_core.matching.search import search
 from vista_core.simulation.simulate import SimulationConfig, simulate
 
 

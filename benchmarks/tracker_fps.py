@@ -19,7 +19,7 @@ from pathlib import Path
 from vista_core.dataset import load_sequence
 from vista_core.params import TrackingParams
 from vista_core.simulation.simulate import SimulationConfig, simulate
-from vista_core.tracking import Tracker
+from vista_core.frontend.tracker import Tracker
 
 
 def main() -> None:

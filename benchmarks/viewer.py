@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from vista_core import demo, evaluation
-from vista_core.mapping import load_run
+from vista_core.mapping.runs import load_run
 from vista_core.params import from_dict
-from vista_core.rematch import Rematcher
-from vista_core.search import load_match
+from vista_core.matching.rematch import Rematcher
+from vista_core.matching.search import load_match
 
 
 def main() -> int:

@@ -6,12 +6,13 @@ import shutil
 import numpy as np
 import pytest
 
-from vista_core import landmark_map as LM, submaps as SM
+from vista_core.mapping import landmark_map as LM
+from vista_core.matching import submaps as SM
 from vista_core.cli import main
 from vista_core.evaluation import evaluate, world_points
-from vista_core.mapping import load_run
+from vista_core.mapping.runs import load_run
 from vista_core.params import VistaParams
-from vista_core.search import load_match, save_match, search
+from vista_core.matching.search import load_match, save_match, search
 
 
 @pytest.fixture(scope="module")

@@ -3,13 +3,15 @@
 import numpy as np
 import pytest
 
-from vista_core import landmark_map as LM, submaps, tracks as T
+from vista_core.mapping import landmark_map as LM
+from vista_core.matching import submaps
+from vista_core.frontend import tracks as T
 from vista_core.evaluation import footprint_iou, map_accuracy, pr_curve, recall_at_precision
 from vista_core.geometry import make_pose, rot_z
 from vista_core.params import MappingParams, SubmapParams, VistaParams
-from vista_core.registration import arun, transform_error
-from vista_core.search import match_submaps
-from vista_core.triangulation import (BEHIND, DEGENERATE, OK, REPROJECTION, TOO_FEW, dlt, triangulate_track)
+from vista_core.matching.registration import arun, transform_error
+from vista_core.matching.search import match_submaps
+from vista_core.mapping.triangulation import (BEHIND, DEGENERATE, OK, REPROJECTION, TOO_FEW, dlt, triangulate_track)
 from vista_core.simulation.trajectories import camera_rotation
 
 

@@ -7,14 +7,14 @@ import shutil
 import numpy as np
 import pytest
 
-from vista_core import tracks as tracks_mod
+from vista_core.frontend import tracks as tracks_mod
 from vista_core.baselines import orb_ransac as O
 from vista_core.baselines import sos_match as S
 from vista_core.dataset import Camera, DatasetError, load_sequence
 from vista_core.evaluation import _area, evaluate
 from vista_core.geometry import make_pose
 from vista_core.params import EvaluationParams, ParameterError, VistaParams
-from vista_core.search import PAIR_KEYS, load_match, match_submaps, save_match
+from vista_core.matching.search import PAIR_KEYS, load_match, match_submaps, save_match
 from vista_core.simulation.trajectories import camera_rotation
 
 ORB = O.OrbParams(keyframe_every=3)
@@ -127,7 +127,7 @@ def test_orb_bad_input_names_the_path(seqs, tmp_path):
 
 @pytest.fixture(scope="module")
 def gt_run(seqs, tmp_path_factory):
-    from vista_core.mapping import load_run, run_map
+    from vista_core.mapping.runs import load_run, run_map
     out = tmp_path_factory.mktemp("sos") / "run"
     run_map(seqs[0], out, VistaParams(), tracker="groundtruth", workers=1, progress=False)
     return load_run(out)

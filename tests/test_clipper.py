@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from vista_core import clipper
+from vista_core.matching import clipper
 from tests.conftest import SHARED
 
 REF = SHARED / "clipper-reference"
@@ -151,7 +151,7 @@ def test_compiled_loop_gives_the_numpy_loops_iterates():
 
 def test_compiled_sum_is_numpys_pairwise_sum():
     pytest.importorskip("numba")
-    from vista_core.clipper_jit import _pairwise_sum
+    from vista_core.matching.clipper_jit import _pairwise_sum
     rng = np.random.default_rng(0)
     for n in (0, 1, 7, 8, 9, 127, 128, 129, 200, 1000, 2500, 10007):
         a = rng.uniform(0, 1, n) * 10.0 ** rng.uniform(-8, 8, n)

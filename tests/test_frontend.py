@@ -7,9 +7,9 @@ import pytest
 from vista_core.cli import main
 from vista_core.dataset import load_sequence
 from vista_core.params import TrackingParams
-from vista_core.segmentation import grid_prompts, segment
-from vista_core.track_quality import track_quality
-from vista_core.tracking import Tracker
+from vista_core.frontend.classical import grid_prompts, segment
+from vista_core.frontend.quality import track_quality
+from vista_core.frontend.tracker import Tracker
 
 
 def _recall(seq, frames, prm):

@@ -19,9 +19,9 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from vista_core.onnx_models import ModelError, PIXEL_MEAN, PIXEL_STD
+from vista_core.frontend.onnx_models import ModelError, PIXEL_MEAN, PIXEL_STD
 from vista_core.params import TrackingParams
-from vista_core.segmentation import Frame
+from vista_core.frontend.classical import Frame
 
 F32 = TensorProto.FLOAT
 S = 1024                 # the models' input square
@@ -446,7 +446,7 @@ def check_two_discs(seg, a, b) -> None:
 
 @pytest.mark.parametrize("layout", ["sam1", "sam1_hwc", "sam2"])
 def test_segmenter_finds_the_discs(models, layout):
-    from vista_core.sam import SamSegmenter
+    from vista_core.frontend.sam import SamSegmenter
     enc, dec, name, batched = {
         "sam1": ("sam1_enc", "sam1_dec", "sam1-encoder+sam1-decoder", False),
         "sam1_hwc": ("sam1_enc_hwc", "sam1_dec", "sam1-encoder-hwc+sam1-decoder", False),
@@ -466,7 +466,7 @@ def test_segmenter_finds_the_discs(models, layout):
 
 
 def test_segmenter_area_limits(models):
-    from vista_core.sam import SamSegmenter
+    from vista_core.frontend.sam import SamSegmenter
     rgb, a, b = two_discs()
     frame = Frame(rgb)
     s2 = SamSegmenter(str(models["sam2_enc"]), str(models["sam2_dec"]), prm())
@@ -498,7 +498,7 @@ def test_segmenter_area_limits(models):
 
 
 def test_mask_nms_and_painting():
-    from vista_core.sam import CroppedMasks, mask_nms
+    from vista_core.frontend.sam import CroppedMasks, mask_nms
     big, shifted, nested, apart = disc(50, 50, 20), disc(52, 50, 20), disc(50, 50, 6), disc(110, 20, 8)
     m = CroppedMasks(H, W)
     for mask in (big, shifted, nested, apart):
@@ -513,7 +513,7 @@ def test_mask_nms_and_painting():
 
 
 def test_batched_decoding_matches_one_prompt_per_run(models):
-    from vista_core.sam import SamSegmenter
+    from vista_core.frontend.sam import SamSegmenter
     rgb, a, b = two_discs()
     frame = Frame(rgb)
     batched = SamSegmenter(str(models["sam1_enc"]), str(models["sam1_dec_batch"]), prm())
@@ -530,7 +530,7 @@ def test_batched_decoding_matches_one_prompt_per_run(models):
 
 
 def test_segmenter_model_errors(models, tmp_path):
-    from vista_core.sam import SamSegmenter
+    from vista_core.frontend.sam import SamSegmenter
     enc, dec = str(models["sam1_enc"]), str(models["sam1_dec"])
     with pytest.raises(ModelError, match="^tracking.sam_encoder is empty: pass the SAM image encoder .onnx$"):
         SamSegmenter("", dec, prm())
@@ -580,7 +580,7 @@ def moving_frames(n: int = 6):
 
 @pytest.mark.parametrize("prompt", ["mask", "box", "point"])
 def test_propagator_follows_a_moving_disc_and_ends_one_that_leaves(models, prompt):
-    from vista_core.sam2 import Sam2Propagator
+    from vista_core.frontend.sam2 import Sam2Propagator
     p = Sam2Propagator(str(models["video"]), prm(prompt=prompt))
     frames = moving_frames()
     rgb0, red0, blue0 = frames[0]
@@ -604,7 +604,7 @@ def test_propagator_follows_a_moving_disc_and_ends_one_that_leaves(models, promp
 
 
 def test_point_prompt_of_a_ring_lands_on_the_ring(models):
-    from vista_core.sam2 import Sam2Propagator
+    from vista_core.frontend.sam2 import Sam2Propagator
     yy, xx = np.mgrid[:H, :W]
     r = np.hypot(xx - 60, yy - 48)
     ring = (r >= 10) & (r <= 20)                  # its centroid lies in the hole
@@ -617,7 +617,7 @@ def test_point_prompt_of_a_ring_lands_on_the_ring(models):
 
 
 def test_propagator_add_and_interface(models):
-    from vista_core.sam2 import Sam2Propagator, find_models
+    from vista_core.frontend.sam2 import Sam2Propagator, find_models
     p = Sam2Propagator(str(models["video"]), prm())
     assert {k: v.name for k, v in find_models(str(models["video"])).items()} == {
         "image_encoder": "image_encoder.onnx", "mask_decoder": "image_decoder.onnx",
@@ -646,7 +646,7 @@ def test_propagator_add_and_interface(models):
 
 
 def test_propagator_aimol_layout_and_suffixed_names(models, tmp_path):
-    from vista_core.sam2 import Sam2Propagator, find_models
+    from vista_core.frontend.sam2 import Sam2Propagator, find_models
     p = Sam2Propagator(str(models["video_aimol"]), prm())
     assert p.attention.layout.name == "SAM2Export mem_attention" and p.decoder.has("frame_size")
     frames = moving_frames(3)
@@ -660,7 +660,7 @@ def test_propagator_aimol_layout_and_suffixed_names(models, tmp_path):
 
 
 def test_propagator_model_errors(models, tmp_path):
-    from vista_core.sam2 import Sam2Propagator
+    from vista_core.frontend.sam2 import Sam2Propagator
     with pytest.raises(ModelError, match="^tracking.sam2_models is empty: pass the folder"):
         Sam2Propagator("", prm())
     with pytest.raises(ModelError, match="is not a folder"):
@@ -695,7 +695,7 @@ def test_propagator_model_errors(models, tmp_path):
 
 
 def test_tracker_end_to_end(models):
-    from vista_core.tracking import Tracker
+    from vista_core.frontend.tracker import Tracker
     params = TrackingParams(segmenter="sam", sam_encoder=str(models["sam2_enc"]), sam_decoder=str(models["sam2_dec"]),
                             propagator="sam2", sam2_models=str(models["video"]), grid_points=8)
     frames, truth = [], []

@@ -7,12 +7,12 @@ import socket
 import numpy as np
 import pytest
 
-from vista_core import submaps as SM
+from vista_core.matching import submaps as SM
 from vista_core.geometry import make_pose, rot_z
-from vista_core.landmark_map import ellipsoid_instances
+from vista_core.mapping.landmark_map import ellipsoid_instances
 from vista_core.params import VistaParams
-from vista_core.rematch import Cancelled, Rematcher
-from vista_core.search import load_match, search
+from vista_core.matching.rematch import Cancelled, Rematcher
+from vista_core.matching.search import load_match, search
 from vista_viewer import scene as S
 
 
@@ -117,7 +117,7 @@ def test_rematcher_stops_when_asked_and_seeds_from_a_saved_match(two_maps, viewe
         r.search(params.replace(clipper={"sigma": 0.07}), should_stop=lambda: True)
     r.close()
     m = load_match(viewer_runs["match"])
-    from vista_core.mapping import load_run
+    from vista_core.mapping.runs import load_run
     ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
     r = Rematcher(ra.map.mu, rb.map.mu, ra.oblique, rb.oblique, workers=1)
     assert r.seed(m, viewer_runs["params"]) == len(m.pairs["size"])
@@ -188,7 +188,7 @@ def test_threshold_change_recomputes_like_the_search(viewer_runs, app_factory):
     assert app.displayed_hypotheses >= before
     app.controls["min_pair_distance"].value = 0.5
     assert app.wait_idle(300)
-    from vista_core.mapping import load_run
+    from vista_core.mapping.runs import load_run
     ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
     prm = viewer_runs["params"].replace(clipper={"min_pair_distance": 0.5}, search={"min_correspondences": 2})
     sa, sb = SM.build(ra.map.mu, prm.submaps, ra.oblique), SM.build(rb.map.mu, prm.submaps, rb.oblique)
@@ -238,7 +238,7 @@ def test_demo_reuses_a_shipped_match_only_for_identical_inputs(viewer_runs, tmp_
     assert not demo.asset_match_usable(asset, map_b, map_a, params)
     assert not demo.asset_match_usable(asset, map_a, map_b, params.replace(clipper={"sigma": 0.06}))
     # the header names the sequence's path: moving the data elsewhere keeps the asset usable
-    from vista_core import landmark_map as LM
+    from vista_core.mapping import landmark_map as LM
     m = LM.load(map_a)
     LM.save(LM.LandmarkMap(m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame,
                            {**m.meta, "sequence": "/elsewhere"}), map_a)

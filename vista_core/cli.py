@@ -70,7 +70,7 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 
 def cmd_map(args: argparse.Namespace) -> int:
-    from vista_core.mapping import run_map
+    from vista_core.mapping.runs import run_map
     info = run_map(args.sequence, args.out, load_params(args), args.tracker, args.overwrite, args.workers,
                    progress=not args.quiet)
     reasons = ", ".join(f"{k} {v}" for k, v in info["discarded"].items() if v and k != "ok") or "none"
@@ -81,7 +81,7 @@ def cmd_map(args: argparse.Namespace) -> int:
 
 
 def cmd_match(args: argparse.Namespace) -> int:
-    from vista_core.search import run_match
+    from vista_core.matching.search import run_match
     info = run_match(args.run_a, args.run_b, args.out, load_params(args), args.overwrite, args.workers,
                      progress=not args.quiet)
     t = info["time_per_pair_ms"]
@@ -123,8 +123,8 @@ def cmd_track_quality(args: argparse.Namespace) -> int:
     import json
     import cv2
     from vista_core.io_utils import atomic_write_text
-    from vista_core.mapping import RunError, load_run
-    from vista_core.track_quality import track_quality
+    from vista_core.mapping.runs import RunError, load_run
+    from vista_core.frontend.quality import track_quality
     run = load_run(args.run)
     masks = run.root / "masks"
     if not masks.is_dir():
@@ -149,7 +149,7 @@ def cmd_track_quality(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vista_core.mapping import TRACKERS
+    from vista_core.mapping.runs import TRACKERS
     from vista_core.simulation.scenes import SCENES, SEASONS
     from vista_core.simulation.trajectories import TRAJECTORIES
 

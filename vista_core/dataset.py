@@ -26,12 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from vista_core.geometry import make_pose, matrix_to_quat, quat_to_matrix
+from vista_core.errors import VistaError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 QUAT_NORM_TOLERANCE = 1e-2  # deviations below this are normalised, above it refused
 
 
-class DatasetError(ValueError):
+class DatasetError(VistaError):
     """Bad input in a sequence folder; ``str()`` names the file and, for text, the line."""
 
     def __init__(self, path: str | os.PathLike, message: str, line: int | None = None):

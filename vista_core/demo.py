@@ -41,12 +41,13 @@ class DemoPaths:
         return self.match / "evaluation.json"
 
 
-SEARCH_CODE = ("clipper.py", "clipper_jit.py", "search.py", "submaps.py", "registration.py")
+# the stage whose output the shipped result stands for; its digest covers every module it imports
+SEARCH_ENTRY = "vista_core.matching.search"
 
 
 def map_digest(path: Path) -> str:
     """Digest of a map's landmarks (not its header, which names the source sequence's path)."""
-    from vista_core.landmark_map import load
+    from vista_core.mapping.landmark_map import load
     m = load(path)
     h = hashlib.sha256()
     for arr in (m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame):
@@ -54,11 +55,41 @@ def map_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+def module_closure(entry: str) -> list[Path]:
+    """Source files of ``entry`` and of every ``vista_core`` module it imports, transitively.
+
+    Read from the sources' import statements (also those inside functions), so a module
+    the search starts to use is covered without anyone listing it.
+    """
+    import ast
+    root = Path(__file__).resolve().parent.parent
+    seen: dict[str, Path] = {}
+    todo = [entry]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        base = root / Path(*name.split("."))
+        path = base / "__init__.py" if base.is_dir() else base.with_suffix(".py")
+        if not path.is_file():
+            continue
+        seen[name] = path
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                todo.append(node.module)
+                todo.extend(f"{node.module}.{a.name}" for a in node.names)
+            elif isinstance(node, ast.Import):
+                todo.extend(a.name for a in node.names)
+        todo = [t for t in todo if t.split(".")[0] == "vista_core"]
+    return sorted(seen.values())
+
+
 def search_code_digest() -> str:
     """Digest of the modules a search result depends on: a changed search never reuses an old result."""
     h = hashlib.sha256()
-    for name in SEARCH_CODE:
-        h.update((Path(__file__).parent / name).read_bytes())
+    root = Path(__file__).resolve().parent.parent
+    for path in module_closure(SEARCH_ENTRY):
+        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
     return h.hexdigest()
 
 
@@ -69,7 +100,7 @@ def _log(msg: str, quiet: bool) -> None:
 
 def asset_match_usable(asset: Path, map_a: Path, map_b: Path, params: VistaParams) -> bool:
     """Whether the shipped search result was made from these exact maps, parameters and search code."""
-    from vista_core.landmark_map import MapFormatError
+    from vista_core.mapping.landmark_map import MapFormatError
     try:
         meta = json.loads((asset / "inputs.json").read_text(encoding="utf-8"))
         digests = (map_digest(map_a), map_digest(map_b))
@@ -83,8 +114,8 @@ def prepare(data: str | Path = "data", params: VistaParams | None = None, fresh:
             quiet: bool = False, workers: int = 0) -> DemoPaths:
     """Make (or reuse) the demo's sequences, runs, match and evaluation under ``data``."""
     from vista_core.evaluation import run_evaluate
-    from vista_core.mapping import run_map
-    from vista_core.search import run_match
+    from vista_core.mapping.runs import run_map
+    from vista_core.matching.search import run_match
     from vista_core.simulation.simulate import SimulationConfig, simulate
 
     params = params or VistaParams()

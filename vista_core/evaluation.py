@@ -10,10 +10,11 @@ import cv2
 import numpy as np
 
 from vista_core.params import EvaluationParams, VistaParams
-from vista_core.registration import transform_error
+from vista_core.matching.registration import transform_error
+from vista_core.errors import VistaError
 
 
-class EvaluationError(ValueError):
+class EvaluationError(VistaError):
     """The evaluation cannot run (e.g. no ground truth); the message says what is missing."""
 
 
@@ -159,7 +160,7 @@ def summarize(size: np.ndarray, pruned: np.ndarray, correct: np.ndarray, relevan
 
 def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     """The evaluation JSON of a search result between two runs with ground truth."""
-    from vista_core.search import time_stats
+    from vista_core.matching.search import time_stats
     seq_a, seq_b = run_a.sequence(), run_b.sequence()
     for run, seq in ((run_a, seq_a), (run_b, seq_b)):
         if seq.groundtruth is None:
@@ -228,9 +229,9 @@ def run_evaluate(match_path: str | os.PathLike, json_path=None, plot_path=None,
                  params: VistaParams | None = None) -> dict:
     """``vista evaluate``: evaluate MATCH against the ground truth of its two runs."""
     from vista_core.io_utils import atomic_write_text
-    from vista_core.mapping import load_run
+    from vista_core.mapping.runs import load_run
     from vista_core.params import from_dict
-    from vista_core.search import load_match
+    from vista_core.matching.search import load_match
     match = load_match(match_path)
     prm = params if params is not None else from_dict(match.info.get("params", {}))
     run_a, run_b = load_run(match.info["run_a"]), load_run(match.info["run_b"])

@@ -149,7 +149,7 @@ def _run_dir(out: Path, seq: Seq, prompt: str) -> Path:
 def _simulate_and_map(job: tuple) -> str:
     """One sequence: simulate (if missing), then map with each prompt (if missing)."""
     out, seq, prompts, params_by_prompt = job
-    from vista_core.mapping import run_map
+    from vista_core.mapping.runs import run_map
     from vista_core.simulation.simulate import simulate
     out = Path(out)
     root = out / "sequences" / seq.name
@@ -177,12 +177,12 @@ def _recall_table(curve: list[dict]) -> dict:
 
 
 def _match_method(out: Path, cmp: Comparison, method: str, workers: int, quiet: bool) -> dict:
-    from vista_core import submaps as submaps_mod
+    from vista_core.matching import submaps as submaps_mod
     from vista_core.evaluation import evaluate
     from vista_core.io_utils import atomic_write_text
-    from vista_core.mapping import load_run
+    from vista_core.mapping.runs import load_run
     from vista_core.params import to_dict
-    from vista_core.search import load_match, save_match, search
+    from vista_core.matching.search import load_match, save_match, search
     params = cmp.params()
     prompt = _prompt(method)
     ra, rb = load_run(_run_dir(out, cmp.a, prompt)), load_run(_run_dir(out, cmp.b, prompt))

@@ -14,8 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from vista_core.errors import VistaError
 
-class ParameterError(ValueError):
+
+class ParameterError(VistaError):
     """A parameter file or value is invalid."""
 
 

@@ -2,7 +2,7 @@
 
 One server shows one or two runs (``vista map`` folders) and optionally their match
 (``vista match``). Threshold changes are recomputed by one background worker through
-``vista_core.rematch``; a newer change cancels a stale one.
+``vista_core.matching.rematch``; a newer change cancels a stale one.
 """
 
 from __future__ import annotations
@@ -18,11 +18,11 @@ import numpy as np
 
 from vista_core import evaluation
 from vista_core.dataset import DatasetError, Sequence
-from vista_core.landmark_map import ellipsoid_instances
-from vista_core.mapping import Run, RunError, load_run
+from vista_core.mapping.landmark_map import ellipsoid_instances
+from vista_core.mapping.runs import Run, RunError, load_run
 from vista_core.params import VistaParams, from_dict
-from vista_core.rematch import Cancelled, Progress, Rematcher
-from vista_core.search import SearchError, SearchResult, load_match
+from vista_core.matching.rematch import Cancelled, Progress, Rematcher
+from vista_core.matching.search import SearchError, SearchResult, load_match
 from vista_viewer import scene as S
 
 log = logging.getLogger("vista.viewer")
@@ -350,7 +350,7 @@ class ViewerApp:
         if self.result is not None:
             return (self.result.submaps_a, self.result.submaps_b)
         if len(self.maps) == 1 and len(self.maps[0].mu):
-            from vista_core.submaps import build
+            from vista_core.matching.submaps import build
             return (build(self.maps[0].mu, self.params.submaps, self.maps[0].run.oblique),)
         return None
 

@@ -37,13 +37,14 @@ from typing import Any
 import numpy as np
 
 from vista_core.params import EvaluationParams, ParameterError, _check_field, _p
+from vista_core.errors import VistaError
 
 DESCRIPTOR_BYTES = 32
 PRECISION_LEVELS = (1.0, 0.9, 0.8, 0.5)
 _POOL_MIN_PAIRS = 2000  # fewer pairs run in-process: a spawned pool costs about a second to start
 
 
-class OrbError(ValueError):
+class OrbError(VistaError):
     """The ORB baseline cannot run on these inputs, or a keyframe file is damaged; the message names the file."""
 
 
@@ -302,7 +303,7 @@ def pair_labels(hulls_a: list[np.ndarray], hulls_b: list[np.ndarray], ka: np.nda
 def summarize(score: np.ndarray, seconds: np.ndarray, relevant: np.ndarray, correct: np.ndarray) -> dict:
     """The evaluation keys VISTA's result has: curve over the inlier threshold, recall at precision, counts, time."""
     from vista_core.evaluation import pr_curve, recall_at_precision
-    from vista_core.search import time_stats
+    from vista_core.matching.search import time_stats
     curve = pr_curve(score, np.zeros(len(score), bool), correct, relevant)
     recall = {str(int(round(100 * lv))): recall_at_precision(curve, lv) for lv in PRECISION_LEVELS}
     return {"recall_at_precision": recall,

@@ -1,9 +1,9 @@
 """SOS-Match style object baseline (Thomas et al. 2024), on VISTA's maps and search machinery.
 
-Two differences from VISTA's search (vista_core.search):
+Two differences from VISTA's search (vista_core.matching.search):
 
 * submaps are runs of consecutive object ids in creation order (first frame seen, then
-  track id), not geometric windows (``vista_core.submaps.by_id_order``);
+  track id), not geometric windows (``vista_core.matching.submaps.by_id_order``);
 * objects carry a size: per detection sqrt(mask area) * depth / f, the side of a square of
   the mask's area back-projected at the landmark's depth along the optical axis (odometry
   pose), and per landmark the median over its detections. An association (i, a) has the
@@ -31,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from vista_core import clipper
+from vista_core.matching import clipper
 from vista_core.params import ParameterError, VistaParams, _check_field, _p
-from vista_core.search import PairResult, SearchError, SearchResult, pair_arrays, time_stats, transform_of
+from vista_core.matching.search import PairResult, SearchError, SearchResult, pair_arrays, time_stats, transform_of
 
 
 @dataclass(frozen=True)
@@ -173,7 +173,7 @@ def _pair(job: tuple[int, int]):
 def sos_search(run_a, run_b, params: VistaParams, sos: SosParams, workers: int = 0, progress: bool = False,
                pairs: np.ndarray | None = None) -> SearchResult:
     """Every id-order submap of A against every one of B (or only ``pairs``, (P, 2) submap indices)."""
-    from vista_core import submaps as submaps_mod
+    from vista_core.matching import submaps as submaps_mod
     from vista_core.parallel import parallel_map
     need = params.submaps.min_landmarks
     for name, r in (("A", run_a), ("B", run_b)):
@@ -216,9 +216,9 @@ def run_sos(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.Pa
 
     Returns match.json's content.
     """
-    from vista_core.mapping import load_run
+    from vista_core.mapping.runs import load_run
     from vista_core.params import to_dict
-    from vista_core.search import save_match
+    from vista_core.matching.search import save_match
     if Path(out).exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use overwrite to replace it)")
     res = sos_search(load_run(run_a), load_run(run_b), params, sos, workers, progress)

@@ -23,9 +23,9 @@ import time
 import cv2
 import numpy as np
 
-from vista_core import segmentation as seg
+from vista_core.frontend import classical as seg
 from vista_core.params import TrackingParams
-from vista_core.tracks import Tracks, from_detections, mask_centroids
+from vista_core.frontend.tracks import Tracks, from_detections, mask_centroids
 
 MAX_TRACKS = 65535  # track label images are 16-bit
 
@@ -147,7 +147,7 @@ def make_segmenter(prm: TrackingParams):
     if prm.segmenter == "classical":
         return seg.ClassicalSegmenter(prm)
     if prm.segmenter == "sam":
-        from vista_core.sam import SamSegmenter
+        from vista_core.frontend.sam import SamSegmenter
         return SamSegmenter(prm.sam_encoder, prm.sam_decoder, prm)
     raise ValueError(f"unknown segmenter {prm.segmenter!r}")
 
@@ -157,7 +157,7 @@ def make_propagator(prm: TrackingParams):
     if prm.propagator == "flow":
         return FlowPropagator(prm)
     if prm.propagator == "sam2":
-        from vista_core.sam2 import Sam2Propagator
+        from vista_core.frontend.sam2 import Sam2Propagator
         return Sam2Propagator(prm.sam2_models, prm)
     raise ValueError(f"unknown propagator {prm.propagator!r}")
 

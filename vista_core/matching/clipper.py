@@ -382,10 +382,10 @@ _JIT: list = []
 
 
 def _jit():
-    """The compiled solver loop (vista_core.clipper_jit), or None when numba is unavailable."""
+    """The compiled solver loop (vista_core.matching.clipper_jit), or None when numba is unavailable."""
     if not _JIT:
         try:
-            from vista_core import clipper_jit
+            from vista_core.matching import clipper_jit
         except ImportError:  # numba missing: the numpy loop gives the same answers, slower
             clipper_jit = None
         _JIT.append(clipper_jit)

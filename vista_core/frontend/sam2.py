@@ -83,9 +83,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from vista_core.onnx_models import Layout, ModelError, Tensor, normalise, open_bound, resize_rgb, rgb_uint8, static_dim
+from vista_core.frontend.onnx_models import Layout, ModelError, Tensor, normalise, open_bound, resize_rgb, rgb_uint8, static_dim
 from vista_core.params import TrackingParams
-from vista_core.segmentation import Frame
+from vista_core.frontend.classical import Frame
 
 PARAM = "tracking.sam2_models"
 ROLE_STEMS = {

@@ -25,14 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
-from vista_core import clipper, submaps as submaps_mod
+from vista_core.matching import clipper
+from vista_core.matching import submaps as submaps_mod
 from vista_core.geometry import roll_pitch_yaw
 from vista_core.parallel import parallel_map
 from vista_core.params import VistaParams, to_dict
-from vista_core.registration import arun
+from vista_core.matching.registration import arun
+from vista_core.errors import VistaError
 
 
-class SearchError(ValueError):
+class SearchError(VistaError):
     """The search cannot run on these inputs; the message says why."""
 
 
@@ -208,7 +210,7 @@ def load_match(path: str | os.PathLike) -> SearchResult:
 def run_match(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.PathLike, params: VistaParams,
               overwrite: bool = False, workers: int = 0, progress: bool = True) -> dict:
     """``vista match``: search RUN_A x RUN_B, write MATCH; returns match.json's content."""
-    from vista_core.mapping import load_run
+    from vista_core.mapping.runs import load_run
     if Path(out).exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
     a, b = load_run(run_a), load_run(run_b)

@@ -23,6 +23,8 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
+from vista_core.errors import VistaError
+
 Dim = int | str | None
 
 _ORT_DTYPES = {
@@ -32,7 +34,7 @@ _ORT_DTYPES = {
 }
 
 
-class ModelError(ValueError):
+class ModelError(VistaError):
     """A model file is missing, unreadable or of an unsupported layout; the message names the file."""
 
 

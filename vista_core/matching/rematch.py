@@ -19,9 +19,9 @@ from typing import Callable
 
 import numpy as np
 
-from vista_core import submaps as submaps_mod
+from vista_core.matching import submaps as submaps_mod
 from vista_core.params import ClipperParams, SubmapParams, VistaParams
-from vista_core.search import PairResult, SearchResult, is_pruned, match_submaps, pair_arrays, time_stats
+from vista_core.matching.search import PairResult, SearchResult, is_pruned, match_submaps, pair_arrays, time_stats
 
 MAX_CACHED_PAIRS = 500_000
 

@@ -53,10 +53,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from vista_core.onnx_models import (Layout, ModelError, Tensor, is_symbolic, normalise, open_bound, resize_rgb, rgb_uint8,
+from vista_core.frontend.onnx_models import (Layout, ModelError, Tensor, is_symbolic, normalise, open_bound, resize_rgb, rgb_uint8,
                                     static_dim)
 from vista_core.params import TrackingParams
-from vista_core.segmentation import Frame, Segmentation, grid_prompts
+from vista_core.frontend.classical import Frame, Segmentation, grid_prompts
 
 PRED_IOU_THRESHOLD = {"sam1": 0.88, "sam2": 0.8}   # SamAutomaticMaskGenerator / SAM2AutomaticMaskGenerator
 STABILITY_OFFSET = 1.0

@@ -4,8 +4,8 @@
 
     RUN/
       run.json             what was made from what: sequence, tracker, parameters, counts, timings
-      tracks.npz           the tracks (see vista_core.tracks)
-      map.vmap             the landmark map (see vista_core.landmark_map)
+      tracks.npz           the tracks (see vista_core.frontend.tracks)
+      map.vmap             the landmark map (see vista_core.mapping.landmark_map)
       map.ply              landmark positions, for other tools
       map_ellipsoids.glb   2-sigma covariance ellipsoids
       masks/               classical tracker only: per frame a 16-bit PNG, pixel = track id, 0 = none
@@ -21,15 +21,17 @@ from pathlib import Path
 
 import numpy as np
 
-from vista_core import landmark_map, tracks as tracks_mod
+from vista_core.mapping import landmark_map
+from vista_core.frontend import tracks as tracks_mod
 from vista_core.dataset import Sequence, load_sequence
 from vista_core.params import VistaParams, to_dict
-from vista_core.triangulation import OK, triangulate_tracks
+from vista_core.mapping.triangulation import OK, triangulate_tracks
+from vista_core.errors import VistaError
 
 TRACKERS = ("classical", "groundtruth")
 
 
-class RunError(ValueError):
+class RunError(VistaError):
     """A run folder is missing pieces or cannot be used; the message names the file."""
 
 
@@ -82,7 +84,7 @@ def make_tracks(seq: Sequence, tracker: str, params: VistaParams, masks_dir: Pat
     if tracker == "groundtruth":
         return tracks_mod.groundtruth_tracks(seq, params.tracking.min_track_area, progress), {}
     if tracker == "classical":
-        from vista_core.tracking import track_sequence
+        from vista_core.frontend.tracker import track_sequence
         if masks_dir is not None:
             masks_dir.mkdir(parents=True, exist_ok=True)
         return track_sequence(seq, params.tracking, masks_dir, progress)

@@ -22,8 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from vista_core.errors import VistaError
 
-class TrackFormatError(ValueError):
+
+class TrackFormatError(VistaError):
     """A tracks file is damaged or inconsistent; the message names the file."""
 
 

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vista_core.errors import VistaError
+
 MAGIC = b"VISTAMAP"
 VERSION = 1
 RECORD = np.dtype([("id", "<u4"), ("track", "<u4"), ("first_frame", "<u4"), ("last_frame", "<u4"),
@@ -31,7 +33,7 @@ RECORD = np.dtype([("id", "<u4"), ("track", "<u4"), ("first_frame", "<u4"), ("la
 _TRI = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
 
 
-class MapFormatError(ValueError):
+class MapFormatError(VistaError):
     """A map file is unreadable, damaged or tampered with; the message names the file."""
 
 
