@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from vista_core.dataset import load_sequence
-from vista_core.params import TrackingParams
+from vista_core.params import VistaParams
 from vista_core.simulation.simulate import SimulationConfig, simulate
 from vista_core.frontend.tracker import Tracker
 
@@ -34,7 +34,7 @@ def main() -> None:
         simulate(SimulationConfig(scene="highbay-1", camera=camera, frames=300), path, progress=False)
         seq = load_sequence(path)
         images = [seq.image(i) for i in range(args.frames)]
-        tracker = Tracker(TrackingParams())
+        tracker = Tracker(VistaParams())
         t0 = time.perf_counter()
         for _ in tracker.run(iter(images)):
             pass

@@ -23,7 +23,7 @@ from vista_core import demo, evaluation
 from vista_core.mapping.runs import load_run
 from vista_core.params import from_dict
 from vista_core.matching.rematch import Rematcher
-from vista_core.matching.search import load_match
+from vista_core.matching.match_files import load_match
 
 
 def main() -> int:
@@ -37,10 +37,10 @@ def main() -> int:
     match = load_match(paths.match)
     params = from_dict(match.info["params"])
     seq_a, seq_b = a.sequence(), b.sequence()
-    r = Rematcher(a.map.mu, b.map.mu, a.oblique, b.oblique)
+    r = Rematcher(a.map.mu, b.map.mu, a.camera_tilt_deg, b.camera_tilt_deg)
     r.seed(match, params)
     out: dict = {"machine": {"cores": os.cpu_count(), "platform": platform.platform()},
-                 "pairs": int(len(match.pairs["size"])), "landmarks": {"a": len(a.map), "b": len(b.map)}}
+                 "pairs": int(len(match.pairs.size)), "landmarks": {"a": len(a.map), "b": len(b.map)}}
 
     def update(prm) -> float:
         t0 = time.perf_counter()
@@ -52,11 +52,11 @@ def main() -> int:
     cached += [update(params.replace(search={"max_roll_pitch": v})) for v in (3.0, 10.0, 6.0)]
     out["cached_update_s"] = {"median": float(np.median(cached)), "max": float(np.max(cached))}
     gamma = params.replace(clipper={"min_pair_distance": params.clipper.min_pair_distance + 0.1})
-    top = np.argsort(-match.pairs["size"], kind="stable")[:30]
+    top = np.argsort(-match.pairs.size, kind="stable")[:30]
     single = []
     for k in top:
         t0 = time.perf_counter()
-        r.match_pair(gamma, int(match.pairs["sub_a"][k]), int(match.pairs["sub_b"][k]))
+        r.match_pair(gamma, int(match.pairs.sub_a[k]), int(match.pairs.sub_b[k]))
         single.append(time.perf_counter() - t0)
     out["selected_pair_rematch_ms"] = {"median": 1000 * float(np.median(single)), "max": 1000 * float(np.max(single))}
     if not args.skip_full:

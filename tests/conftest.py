@@ -44,7 +44,7 @@ def viewer_runs(make_sequence, tmp_path_factory) -> dict[str, Path]:
     """Small nadir and oblique highbay-1 runs (default tracker, with masks) and their match."""
     from vista_core.mapping.runs import run_map
     from vista_core.params import VistaParams
-    from vista_core.matching.search import run_match
+    from vista_core.matching.match_files import run_match
     root = tmp_path_factory.mktemp("viewer")
     params = VistaParams().replace(submaps={"max_landmarks": 15})
     out = {}

@@ -12,7 +12,8 @@ from vista_core.cli import main
 from vista_core.evaluation import evaluate, world_points
 from vista_core.mapping.runs import load_run
 from vista_core.params import VistaParams
-from vista_core.matching.search import load_match, save_match, search
+from vista_core.matching.match_files import load_match, save_match
+from vista_core.matching.search import search
 
 
 @pytest.fixture(scope="module")
@@ -53,8 +54,8 @@ def test_map_is_accurate_compact_and_exported(runs):
 def test_nadir_nadir_search_finds_the_overlaps(runs, tmp_path):
     a, b = load_run(runs / "a"), load_run(runs / "b")
     prm = VistaParams().replace(submaps={"max_landmarks": 30})  # smaller submaps keep the test short
-    sa = SM.build(a.map.mu, prm.submaps, a.oblique)
-    sb = SM.build(b.map.mu, prm.submaps, b.oblique)
+    sa = SM.build(a.map.mu, prm.submaps, a.camera_tilt_deg)
+    sb = SM.build(b.map.mu, prm.submaps, b.camera_tilt_deg)
     # a central 5 m x 5 m of both maps; the full all-to-all is measured by benchmarks/backend.py
     twa, twb = a.sequence().groundtruth.T_world_odom, b.sequence().groundtruth.T_world_odom
     ca = (np.column_stack([sa.centers, np.zeros(len(sa))]) @ twa[:3, :3].T + twa[:3, 3])[:, :2]

@@ -14,7 +14,9 @@ from vista_core.dataset import Camera, DatasetError, load_sequence
 from vista_core.evaluation import _area, evaluate
 from vista_core.geometry import make_pose
 from vista_core.params import EvaluationParams, ParameterError, VistaParams
-from vista_core.matching.search import PAIR_KEYS, load_match, match_submaps, save_match
+from vista_core.mapping import sizes as sizes_mod
+from vista_core.matching.match_files import PAIR_KEYS, load_match, save_match
+from vista_core.matching.search import match_submaps, size_similarity
 from vista_core.simulation.trajectories import camera_rotation
 
 ORB = O.OrbParams(keyframe_every=3)
@@ -139,18 +141,18 @@ def test_object_size_of_a_synthetic_track():
     poses = np.repeat(pose[None], 3, 0)
     area = np.array([(0.3 * 500 / 2) ** 2, (0.3 * 500 / 2) ** 2, 1.0])  # one outlier detection
     tr = tracks_mod.from_detections(np.full(3, 7), np.arange(3), np.zeros((3, 2)), area)
-    size = S.object_sizes(np.zeros((1, 3)), np.array([7]), tr, poses, CAMERA)
+    size = sizes_mod.object_sizes(np.zeros((1, 3)), np.array([7]), tr, poses, CAMERA)
     assert size[0] == pytest.approx(0.3, rel=1e-3)
     with pytest.raises(ValueError, match="track 8"):
-        S.object_sizes(np.zeros((1, 3)), np.array([8]), tr, poses, CAMERA)
+        sizes_mod.object_sizes(np.zeros((1, 3)), np.array([8]), tr, poses, CAMERA)
     rng = np.random.default_rng(0)
     v, g = rng.normal(size=200), rng.integers(0, 7, 200)
-    assert np.allclose(S._group_median(v, g, 8)[:7], [np.median(v[g == k]) for k in range(7)])
-    assert np.isnan(S._group_median(v, g, 8)[7])
+    assert np.allclose(sizes_mod.group_median(v, g, 8)[:7], [np.median(v[g == k]) for k in range(7)])
+    assert np.isnan(sizes_mod.group_median(v, g, 8)[7])
 
 
 def test_object_sizes_match_the_ground_truth(gt_run):
-    size = S.run_object_sizes(gt_run)
+    size = sizes_mod.run_object_sizes(gt_run)
     seq = gt_run.sequence()
     objects = {o.id: o for o in seq.groundtruth.objects}
     true = np.array([np.sqrt(objects[int(t)].size[0] * objects[int(t)].size[1]) for t in gt_run.map.track])
@@ -166,17 +168,20 @@ def test_size_filter_and_weights():
     pts = rng.uniform(0, 3, (12, 3)) * [1, 1, 0.2]
     sizes = rng.uniform(0.1, 0.3, 12)
     prm = VistaParams()
-    # without the size term the search's own pair matching is reproduced
-    plain, kept = S.match_submaps(pts, pts, sizes, sizes, prm, S.SosParams(size_threshold=0.0, weighting="none"))
+    # without the size term (SOS with threshold 0 and no weighting) the plain pair matching is reproduced
+    off = S.SosParams(size_threshold=0.0, weighting="none").search_params(prm)
+    plain = match_submaps(pts, pts, off, sizes, sizes)
     ref = match_submaps(pts, pts, prm)
-    assert kept == 144 and np.array_equal(plain.assoc, ref.assoc)
+    assert np.array_equal(plain.assoc, ref.assoc) and plain.score == ref.score
     # object 0 looks three times larger in B: its (correct) association is dropped, the others stay
     other = sizes.copy()
     other[0] *= 3
-    r, kept = S.match_submaps(pts, pts, sizes, other, prm, S.SosParams())
+    r = match_submaps(pts, pts, S.SosParams().search_params(prm), sizes, other)
     assert 0 not in r.assoc[:, 1] and len(r.assoc) >= 9
     assert np.all(r.assoc[:, 0] == r.assoc[:, 1]) and np.allclose(r.T_ab, np.eye(4), atol=1e-9)
-    assert np.allclose(S.size_similarity([0.2, np.nan], [0.1, 0.3]), [0.5, 1.0])
+    # sizes are ignored unless the size term is on
+    assert np.array_equal(match_submaps(pts, pts, prm, sizes, other).assoc, ref.assoc)
+    assert np.allclose(size_similarity([0.2, np.nan], [0.1, 0.3]), [0.5, 1.0])
     with pytest.raises(ParameterError, match="sos.weighting"):
         S.SosParams(weighting="cubic")
 
@@ -186,15 +191,15 @@ def test_sos_search_on_itself_saves_and_evaluates(gt_run, tmp_path):
     ii, jj = np.meshgrid(np.arange(12), np.arange(12), indexing="ij")
     res = S.sos_search(gt_run, gt_run, prm, S.SosParams(), workers=2, pairs=np.stack([ii.ravel(), jj.ravel()], 1))
     p = res.pairs
-    assert set(p) == set(PAIR_KEYS) and len(p["size"]) == 144
-    diag = p["sub_a"] == p["sub_b"]
-    assert np.all(p["size"][diag] >= 10) and not p["pruned"][diag].any()
-    assert np.abs(p["T_ab"][diag] - np.eye(4)).max() < 1e-6
-    assert np.median(p["size"][~diag]) < np.median(p["size"][diag]) / 2
+    assert set(p.arrays()) == set(PAIR_KEYS) and len(p) == 144
+    diag = p.sub_a == p.sub_b
+    assert np.all(p.size[diag] >= 10) and not p.pruned[diag].any()
+    assert np.abs(p.T_ab[diag] - np.eye(4)).max() < 1e-6
+    assert np.median(p.size[~diag]) < np.median(p.size[diag]) / 2
     # the associations are landmark indices: on the diagonal each landmark with itself
-    start, stop = p["assoc_offsets"][:-1][diag], p["assoc_offsets"][1:][diag]
-    for s0, s1 in zip(start, stop):
-        assert np.array_equal(p["assoc_a"][s0:s1], p["assoc_b"][s0:s1])
+    for k in np.flatnonzero(diag):
+        la, lb = p.associations(k)
+        assert np.array_equal(la, lb)
     save_match(res, tmp_path / "match", {"run_a": str(gt_run.root), "run_b": str(gt_run.root)})
     ev = evaluate(load_match(tmp_path / "match"), gt_run, gt_run, prm.evaluation)
     assert ev["n_pairs"] == 144 and ev["n_relevant"] >= 12

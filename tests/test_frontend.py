@@ -1,12 +1,13 @@
 """The embedded front end: classical segmenter, flow propagator, tracker, tracking quality."""
 
+import json
 import cv2
 import numpy as np
 import pytest
 
 from vista_core.cli import main
 from vista_core.dataset import load_sequence
-from vista_core.params import TrackingParams
+from vista_core.params import TrackingParams, VistaParams
 from vista_core.frontend.classical import grid_prompts, segment
 from vista_core.frontend.quality import track_quality
 from vista_core.frontend.tracker import Tracker
@@ -68,7 +69,7 @@ def test_tracker_keeps_tracks_pure(tracked, prompt, min_purity):
     seq = tracked
     prm = TrackingParams(prompt=prompt)
     frames = range(60)
-    labels = [lab.copy() for _, lab in Tracker(prm).run(seq.image(i) for i in frames)]
+    labels = [lab.copy() for _, lab in Tracker(VistaParams(tracking=prm)).run(seq.image(i) for i in frames)]
     q = track_quality(zip(labels, (seq.mask(i) for i in frames)))
     assert q["tracks"] > 100
     assert q["purity"] >= min_purity
@@ -80,7 +81,7 @@ def test_tracker_keeps_tracks_pure(tracked, prompt, min_purity):
 def test_new_masks_only_on_unsegmented_area(tracked):
     seq = tracked
     prm = TrackingParams(group_size=1000)
-    out = [lab.copy() for _, lab in Tracker(prm).run(seq.image(i) for i in range(5))]
+    out = [lab.copy() for _, lab in Tracker(VistaParams(tracking=prm)).run(seq.image(i) for i in range(5))]
     first = set(np.unique(out[0])) - {0}
     for lab in out[1:]:
         # existing tracks keep their ids; new ids are larger than every earlier one
@@ -104,6 +105,8 @@ def test_cli_map_with_the_classical_tracker_and_track_quality(make_sequence, tmp
     seq = make_sequence(scene="highbay-1", camera="nadir", frames=60, drift=0.0)
     assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet"]) == 0
     assert len(list((tmp_path / "r" / "masks").iterdir())) == 60
+    info = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert (info["tracker"], info["segmenter"], info["propagator"]) == ("auto", "classical", "flow")
     assert main(["track-quality", str(tmp_path / "r"), "--json", str(tmp_path / "q.json")]) == 0
     out = capsys.readouterr().out
     assert "purity" in out and (tmp_path / "q.json").exists()

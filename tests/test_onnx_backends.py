@@ -532,16 +532,16 @@ def test_batched_decoding_matches_one_prompt_per_run(models):
 def test_segmenter_model_errors(models, tmp_path):
     from vista_core.frontend.sam import SamSegmenter
     enc, dec = str(models["sam1_enc"]), str(models["sam1_dec"])
-    with pytest.raises(ModelError, match="^tracking.sam_encoder is empty: pass the SAM image encoder .onnx$"):
+    with pytest.raises(ModelError, match="^sam.encoder is empty: pass the SAM image encoder .onnx$"):
         SamSegmenter("", dec, prm())
-    with pytest.raises(ModelError, match="tracking.sam_decoder is empty"):
+    with pytest.raises(ModelError, match="sam.decoder is empty"):
         SamSegmenter(enc, "", prm())
     missing = tmp_path / "nope.onnx"
-    with pytest.raises(ModelError, match=f"tracking.sam_encoder: {missing} does not exist"):
+    with pytest.raises(ModelError, match=f"sam.encoder: {missing} does not exist"):
         SamSegmenter(str(missing), dec, prm())
     corrupt = tmp_path / "corrupt.onnx"
     corrupt.write_bytes(np.random.default_rng(0).bytes(4096))
-    with pytest.raises(ModelError, match=f"tracking.sam_decoder: {corrupt} is not a loadable ONNX model"):
+    with pytest.raises(ModelError, match=f"sam.decoder: {corrupt} is not a loadable ONNX model"):
         SamSegmenter(enc, str(corrupt), prm())
     with pytest.raises(ModelError, match="is a folder"):
         SamSegmenter(str(tmp_path), dec, prm())
@@ -549,7 +549,7 @@ def test_segmenter_model_errors(models, tmp_path):
     with pytest.raises(ModelError) as err:
         SamSegmenter(dec, dec, prm())
     text = str(err.value)
-    assert text.startswith(f"tracking.sam_encoder: {dec} is not a supported SAM image encoder")
+    assert text.startswith(f"sam.encoder: {dec} is not a supported SAM image encoder")
     assert "image_embeddings [1, 256, 64, 64] float32" in text        # what the file has
     assert "point_coords [1, num_points, 2] float32" in text
     assert "[1, 3, 1024, 1024] float32" in text                      # what an encoder takes
@@ -661,7 +661,7 @@ def test_propagator_aimol_layout_and_suffixed_names(models, tmp_path):
 
 def test_propagator_model_errors(models, tmp_path):
     from vista_core.frontend.sam2 import Sam2Propagator
-    with pytest.raises(ModelError, match="^tracking.sam2_models is empty: pass the folder"):
+    with pytest.raises(ModelError, match="^sam2.models is empty: pass the folder"):
         Sam2Propagator("", prm())
     with pytest.raises(ModelError, match="is not a folder"):
         Sam2Propagator(str(tmp_path / "none"), prm())
@@ -696,8 +696,10 @@ def test_propagator_model_errors(models, tmp_path):
 
 def test_tracker_end_to_end(models):
     from vista_core.frontend.tracker import Tracker
-    params = TrackingParams(segmenter="sam", sam_encoder=str(models["sam2_enc"]), sam_decoder=str(models["sam2_dec"]),
-                            propagator="sam2", sam2_models=str(models["video"]), grid_points=8)
+    from vista_core.params import VistaParams
+    params = VistaParams().replace(tracking={"segmenter": "sam", "propagator": "sam2", "grid_points": 8},
+                                   sam={"encoder": str(models["sam2_enc"]), "decoder": str(models["sam2_dec"])},
+                                   sam2={"models": str(models["video"])})
     frames, truth = [], []
     for k in range(5):
         red = disc(30 + 10 * k, 40, 12)

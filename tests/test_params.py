@@ -66,8 +66,9 @@ def test_bad_files_are_refused_naming_the_file(tmp_path, text, message):
 
 def test_every_field_is_documented_and_printable():
     text = P.describe(P.VistaParams())
-    for section in dataclasses.fields(P.VistaParams):
-        for f in dataclasses.fields(section.type if not isinstance(section.type, str) else getattr(P, section.type)):
+    for name, section in P.VistaParams().sections().items():
+        assert f"\n{name}\n" in f"\n{text}\n", name
+        for f in dataclasses.fields(section):
             assert f.metadata["doc"], f.name
             assert f.name in text
     for symbol in ("g", "θ_a", "n_min", "Ω", "w", "α", "n_max", "σ", "ε", "γ", "S_max", "θ_o", "θ_RP", "θ_Y", "T_max"):

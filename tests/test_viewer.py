@@ -12,7 +12,8 @@ from vista_core.geometry import make_pose, rot_z
 from vista_core.mapping.landmark_map import ellipsoid_instances
 from vista_core.params import VistaParams
 from vista_core.matching.rematch import Cancelled, Rematcher
-from vista_core.matching.search import load_match, search
+from vista_core.matching.match_files import load_match
+from vista_core.matching.search import search
 from vista_viewer import scene as S
 
 
@@ -91,21 +92,21 @@ def test_rematcher_matches_the_search_and_reuses_pairs(two_maps):
         sa, sb = SM.build(a, params.submaps), SM.build(b, params.submaps)
         ref = search(a, b, sa, sb, params, workers=1)
         for k in ("sub_a", "sub_b", "size", "pruned", "assoc_a", "assoc_b"):
-            assert np.array_equal(res.pairs[k], ref.pairs[k]), k
+            assert np.array_equal(getattr(res.pairs, k), getattr(ref.pairs, k)), k
         assert res.info["pairs_from_cache"] == 0
         # θ_RP and S_max reuse every pair; pruning follows θ_RP
         loose = params.replace(search={"max_roll_pitch": 90.0})
         res2 = r.search(loose)
         assert res2.info["pairs_from_cache"] == res2.info["n_pairs"]
-        assert res2.pairs["pruned"].sum() <= res.pairs["pruned"].sum()
+        assert res2.pairs.pruned.sum() <= res.pairs.pruned.sum()
         # γ changes every pair's graph
         res3 = r.search(params.replace(clipper={"min_pair_distance": 0.5}))
         assert res3.info["pairs_from_cache"] == 0
         # the best pair finds the true transform
-        k = int(np.argmax(res.pairs["size"]))
-        assert res.pairs["size"][k] >= 5
-        pair = r.match_pair(params, int(res.pairs["sub_a"][k]), int(res.pairs["sub_b"][k]))
-        assert pair.size == res.pairs["size"][k]
+        k = int(np.argmax(res.pairs.size))
+        assert res.pairs.size[k] >= 5
+        pair = r.match_pair(params, int(res.pairs.sub_a[k]), int(res.pairs.sub_b[k]))
+        assert pair.size == res.pairs.size[k]
     finally:
         r.close()
 
@@ -119,12 +120,12 @@ def test_rematcher_stops_when_asked_and_seeds_from_a_saved_match(two_maps, viewe
     m = load_match(viewer_runs["match"])
     from vista_core.mapping.runs import load_run
     ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
-    r = Rematcher(ra.map.mu, rb.map.mu, ra.oblique, rb.oblique, workers=1)
-    assert r.seed(m, viewer_runs["params"]) == len(m.pairs["size"])
+    r = Rematcher(ra.map.mu, rb.map.mu, ra.camera_tilt_deg, rb.camera_tilt_deg, workers=1)
+    assert r.seed(m, viewer_runs["params"]) == len(m.pairs)
     res = r.search(viewer_runs["params"])
     assert res.info["pairs_from_cache"] == res.info["n_pairs"]
     for k in ("size", "assoc_a", "assoc_b", "pruned"):
-        assert np.array_equal(res.pairs[k], m.pairs[k]), k
+        assert np.array_equal(getattr(res.pairs, k), getattr(m.pairs, k)), k
     r.close()
 
 
@@ -156,7 +157,7 @@ def test_app_shows_maps_tracks_and_results(viewer_runs, app_factory):
         assert name in nodes, name
     m = load_match(viewer_runs["match"])
     p = m.pairs
-    expected = int(((p["size"] > viewer_runs["params"].search.min_correspondences) & ~p["pruned"]).sum())
+    expected = int(p.hypotheses(viewer_runs["params"].search.min_correspondences).sum())
     assert app.displayed_hypotheses == expected
     assert f"hypotheses: {expected}" in app.results_md.content
     assert "recall at 100 / 90 / 80 % precision" in app.results_md.content
@@ -176,7 +177,7 @@ def test_app_shows_maps_tracks_and_results(viewer_runs, app_factory):
     assert "associations correct" in app.pair_md.content
     app.placement.value = "moved by the pair's T_AB"
     k = app._pair_index(app.selected_pair)
-    assert np.allclose(app._place_b(), p["T_ab"][k])
+    assert np.allclose(app._place_b(), p.T_ab[k])
 
 
 def test_threshold_change_recomputes_like_the_search(viewer_runs, app_factory):
@@ -191,9 +192,9 @@ def test_threshold_change_recomputes_like_the_search(viewer_runs, app_factory):
     from vista_core.mapping.runs import load_run
     ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
     prm = viewer_runs["params"].replace(clipper={"min_pair_distance": 0.5}, search={"min_correspondences": 2})
-    sa, sb = SM.build(ra.map.mu, prm.submaps, ra.oblique), SM.build(rb.map.mu, prm.submaps, rb.oblique)
+    sa, sb = SM.build(ra.map.mu, prm.submaps, ra.camera_tilt_deg), SM.build(rb.map.mu, prm.submaps, rb.camera_tilt_deg)
     ref = search(ra.map.mu, rb.map.mu, sa, sb, prm, workers=1)
-    assert app.displayed_hypotheses == int(((ref.pairs["size"] > 2) & ~ref.pairs["pruned"]).sum())
+    assert app.displayed_hypotheses == int(((ref.pairs.size > 2) & ~ref.pairs.pruned).sum())
 
 
 def test_bad_states_are_reported_not_fatal(viewer_runs, app_factory, tmp_path):

@@ -78,7 +78,7 @@ def test_selecting_a_pair_draws_its_correspondences(session, tmp_path):
     wait_for_text(s.page, "associations correct", timeout_s=30)
     k = app._pair_index(app.selected_pair)
     assert app.selected_pair == app._parse_pair(option)
-    assert app.result.pairs["size"][k] > 0
+    assert app.result.pairs.size[k] > 0
     img = render_scene(s.client, 240, 320)
     assert not is_blank(img)
     shot = tmp_path / "viewer.png"

@@ -81,7 +81,7 @@ def cmd_map(args: argparse.Namespace) -> int:
 
 
 def cmd_match(args: argparse.Namespace) -> int:
-    from vista_core.matching.search import run_match
+    from vista_core.matching.match_files import run_match
     info = run_match(args.run_a, args.run_b, args.out, load_params(args), args.overwrite, args.workers,
                      progress=not args.quiet)
     t = info["time_per_pair_ms"]
@@ -128,7 +128,7 @@ def cmd_track_quality(args: argparse.Namespace) -> int:
     run = load_run(args.run)
     masks = run.root / "masks"
     if not masks.is_dir():
-        raise RunError(f"{masks}: missing (only the classical tracker writes its masks)")
+        raise RunError(f"{masks}: missing (only the auto-segmentation tracker writes its masks)")
     seq = run.sequence()
     if seq.mask_paths is None:
         raise RunError(f"{seq.root / 'masks'}: the sequence has no ground-truth masks to compare with")
@@ -196,8 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("map", help="track objects and triangulate them into a landmark map")
     p.add_argument("sequence", type=Path)
     p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--tracker", default="classical", choices=TRACKERS,
-                   help="classical: segment and track the images (default); groundtruth: tracks from masks/")
+    p.add_argument("--tracker", default="auto", choices=TRACKERS,
+                   help="auto: the auto-segmentation tracker with the backends the parameters name (default); "
+                        "groundtruth: tracks from the sequence's masks/")
     _add_stage_args(p)
     p.set_defaults(func=cmd_map)
 
@@ -236,16 +237,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 2000 else text[:2000] + " ..."
+
+
 def main(argv: list[str] | None = None) -> int:
-    from vista_core.dataset import DatasetError
-    from vista_core.params import ParameterError
+    from vista_core.errors import VistaError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (DatasetError, ParameterError, FileExistsError, ValueError) as exc:
-        print(f"vista {args.command}: error: {exc}", file=sys.stderr)
+    except (VistaError, FileExistsError) as exc:
+        print(f"vista {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the disk or the system refused (permissions, full disk): not a bug of ours
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"vista {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"vista {args.command}: interrupted", file=sys.stderr)

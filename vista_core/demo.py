@@ -115,7 +115,7 @@ def prepare(data: str | Path = "data", params: VistaParams | None = None, fresh:
     """Make (or reuse) the demo's sequences, runs, match and evaluation under ``data``."""
     from vista_core.evaluation import run_evaluate
     from vista_core.mapping.runs import run_map
-    from vista_core.matching.search import run_match
+    from vista_core.matching.match_files import run_match
     from vista_core.simulation.simulate import SimulationConfig, simulate
 
     params = params or VistaParams()

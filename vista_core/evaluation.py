@@ -9,8 +9,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from vista_core.params import EvaluationParams, VistaParams
+from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairSet, is_hypothesis, time_stats
 from vista_core.matching.registration import transform_error
+from vista_core.params import EvaluationParams, VistaParams
 from vista_core.errors import VistaError
 
 
@@ -79,12 +80,15 @@ def footprint_iou(hulls_a: list[np.ndarray], hulls_b: list[np.ndarray], pairs_a:
 
 
 def pr_curve(size: np.ndarray, pruned: np.ndarray, correct: np.ndarray, relevant: np.ndarray) -> list[dict]:
-    """Precision and recall for every S_max threshold (a hypothesis: |S| > S_max, not pruned)."""
+    """Precision and recall for every S_max threshold, in S_max order (a hypothesis: |S| > S_max, not pruned).
+
+    ``size`` is whatever strength the method thresholds: |S| for VISTA, RANSAC inliers for ORB.
+    """
     n_rel = int(relevant.sum())
     top = int(size.max()) if len(size) else 0
     out = []
     for k in range(0, top + 1):
-        hyp = (size > k) & ~pruned
+        hyp = is_hypothesis(size, pruned, k)
         n_hyp = int(hyp.sum())
         n_ok = int((hyp & correct).sum())
         precision = n_ok / n_hyp if n_hyp else 1.0
@@ -127,11 +131,11 @@ def pair_labels(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm: Ev
     hulls_a = [_hull(pa[m, :2]) for m in match.submaps_a.members]
     hulls_b = [_hull(pb[m, :2]) for m in match.submaps_b.members]
     p = match.pairs
-    iou = footprint_iou(hulls_a, hulls_b, p["sub_a"], p["sub_b"])
+    iou = footprint_iou(hulls_a, hulls_b, p.sub_a, p.sub_b)
     relevant = iou > prm.overlap_threshold
     correct = np.zeros(len(iou), bool)
-    for k in np.flatnonzero(p["size"] >= 3):  # pairs with a transform: a small share
-        rpy, trans = transform_error(p["T_ab"][k], t_true)
+    for k in np.flatnonzero(p.size >= MIN_TRANSFORM_SIZE):  # pairs with a transform: a small share
+        rpy, trans = transform_error(p.T_ab[k], t_true)
         correct[k] = (rpy[0] < prm.max_roll_pitch_error and rpy[1] < prm.max_roll_pitch_error
                       and rpy[2] < prm.max_yaw_error and trans < prm.max_translation_error)
     return iou, relevant, correct
@@ -144,11 +148,10 @@ def association_errors(mu_a: np.ndarray, mu_b: np.ndarray, assoc_a: np.ndarray, 
     return np.linalg.norm(mu_a[assoc_a] - pb, axis=1)
 
 
-def summarize(size: np.ndarray, pruned: np.ndarray, correct: np.ndarray, relevant: np.ndarray,
-              s_max: int) -> dict:
+def summarize(pairs: PairSet, correct: np.ndarray, relevant: np.ndarray, s_max: int) -> dict:
     """Curve, recall at 100/90/80 % precision, and the counts at one S_max."""
-    curve = pr_curve(size, pruned, correct, relevant)
-    hyp = (size > s_max) & ~pruned
+    curve = pr_curve(pairs.size, pairs.pruned, correct, relevant)
+    hyp = pairs.hypotheses(s_max)
     n_hyp = int(hyp.sum())
     return {"pr_curve": curve,
             "recall_at_precision": {str(int(100 * lv)): recall_at_precision(curve, lv) for lv in (1.0, 0.9, 0.8)},
@@ -160,7 +163,6 @@ def summarize(size: np.ndarray, pruned: np.ndarray, correct: np.ndarray, relevan
 
 def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     """The evaluation JSON of a search result between two runs with ground truth."""
-    from vista_core.matching.search import time_stats
     seq_a, seq_b = run_a.sequence(), run_b.sequence()
     for run, seq in ((run_a, seq_a), (run_b, seq_b)):
         if seq.groundtruth is None:
@@ -170,13 +172,13 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     pa, pb = world_points(run_a.map.mu, Twa), world_points(run_b.map.mu, Twb)
     iou, relevant, correct = pair_labels(match, run_a.map.mu, run_b.map.mu, seq_a, seq_b, prm)
     p = match.pairs
-    curve = pr_curve(p["size"], p["pruned"], correct, relevant)
+    curve = pr_curve(p.size, p.pruned, correct, relevant)
     out = {
         "recall_at_precision": {str(int(100 * lv)): recall_at_precision(curve, lv) for lv in (1.0, 0.9, 0.8)},
         "pr_curve": curve,
         "n_pairs": int(len(iou)), "n_relevant": int(relevant.sum()),
         "n_correct": int(correct.sum()),
-        "time_per_pair_ms": time_stats(p["seconds"]),
+        "time_per_pair_ms": time_stats(p.seconds),
         "map_bytes": {"a": run_a.info.get("map_bytes"), "b": run_b.info.get("map_bytes")},
         "landmarks": {"a": len(run_a.map), "b": len(run_b.map)},
         "map_accuracy": {"a": map_accuracy(pa, seq_a.groundtruth.centers()),
@@ -231,7 +233,7 @@ def run_evaluate(match_path: str | os.PathLike, json_path=None, plot_path=None,
     from vista_core.io_utils import atomic_write_text
     from vista_core.mapping.runs import load_run
     from vista_core.params import from_dict
-    from vista_core.matching.search import load_match
+    from vista_core.matching.match_files import load_match
     match = load_match(match_path)
     prm = params if params is not None else from_dict(match.info.get("params", {}))
     run_a, run_b = load_run(match.info["run_a"]), load_run(match.info["run_b"])

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vista_core.errors import VistaError
 from vista_core.params import VistaParams, preset
 
 METHODS = ("vista", "vista-box", "vista-point", "id-order", "sos-match", "orb")
@@ -146,7 +147,7 @@ def _run_dir(out: Path, seq: Seq, prompt: str) -> Path:
     return out / "runs" / f"{seq.name}-{prompt}"
 
 
-def _simulate_and_map(job: tuple) -> str:
+def _simulate_and_map(_shared, job: tuple) -> str:
     """One sequence: simulate (if missing), then map with each prompt (if missing)."""
     out, seq, prompts, params_by_prompt = job
     from vista_core.mapping.runs import run_map
@@ -162,10 +163,6 @@ def _simulate_and_map(job: tuple) -> str:
     return seq.name
 
 
-def _noop_init() -> None:
-    pass
-
-
 def _log(msg: str, quiet: bool) -> None:
     if not quiet:
         print(f"[experiment] {msg}", flush=True)
@@ -177,12 +174,13 @@ def _recall_table(curve: list[dict]) -> dict:
 
 
 def _match_method(out: Path, cmp: Comparison, method: str, workers: int, quiet: bool) -> dict:
-    from vista_core.matching import submaps as submaps_mod
     from vista_core.evaluation import evaluate
     from vista_core.io_utils import atomic_write_text
     from vista_core.mapping.runs import load_run
+    from vista_core.matching import submaps as submaps_mod
+    from vista_core.matching.match_files import load_match, save_match
+    from vista_core.matching.search import search
     from vista_core.params import to_dict
-    from vista_core.matching.search import load_match, save_match, search
     params = cmp.params()
     prompt = _prompt(method)
     ra, rb = load_run(_run_dir(out, cmp.a, prompt)), load_run(_run_dir(out, cmp.b, prompt))
@@ -194,12 +192,11 @@ def _match_method(out: Path, cmp: Comparison, method: str, workers: int, quiet: 
             res = sos_search(ra, rb, params, SosParams(), workers, progress=not quiet)
         else:
             if method == "id-order":  # SOS-Match's submaps (creation order), VISTA's plain consistency
-                from vista_core.baselines.sos_match import landmark_order
-                sa = submaps_mod.by_id_order(ra.map.mu, landmark_order(ra.map), params.submaps, ra.oblique)
-                sb = submaps_mod.by_id_order(rb.map.mu, landmark_order(rb.map), params.submaps, rb.oblique)
+                from vista_core.baselines.sos_match import id_order_submaps
+                sa, sb = id_order_submaps(ra, params), id_order_submaps(rb, params)
             else:
-                sa = submaps_mod.build(ra.map.mu, params.submaps, ra.oblique)
-                sb = submaps_mod.build(rb.map.mu, params.submaps, rb.oblique)
+                sa = submaps_mod.build(ra.map.mu, params.submaps, ra.camera_tilt_deg)
+                sb = submaps_mod.build(rb.map.mu, params.submaps, rb.camera_tilt_deg)
             res = search(ra.map.mu, rb.map.mu, sa, sb, params, workers, progress=not quiet)
         extra = {"run_a": str(ra.root.resolve()), "run_b": str(rb.root.resolve()), "params": to_dict(params),
                  "method": method}
@@ -224,9 +221,7 @@ def top_hypotheses(match, run_a, run_b, params: VistaParams, k: int = 10) -> dic
     from vista_core.evaluation import pair_labels
     _, _, correct = pair_labels(match, run_a.map.mu, run_b.map.mu, run_a.sequence(), run_b.sequence(),
                                 params.evaluation)
-    p = match.pairs
-    idx = np.flatnonzero(~p["pruned"] & (p["size"] >= 3))
-    idx = idx[np.lexsort((-p["score"][idx], -p["size"][idx]))][:k]
+    idx = match.pairs.ranked(k)
     return {"k": int(len(idx)), "correct": int(correct[idx].sum()),
             "first_correct": bool(correct[idx[0]]) if len(idx) else False}
 
@@ -254,7 +249,7 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
     from vista_core.io_utils import atomic_write_text
     from vista_core.parallel import parallel_map
     if name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)})")
+        raise VistaError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     workers = workers or os.cpu_count() or 1
@@ -270,7 +265,7 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
     jobs = [(str(out), seq, sorted(prompts),
              {p: params_of[seq].replace(tracking={"prompt": p}) for p in prompts}) for seq, prompts in needs.items()]
     _log(f"{name}: {len(jobs)} sequences to simulate and map, {sum(len(c.methods) for c in comparisons)} searches", quiet)
-    parallel_map(_simulate_and_map, jobs, _noop_init, (), workers, min_jobs=2, chunksize=1,
+    parallel_map(_simulate_and_map, jobs, None, workers, min_jobs=2, chunksize=1,
                  progress=None if quiet else "simulating and mapping", unit="sequence")
     results: dict = {"experiment": name, "comparisons": {}, "machine": {"cores": os.cpu_count()},
                      "pending": [c.name for c in comparisons]}

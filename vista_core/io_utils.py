@@ -1,20 +1,133 @@
-"""Atomic file and folder writes: a reader never sees a half-written result."""
+"""Files in and out: atomic writes (a reader never sees a half-written result) and guarded reads.
+
+Temporary files and folders are named ``.NAME.PID.*.tmp`` beside their target, so a run
+killed half-way leaves something the next run of the same output recognises as stale
+(its process is gone) and removes.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
+import stat
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
+
+
+# ----------------------------------------------------------------------------- reading
+
+def path_state(path: str | os.PathLike) -> str:
+    """What is at ``path``: "missing", "file", "dir", "other" (FIFO, socket, device), "dangling"
+    (a symbolic link to nothing) or "loop" (symbolic links that point at each other)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return "dangling" if os.path.islink(path) else "missing"
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "loop"
+        if exc.errno == errno.ENOTDIR:
+            return "missing"
+        raise
+    if stat.S_ISREG(st.st_mode):
+        return "file"
+    if stat.S_ISDIR(st.st_mode):
+        return "dir"
+    return "other"
+
+
+_STATE_PROBLEMS = {"missing": "file is missing", "dangling": "a symbolic link to a file that does not exist",
+                   "loop": "a loop of symbolic links", "dir": "a folder, not a file",
+                   "other": "not a regular file (a FIFO, socket or device)"}
+
+
+def read_bytes(path: str | os.PathLike, limit: int, error: Callable[[str], Exception]) -> bytes:
+    """The contents of a regular file of at most ``limit`` bytes.
+
+    Anything else is refused by raising ``error(message)``: a missing file, a dangling or
+    looping symbolic link, a folder, a FIFO or device (which would block a plain read
+    forever), an unreadable or too large file.
+    """
+    try:
+        state = path_state(path)
+    except OSError as exc:
+        raise error(f"cannot read: {exc.strerror}") from None
+    if state != "file":
+        raise error(_STATE_PROBLEMS[state])
+    try:
+        # O_NONBLOCK: should the file be swapped for a FIFO after the check, open() still returns
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise error(f"cannot read: {exc.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise error(_STATE_PROBLEMS["other"])
+        if st.st_size > limit:
+            raise error(f"{st.st_size} bytes, more than the {limit} bytes a file of this kind may have")
+        chunks, size = [], 0
+        while True:
+            chunk = os.read(fd, min(1 << 20, limit + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+            if size > limit:
+                raise error(f"more than the {limit} bytes a file of this kind may have")
+        return b"".join(chunks)
+    except OSError as exc:
+        raise error(f"cannot read: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+
+
+# ----------------------------------------------------------------------------- writing
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
+    """Delete temporaries of ``path`` left by processes that no longer run; returns what was removed."""
+    path = Path(path)
+    removed = []
+    try:
+        entries = list(path.parent.iterdir())
+    except OSError:
+        return removed
+    prefix = f".{path.name}."
+    for p in entries:
+        name = p.name
+        if not name.startswith(prefix):
+            continue
+        rest = name[len(prefix):]
+        pid_text = rest.split(".", 1)[0] if rest.endswith(".tmp") else rest[4:] if rest.startswith("old-") else ""
+        if not pid_text.isdigit() or int(pid_text) == os.getpid() or _pid_alive(int(pid_text)):
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                p.unlink()
+        removed.append(p)
+    return removed
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to a temporary file beside ``path``, then rename it into place."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale_temporaries(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -39,7 +152,8 @@ def atomic_directory(path: str | os.PathLike, overwrite: bool = False) -> Iterat
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} already exists (use --overwrite to replace it)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    remove_stale_temporaries(path)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent))
     try:
         yield tmp
     except BaseException:

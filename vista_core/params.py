@@ -1,8 +1,14 @@
 """Every tunable of the method, one typed dataclass per stage, under the paper's names.
 
-Each field carries metadata: the paper's symbol, its unit, a one-line description and its
-valid range. Defaults follow the paper's hyperparameter table (Experiment 1 column); named
-presets give the Experiment 0 column and a forest scene scaled to drone altitude.
+Each field carries metadata: the paper's symbol, its unit, a one-line description, its
+valid range and, for the thresholds the inspector offers, a slider range. Defaults follow
+the paper's hyperparameter table (Experiment 1 column); named presets give the
+Experiment 0 column and a forest scene scaled to drone altitude.
+
+A component declares its own parameters the same way: a frozen dataclass deriving from
+``ParamSection`` with ``param(...)`` fields. The front-end backends registered in
+``vista_core.components`` each bring one such section (``classical``, ``flow``, ``sam``,
+``sam2``); they travel inside ``VistaParams`` and parameter files like the stages' own.
 """
 
 from __future__ import annotations
@@ -12,8 +18,9 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, ClassVar, Mapping
 
+from vista_core import components
 from vista_core.errors import VistaError
 
 
@@ -21,91 +28,219 @@ class ParameterError(VistaError):
     """A parameter file or value is invalid."""
 
 
-def _p(default: Any, symbol: str, unit: str, doc: str, lo: float | None = None,
-       hi: float | None = None, choices: tuple[str, ...] | None = None) -> Any:
-    return field(default=default, metadata={"symbol": symbol, "unit": unit, "doc": doc,
-                                            "min": lo, "max": hi, "choices": choices})
+# parameter files are small; anything larger is not one
+MAX_FILE_BYTES = 1 << 20
+MAX_NESTING = 16
+
+
+def param(default: Any, symbol: str = "", unit: str = "", doc: str = "", lo: float | None = None,
+          hi: float | None = None, choices: tuple[str, ...] | Callable[[], tuple[str, ...]] | None = None,
+          ui: tuple[float, float, float] | None = None, label: str = "") -> Any:
+    """A documented parameter field: the paper's symbol, unit, meaning, valid range [lo, hi] or choices
+    (a tuple, or a function giving it), and for live thresholds the inspector's slider (min, max, step)
+    with a short ``label`` (the symbol and unit are added to it)."""
+    return field(default=default, metadata={"symbol": symbol, "unit": unit, "doc": doc, "min": lo, "max": hi,
+                                            "choices": choices, "ui": ui, "label": label})
+
+
+def gui_label(f: dataclasses.Field) -> str:
+    """A short label for a control of field ``f``: symbol, label, unit, e.g. "γ min distance (m)"."""
+    md = f.metadata
+    unit = {"percent": "%"}.get(md["unit"], md["unit"])
+    unit = unit if unit in ("%", "m", "deg", "px") else ""
+    return " ".join(x for x in (md["symbol"], md.get("label") or f.name.replace("_", " "), f"({unit})" if unit else "") if x)
+
+
+def choices_of(f: dataclasses.Field) -> tuple[str, ...] | None:
+    c = f.metadata.get("choices")
+    return c() if callable(c) else c
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """repr of a value, cut short: an error message never prints a huge input."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"
+
+
+def _name(key: Any, limit: int = 40) -> str:
+    """A key as written, cut short."""
+    text = str(key)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def check_field(section: str, f: dataclasses.Field, value: Any) -> None:
+    """Raise ParameterError unless ``value`` suits field ``f`` of ``section``."""
+    name = f"{section}.{f.name}"
+    md = f.metadata
+    if f.type in ("int", int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParameterError(f"{name} must be an integer, got {_short(value)}")
+    elif f.type in ("float", float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ParameterError(f"{name} must be a finite number, got {_short(value)}")
+    elif f.type in ("str", str):
+        if not isinstance(value, str):
+            raise ParameterError(f"{name} must be a string, got {_short(value)}")
+    options = choices_of(f)
+    if options and value not in options:
+        raise ParameterError(f"{name} must be one of {', '.join(options)}, got {_short(value)}")
+    if md.get("min") is not None and value < md["min"]:
+        raise ParameterError(f"{name} = {value} is below its minimum {md['min']} {md['unit']}".rstrip())
+    if md.get("max") is not None and value > md["max"]:
+        raise ParameterError(f"{name} = {value} is above its maximum {md['max']} {md['unit']}".rstrip())
+
+
+class ParamSection:
+    """Base of a stage's (or component's) frozen parameter dataclass: validated on construction."""
+
+    section: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            check_field(self.section, f, getattr(self, f.name))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], base: "ParamSection | None" = None):
+        """The section from a mapping; fields it leaves out keep ``base``'s values (or the defaults)."""
+        if not isinstance(data, Mapping):
+            raise ParameterError(f"parameter section {cls.section!r} must be a table")
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        values = dataclasses.asdict(base) if base is not None else {}
+        for key, value in data.items():
+            if key not in known:
+                raise ParameterError(f"unknown parameter {cls.section}.{_name(key)} (known: {', '.join(known)})")
+            if known[key].type in ("float", float) and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            check_field(cls.section, known[key], value)
+            values[key] = value
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)
-class TrackingParams:
-    """Auto-segmentation tracking (paper §III-A)."""
+class TrackingParams(ParamSection):
+    """Auto-segmentation tracking (paper §III-A); the backends' own settings are in their sections."""
 
-    group_size: int = _p(50, "g", "frames", "image group batch size", 1, 100000)
-    area_threshold: float = _p(0.5, "θ_a", "fraction", "re-segment when tracked masks cover less of the image than this", 0.0, 1.0)
-    grid_points: int = _p(32, "", "points per side", "grid of point prompts for segment-everything", 2, 256)
-    new_mask_max_overlap: float = _p(0.2, "", "fraction", "spatial filter: a new mask may overlap tracked masks by at most this share of its area", 0.0, 1.0)
-    min_mask_area: int = _p(4, "", "px", "smallest region kept by the segmenter (its interior, before it takes back its edge ring)", 1, 10**7)
-    max_mask_area_fraction: float = _p(0.2, "", "fraction", "largest mask kept, as a share of the image", 0.0, 1.0)
-    nms_iou: float = _p(0.7, "", "IoU", "de-duplication threshold between masks", 0.0, 1.0)
-    stability_threshold: float = _p(0.5, "", "IoU", "minimum stability score of a mask (IoU of its region at a strict and a loose edge threshold)", 0.0, 1.0)
-    prompt: str = _p("mask", "", "", "how an object is handed to the propagator", choices=("mask", "box", "point"))
-    min_track_area: int = _p(10, "", "px", "a track ends when its mask shrinks below this", 1, 10**7)
-    snap_min_iou: float = _p(0.5, "", "IoU", "flow propagator: a warped mask becomes the next frame's region it overlaps this much; below it the track ends", 0.0, 1.0)
-    segmenter: str = _p("classical", "", "", "segment-everything backend: embedded (no weights) or SAM in ONNX", choices=("classical", "sam"))
-    propagator: str = _p("flow", "", "", "mask propagation backend: embedded optical flow or SAM 2 video in ONNX", choices=("flow", "sam2"))
-    sam_encoder: str = _p("", "", "path", "segmenter sam: the image encoder .onnx file")
-    sam_decoder: str = _p("", "", "path", "segmenter sam: the prompt/mask decoder .onnx file")
-    sam2_models: str = _p("", "", "path", "propagator sam2: folder with image_encoder, memory_attention, memory_encoder, mask_decoder .onnx")
+    section: ClassVar[str] = "tracking"
+    group_size: int = param(50, "g", "frames", "image group batch size", 1, 100000)
+    area_threshold: float = param(0.5, "θ_a", "fraction", "re-segment when tracked masks cover less of the image than this", 0.0, 1.0)
+    grid_points: int = param(32, "", "points per side", "grid of point prompts for segment-everything", 2, 256)
+    new_mask_max_overlap: float = param(0.2, "", "fraction", "spatial filter: a new mask may overlap tracked masks by at most this share of its area", 0.0, 1.0)
+    min_mask_area: int = param(4, "", "px", "smallest mask a segmenter keeps (classical: its region's interior, before it takes back its edge ring)", 1, 10**7)
+    max_mask_area_fraction: float = param(0.2, "", "fraction", "largest mask kept, as a share of the image", 0.0, 1.0)
+    nms_iou: float = param(0.7, "", "IoU", "de-duplication threshold between masks", 0.0, 1.0)
+    stability_threshold: float = param(0.5, "", "IoU", "minimum stability score of a mask (IoU of the mask at a strict and a loose threshold)", 0.0, 1.0)
+    prompt: str = param("mask", "", "", "how an object is handed to the propagator", choices=("mask", "box", "point"))
+    min_track_area: int = param(10, "", "px", "a track ends when its mask shrinks below this", 1, 10**7)
+    segmenter: str = param("classical", "", "", "segment-everything backend (its settings: the section of that name)",
+                           choices=lambda: tuple(components.SEGMENTERS))
+    propagator: str = param("flow", "", "", "mask propagation backend (its settings: the section of that name)",
+                            choices=lambda: tuple(components.PROPAGATORS))
 
 
 @dataclass(frozen=True)
-class MappingParams:
+class MappingParams(ParamSection):
     """Per-track triangulation with gtsam (paper §III-A, mapping)."""
 
-    min_detections: int = _p(3, "n_min", "detections", "fewest detections a track needs to be triangulated", 2, 10**6)
-    pixel_sigma: float = _p(2.0, "", "px", "standard deviation of a centroid detection", 1e-3, 1e3)
-    min_parallax: float = _p(2.0, "", "deg", "smallest ray angle spread; below it a track is degenerate", 0.0, 90.0)
-    chi2_quantile: float = _p(0.999, "", "probability", "chi-square gate on the reprojection error", 0.5, 1.0 - 1e-12)
-    max_iterations: int = _p(50, "", "iterations", "Levenberg-Marquardt iteration limit", 1, 10**5)
+    section: ClassVar[str] = "mapping"
+    min_detections: int = param(3, "n_min", "detections", "fewest detections a track needs to be triangulated", 2, 10**6)
+    pixel_sigma: float = param(2.0, "", "px", "standard deviation of a centroid detection", 1e-3, 1e3)
+    min_parallax: float = param(2.0, "", "deg", "smallest ray angle spread; below it a track is degenerate", 0.0, 90.0)
+    chi2_quantile: float = param(0.999, "", "probability", "chi-square gate on the reprojection error", 0.5, 1.0 - 1e-12)
+    max_iterations: int = param(50, "", "iterations", "Levenberg-Marquardt iteration limit", 1, 10**5)
 
 
 @dataclass(frozen=True)
-class SubmapParams:
+class SubmapParams(ParamSection):
     """Landmark filter and geometric submaps (paper §III-B)."""
 
-    inlier_percentile: float = _p(85.0, "Ω", "percent", "Mahalanobis inlier percentile kept, nadir maps", 0.0, 100.0)
-    inlier_percentile_oblique: float = _p(80.0, "Ω", "percent", "Mahalanobis inlier percentile kept, oblique maps", 0.0, 100.0)
-    window_size: float = _p(2.0, "w", "m", "side of the square submap window", 1e-6, 1e6)
-    window_step: float = _p(1.0, "α", "m", "step between submap centres", 1e-6, 1e6)
-    max_landmarks: int = _p(50, "n_max", "landmarks", "most landmarks in a submap, closest to its centre", 3, 10**6)
-    min_landmarks: int = _p(3, "", "landmarks", "submaps with fewer landmarks are dropped", 3, 10**6)
-    oblique_tilt: float = _p(20.0, "", "deg", "a map whose mean camera tilt off nadir exceeds this counts as oblique", 0.0, 90.0)
+    section: ClassVar[str] = "submaps"
+    inlier_percentile: float = param(85.0, "Ω", "percent", "Mahalanobis inlier percentile kept, nadir maps", 0.0, 100.0,
+                                     ui=(0.0, 100.0, 1.0), label="inliers, nadir")
+    inlier_percentile_oblique: float = param(80.0, "Ω", "percent", "Mahalanobis inlier percentile kept, oblique maps",
+                                             0.0, 100.0, ui=(0.0, 100.0, 1.0), label="inliers, oblique")
+    window_size: float = param(2.0, "w", "m", "side of the square submap window", 1e-6, 1e6, ui=(0.25, 10.0, 0.25), label="window")
+    window_step: float = param(1.0, "α", "m", "step between submap centres", 1e-6, 1e6, ui=(0.25, 10.0, 0.25), label="step")
+    max_landmarks: int = param(50, "n_max", "landmarks", "most landmarks in a submap, closest to its centre", 3, 10**6,
+                               ui=(3, 200, 1), label="per submap")
+    min_landmarks: int = param(3, "", "landmarks", "submaps with fewer landmarks are dropped", 3, 10**6)
+    oblique_tilt: float = param(20.0, "", "deg", "a map whose median camera tilt off nadir exceeds this counts as oblique "
+                                                 "(decided where the submaps are built)", 0.0, 90.0)
 
 
 @dataclass(frozen=True)
-class ClipperParams:
+class ClipperParams(ParamSection):
     """CLIPPER pairwise-consistency data association (paper §III-B)."""
 
-    sigma: float = _p(0.05, "σ", "m", "pairwise consistency expected noise", 1e-9, 1e6)
-    epsilon: float = _p(0.1, "ε", "m", "cutoff of the weighting function s(x)", 1e-9, 1e6)
-    min_pair_distance: float = _p(0.2, "γ", "m", "min. distance between two matched points within one map", 0.0, 1e6)
-    rounding: str = _p("dsd_heu", "", "", "rounding of the relaxed solution", choices=("dsd_heu", "nonzero", "dsd"))
+    section: ClassVar[str] = "clipper"
+    sigma: float = param(0.05, "σ", "m", "pairwise consistency expected noise", 1e-9, 1e6, ui=(0.005, 1.0, 0.005), label="noise")
+    epsilon: float = param(0.1, "ε", "m", "cutoff of the weighting function s(x)", 1e-9, 1e6, ui=(0.01, 2.0, 0.01), label="cutoff")
+    min_pair_distance: float = param(0.2, "γ", "m", "min. distance between two matched points within one map", 0.0, 1e6,
+                                     ui=(0.0, 2.0, 0.05), label="min distance")
+    rounding: str = param("dsd_heu", "", "", "rounding of the relaxed solution", choices=("dsd_heu", "nonzero", "dsd"))
+    size_weighting: str = param("none", "", "", "object-size term: pairwise scores times sqrt(w_p w_q), w the size ratio "
+                                                "min/max of an association's two objects (geometric), or none",
+                                choices=("none", "geometric"))
+    min_size_ratio: float = param(0.0, "", "ratio", "object-size term: drop associations whose objects' size ratio "
+                                                    "min/max is below this (0: keep all)", 0.0, 1.0)
 
 
 @dataclass(frozen=True)
-class SearchParams:
+class SearchParams(ParamSection):
     """All-to-all submap correspondence search (paper §III-B)."""
 
-    min_correspondences: int = _p(4, "S_max", "correspondences", "a pair is a hypothesis when |S| exceeds this", 0, 10**6)
-    max_roll_pitch: float = _p(6.0, "θ_RP", "deg", "prune transforms whose roll or pitch exceeds this", 0.0, 180.0)
-    workers: int = _p(0, "", "processes", "process pool size; 0 = all cores", 0, 1024)
+    section: ClassVar[str] = "search"
+    min_correspondences: int = param(4, "S_max", "correspondences", "a pair is a hypothesis when |S| exceeds this", 0, 10**6,
+                                     ui=(0, 30, 1), label="min |S|")
+    max_roll_pitch: float = param(6.0, "θ_RP", "deg", "prune transforms whose roll or pitch exceeds this", 0.0, 180.0,
+                                  ui=(0.0, 45.0, 0.5), label="roll/pitch")
+    workers: int = param(0, "", "processes", "process pool size; 0 = all cores", 0, 1024)
+    max_pair_edges: int = param(50_000_000, "", "edges", "refuse a submap pair whose consistency graph would hold more "
+                                                         "consistent association pairs (about 24 bytes each)", 1, 10**10)
 
 
 @dataclass(frozen=True)
-class EvaluationParams:
+class EvaluationParams(ParamSection):
     """Precision/recall protocol (paper §IV-B)."""
 
-    overlap_threshold: float = _p(0.667, "θ_o", "IoU", "submap pairs overlapping more than this are relevant", 0.0, 1.0)
-    max_yaw_error: float = _p(30.0, "θ_Y", "deg", "largest yaw error of a correct transform", 0.0, 180.0)
-    max_translation_error: float = _p(1.5, "T_max", "m", "largest translation error of a correct transform", 0.0, 1e6)
-    max_roll_pitch_error: float = _p(6.0, "θ_RP", "deg", "largest roll/pitch error of a correct transform", 0.0, 180.0)
-    max_association_error: float = _p(0.3, "", "m", "an association is correct when its landmarks lie this close under the true T_AB", 0.0, 1e6)
+    section: ClassVar[str] = "evaluation"
+    overlap_threshold: float = param(0.667, "θ_o", "IoU", "submap pairs overlapping more than this are relevant", 0.0, 1.0)
+    max_yaw_error: float = param(30.0, "θ_Y", "deg", "largest yaw error of a correct transform", 0.0, 180.0)
+    max_translation_error: float = param(1.5, "T_max", "m", "largest translation error of a correct transform", 0.0, 1e6)
+    max_roll_pitch_error: float = param(6.0, "θ_RP", "deg", "largest roll/pitch error of a correct transform", 0.0, 180.0)
+    max_association_error: float = param(0.3, "", "m", "an association is correct when its landmarks lie this close under the true T_AB", 0.0, 1e6)
+
+
+# the stages' sections, in pipeline order
+STAGE_SECTIONS: dict[str, type[ParamSection]] = {
+    cls.section: cls for cls in (TrackingParams, MappingParams, SubmapParams, ClipperParams, SearchParams, EvaluationParams)
+}
+
+# fields that moved; older parameter files, run.json and match.json still read
+RENAMED = {("tracking", "sam_encoder"): ("sam", "encoder"), ("tracking", "sam_decoder"): ("sam", "decoder"),
+           ("tracking", "sam2_models"): ("sam2", "models"), ("tracking", "snap_min_iou"): ("flow", "snap_min_iou")}
+
+
+def backend_sections() -> dict[str, type[ParamSection]]:
+    """The parameter sections of the registered front-end backends (each backend class's ``Params``)."""
+    out: dict[str, type[ParamSection]] = {}
+    for name, spec in {**components.SEGMENTERS, **components.PROPAGATORS}.items():
+        cls = components.load(spec).Params
+        if cls.section != name:
+            raise ParameterError(f"backend {name!r} declares parameter section {cls.section!r}; they must agree")
+        out[name] = cls
+    return out
+
+
+def _default_backends() -> tuple[ParamSection, ...]:
+    return tuple(cls() for cls in backend_sections().values())
 
 
 @dataclass(frozen=True)
 class VistaParams:
-    """All stages' parameters."""
+    """All stages' parameters, and those of the front-end backends (``backend(name)``)."""
 
     tracking: TrackingParams = field(default_factory=TrackingParams)
     mapping: MappingParams = field(default_factory=MappingParams)
@@ -113,49 +248,39 @@ class VistaParams:
     clipper: ClipperParams = field(default_factory=ClipperParams)
     search: SearchParams = field(default_factory=SearchParams)
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
+    backends: tuple[ParamSection, ...] = field(default_factory=_default_backends)
 
     def __post_init__(self) -> None:
         validate(self)
 
+    def backend(self, name: str) -> ParamSection:
+        """The parameter section of the backend ``name`` (e.g. ``"sam"``)."""
+        for s in self.backends:
+            if s.section == name:
+                return s
+        raise ParameterError(f"no parameter section for backend {name!r}")
+
+    def sections(self) -> dict[str, ParamSection]:
+        """Every section by name: the stages', then the backends'."""
+        return {**{s: getattr(self, s) for s in STAGE_SECTIONS}, **{b.section: b for b in self.backends}}
+
     def replace(self, **sections: dict[str, Any]) -> "VistaParams":
         """A copy with some fields changed, e.g. ``replace(clipper={"sigma": 0.1})``."""
-        return from_dict(_merge(to_dict(self), sections))
-
-
-_SECTION_CLASSES = {
-    "tracking": TrackingParams, "mapping": MappingParams, "submaps": SubmapParams,
-    "clipper": ClipperParams, "search": SearchParams, "evaluation": EvaluationParams,
-}
-
-
-def _check_field(section: str, f: dataclasses.Field, value: Any) -> None:
-    name = f"{section}.{f.name}"
-    md = f.metadata
-    if f.type in ("int", int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ParameterError(f"{name} must be an integer, got {value!r}")
-    elif f.type in ("float", float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ParameterError(f"{name} must be a finite number, got {value!r}")
-    elif f.type in ("str", str):
-        if not isinstance(value, str):
-            raise ParameterError(f"{name} must be a string, got {value!r}")
-    if md.get("choices") and value not in md["choices"]:
-        raise ParameterError(f"{name} must be one of {', '.join(md['choices'])}, got {value!r}")
-    if md.get("min") is not None and value < md["min"]:
-        raise ParameterError(f"{name} = {value} is below its minimum {md['min']} {md['unit']}".rstrip())
-    if md.get("max") is not None and value > md["max"]:
-        raise ParameterError(f"{name} = {value} is above its maximum {md['max']} {md['unit']}".rstrip())
+        return from_dict(sections, self)
 
 
 def validate(params: VistaParams) -> None:
-    """Raise ParameterError when a value is of the wrong type or out of range."""
-    for section, cls in _SECTION_CLASSES.items():
+    """Raise ParameterError when a value is of the wrong type or out of range, or values cannot work together."""
+    for section, cls in STAGE_SECTIONS.items():
         obj = getattr(params, section)
         if not isinstance(obj, cls):
             raise ParameterError(f"section {section} must be {cls.__name__}")
         for f in dataclasses.fields(obj):
-            _check_field(section, f, getattr(obj, f.name))
+            check_field(section, f, getattr(obj, f.name))
+    expected = backend_sections()
+    have = {type(b) for b in params.backends}
+    if have != set(expected.values()) or len(params.backends) != len(expected):
+        raise ParameterError(f"backend sections must be one each of {', '.join(expected)}")
     if params.clipper.epsilon < params.clipper.sigma * 1e-3:
         raise ParameterError("clipper.epsilon is far below clipper.sigma: no pair could ever be consistent")
     if params.submaps.min_landmarks > params.submaps.max_landmarks:
@@ -163,36 +288,34 @@ def validate(params: VistaParams) -> None:
 
 
 def to_dict(params: VistaParams) -> dict[str, dict[str, Any]]:
-    return {s: dataclasses.asdict(getattr(params, s)) for s in _SECTION_CLASSES}
+    return {name: s.to_dict() for name, s in params.sections().items()}
 
 
-def _merge(base: dict, update: dict) -> dict:
-    out = {k: dict(v) for k, v in base.items()}
-    for section, values in update.items():
-        if section not in out:
-            raise ParameterError(f"unknown parameter section {section!r} (known: {', '.join(out)})")
-        if not isinstance(values, dict):
-            raise ParameterError(f"parameter section {section!r} must be a table")
-        for key, value in values.items():
-            if key not in out[section]:
-                raise ParameterError(f"unknown parameter {section}.{key}")
-            out[section][key] = value
+def _migrated(data: Mapping) -> dict:
+    out = {k: dict(v) if isinstance(v, Mapping) else v for k, v in data.items()}
+    for (old_s, old_f), (new_s, new_f) in RENAMED.items():
+        sec = out.get(old_s)
+        if isinstance(sec, dict) and old_f in sec:
+            value = sec.pop(old_f)
+            target = out.setdefault(new_s, {})
+            if isinstance(target, dict):
+                target.setdefault(new_f, value)
     return out
 
 
-def from_dict(data: dict[str, dict[str, Any]], base: VistaParams | None = None) -> VistaParams:
-    """Parameters from nested dicts; missing fields keep the values of ``base`` (defaults)."""
-    merged = _merge(to_dict(base or VistaParams()), data)
-    sections = {}
-    for s, cls in _SECTION_CLASSES.items():
-        values = merged[s]
-        for f in dataclasses.fields(cls):
-            v = values[f.name]
-            if f.type in ("float", float) and isinstance(v, int) and not isinstance(v, bool):
-                values[f.name] = float(v)
-            _check_field(s, f, values[f.name])
-        sections[s] = cls(**values)
-    return VistaParams(**sections)
+def from_dict(data: Mapping[str, Any], base: VistaParams | None = None) -> VistaParams:
+    """Parameters from nested mappings; missing fields keep the values of ``base`` (defaults)."""
+    if not isinstance(data, Mapping):
+        raise ParameterError("parameters must be a table of sections")
+    base = base if base is not None else VistaParams()
+    data = _migrated(data)
+    current = base.sections()
+    unknown = [k for k in data if k not in current]
+    if unknown:
+        raise ParameterError(f"unknown parameter section {_name(unknown[0])!r} (known: {', '.join(current)})")
+    new = {name: type(sec).from_dict(data[name], sec) if name in data else sec for name, sec in current.items()}
+    return VistaParams(**{s: new[s] for s in STAGE_SECTIONS},
+                       backends=tuple(new[b.section] for b in base.backends))
 
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
@@ -218,49 +341,107 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 def preset(name: str) -> VistaParams:
     """A named preset: ``exp0``, ``exp1`` (the default) or ``forest``."""
     if name not in PRESETS:
-        raise ParameterError(f"unknown preset {name!r} (known: {', '.join(PRESETS)})")
+        raise ParameterError(f"unknown preset {_name(name)!r} (known: {', '.join(PRESETS)})")
     return from_dict(PRESETS[name])
+
+
+# ----------------------------------------------------------------------------- files
+
+def _yaml_loader():
+    """PyYAML's safe loader reading floats as YAML 1.2 does (``5e-2``, ``1e-06`` are numbers)."""
+    import re
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.yaml_implicit_resolvers = {k: [r for r in v if r[0] != "tag:yaml.org,2002:float"]
+                                      for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+    Loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                    |[-+]?\.(?:inf|Inf|INF)
+                    |\.(?:nan|NaN|NAN))$""", re.X),
+        list("-+0123456789."))
+    return Loader
+
+
+def _parse_yaml(text: str, path: Path) -> Any:
+    """YAML without aliases and with bounded nesting: parameter files need neither, and an alias
+    bomb would expand exponentially."""
+    import yaml
+    loader = _yaml_loader()
+    depth = 0
+    for event in yaml.parse(text, Loader=loader):
+        if isinstance(event, yaml.AliasEvent):
+            line = event.start_mark.line + 1 if event.start_mark else "?"
+            raise ParameterError(f"{path}:{line}: YAML aliases (*name) are not allowed in parameter files")
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            depth += 1
+            if depth > MAX_NESTING:
+                line = event.start_mark.line + 1 if event.start_mark else "?"
+                raise ParameterError(f"{path}:{line}: nested more than {MAX_NESTING} levels deep")
+        elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            depth -= 1
+    return yaml.load(text, Loader=loader)
 
 
 def load(path: str | os.PathLike, base: VistaParams | None = None) -> VistaParams:
     """Read a YAML (.yaml/.yml) or TOML (.toml) file; fields it omits keep ``base``'s values."""
+    from vista_core.io_utils import read_bytes
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParameterError(f"{path}: cannot read: {exc.strerror}") from exc
     suffix = path.suffix.lower()
+    if suffix not in (".toml", ".yaml", ".yml"):
+        raise ParameterError(f"{path}: unknown parameter file type (use .yaml, .yml or .toml)")
+    raw = read_bytes(path, MAX_FILE_BYTES, lambda msg: ParameterError(f"{path}: {msg}"))
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     try:
         if suffix == ".toml":
             import tomllib
             data = tomllib.loads(text)
-        elif suffix in (".yaml", ".yml"):
-            import yaml
-            data = yaml.safe_load(text) or {}
         else:
-            raise ParameterError(f"{path}: unknown parameter file type (use .yaml, .yml or .toml)")
+            data = _parse_yaml(text, path)
+            data = {} if data is None else data
     except ParameterError:
         raise
+    except RecursionError:
+        raise ParameterError(f"{path}: nested too deeply") from None
     except Exception as exc:  # parser errors carry their own line numbers
-        raise ParameterError(f"{path}: cannot parse: {exc}") from exc
+        raise ParameterError(f"{path}: cannot parse: {_short(str(exc), 300)}") from None
     if not isinstance(data, dict):
         raise ParameterError(f"{path}: top level must be a table of sections")
     try:
         return from_dict(data, base)
     except ParameterError as exc:
-        raise ParameterError(f"{path}: {exc}") from exc
+        raise ParameterError(f"{path}: {exc}") from None
+
+
+def _format(value: Any, fmt: str) -> str:
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, float):
+        text = repr(value)
+        # '1e-06' is a string to YAML 1.1 readers; '1.0e-06' is a number everywhere
+        if "e" in text and "." not in text:
+            mantissa, exp = text.split("e")
+            text = f"{mantissa}.0e{exp}"
+        return text
+    return repr(value)
 
 
 def dumps(params: VistaParams, fmt: str = "yaml") -> str:
     """The parameters as YAML or TOML text, each field commented with symbol, unit and meaning."""
     lines: list[str] = ["# VISTA parameters"]
-    for s, cls in _SECTION_CLASSES.items():
-        obj = getattr(params, s)
+    for s, obj in params.sections().items():
         lines.append("")
         lines.append(f"[{s}]" if fmt == "toml" else f"{s}:")
-        for f in dataclasses.fields(cls):
-            v = getattr(obj, f.name)
-            text = f'"{v}"' if isinstance(v, str) else repr(v)
+        for f in dataclasses.fields(obj):
+            text = _format(getattr(obj, f.name), fmt)
             md = f.metadata
             note = " ".join(x for x in (md["symbol"], f"[{md['unit']}]" if md["unit"] else "", md["doc"]) if x)
             if fmt == "toml":
@@ -283,16 +464,20 @@ def save(params: VistaParams, path: str | os.PathLike) -> None:
 def describe(params: VistaParams) -> str:
     """A printable table of every field: name, symbol, value, unit, meaning."""
     rows = []
-    for s, cls in _SECTION_CLASSES.items():
-        obj = getattr(params, s)
+    for s, obj in params.sections().items():
         rows.append(f"{s}")
-        for f in dataclasses.fields(cls):
+        for f in dataclasses.fields(obj):
             md = f.metadata
             rows.append(f"  {f.name:<26} {md['symbol']:<6} {str(getattr(obj, f.name)):<10} "
                         f"{md['unit']:<16} {md['doc']}")
     return "\n".join(rows)
 
 
-__all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams",
-           "SearchParams", "EvaluationParams", "ParameterError", "preset", "load", "save",
-           "dumps", "describe", "from_dict", "to_dict", "validate", "PRESETS"]
+def live_thresholds() -> list[tuple[str, dataclasses.Field]]:
+    """(section, field) of every threshold the inspector tunes live: those with a slider range."""
+    return [(s, f) for s, cls in STAGE_SECTIONS.items() for f in dataclasses.fields(cls) if f.metadata.get("ui")]
+
+
+__all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams", "SearchParams",
+           "EvaluationParams", "ParamSection", "ParameterError", "param", "check_field", "preset", "load", "save",
+           "dumps", "describe", "from_dict", "to_dict", "validate", "live_thresholds", "PRESETS", "STAGE_SECTIONS"]

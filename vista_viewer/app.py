@@ -20,26 +20,16 @@ from vista_core import evaluation
 from vista_core.dataset import DatasetError, Sequence
 from vista_core.mapping.landmark_map import ellipsoid_instances
 from vista_core.mapping.runs import Run, RunError, load_run
-from vista_core.params import VistaParams, from_dict
+from vista_core.params import VistaParams, from_dict, gui_label, live_thresholds
 from vista_core.matching.rematch import Cancelled, Progress, Rematcher
-from vista_core.matching.search import SearchError, SearchResult, load_match
+from vista_core.matching.match_files import load_match
+from vista_core.matching.search import SearchError, SearchResult
 from vista_viewer import scene as S
 
 log = logging.getLogger("vista.viewer")
 
-# (section, field, label, min, max, step): the tunable thresholds, labelled with the paper's symbols
-THRESHOLDS = (
-    ("clipper", "min_pair_distance", "γ min distance (m)", 0.0, 2.0, 0.05),
-    ("submaps", "inlier_percentile", "Ω inlier percentile, nadir (%)", 50.0, 100.0, 1.0),
-    ("submaps", "inlier_percentile_oblique", "Ω inlier percentile, oblique (%)", 50.0, 100.0, 1.0),
-    ("clipper", "sigma", "σ consistency noise (m)", 0.005, 1.0, 0.005),
-    ("clipper", "epsilon", "ε consistency cutoff (m)", 0.01, 2.0, 0.01),
-    ("search", "min_correspondences", "S_max min correspondences", 0, 30, 1),
-    ("search", "max_roll_pitch", "θ_RP max roll/pitch (deg)", 0.0, 45.0, 0.5),
-    ("submaps", "window_size", "w window size (m)", 0.5, 10.0, 0.25),
-    ("submaps", "window_step", "α window step (m)", 0.25, 10.0, 0.25),
-    ("submaps", "max_landmarks", "n_max landmarks per submap", 3, 200, 1),
-)
+# (section, field, label, min, max, step): the live thresholds, labelled with the paper's symbols, from params.py
+THRESHOLDS = tuple((s, f.name, gui_label(f), *f.metadata["ui"]) for s, f in live_thresholds())
 PLACEMENTS = ("beside A", "moved by the pair's T_AB", "ground truth")
 MAX_FRUSTUMS = 16
 MAX_PAIR_OPTIONS = 40
@@ -115,8 +105,8 @@ class ViewerApp:
         self.t_true = None if self.gt_problem else evaluation.true_transform(self.maps[0].sequence, self.maps[1].sequence)
         self.rematcher = None
         if len(self.maps) == 2:
-            self.rematcher = Rematcher(self.maps[0].mu, self.maps[1].mu, self.maps[0].run.oblique,
-                                       self.maps[1].run.oblique, workers)
+            self.rematcher = Rematcher(self.maps[0].mu, self.maps[1].mu, self.maps[0].run.camera_tilt_deg,
+                                       self.maps[1].run.camera_tilt_deg, workers)
             if self.match is not None:
                 self.rematcher.seed(self.match, self._match_params())
         self.server = viser.ViserServer(host=host, port=port, label="VISTA inspector")
@@ -216,7 +206,7 @@ class ViewerApp:
                 if len(self.maps) < 2 and section != "submaps":
                     continue
                 value = getattr(getattr(self.params, section), name)
-                hi = max(hi, value * 4) if value > 0 else hi
+                lo, hi = min(lo, value), max(hi, value)  # every valid value fits its slider
                 h = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=value)
                 h.on_update(self._on_threshold)
                 self.controls[name] = h
@@ -244,7 +234,7 @@ class ViewerApp:
             info = m.run.info
             rows.append(f"- **{m.key.upper()}** {m.name}: {len(m.run.map)} landmarks, "
                         f"{info.get('tracks', '?')} tracks, tracker {info.get('tracker', '?')}, "
-                        f"{'oblique' if m.run.oblique else 'nadir'}" + (f" · {m.problem}" if m.problem else ""))
+                        f"{'oblique' if m.run.camera_tilt_deg > self.params.submaps.oblique_tilt else 'nadir'}" + (f" · {m.problem}" if m.problem else ""))
         return "\n".join(rows)
 
     def _current_map(self) -> MapView:
@@ -262,8 +252,8 @@ class ViewerApp:
         choice = self.placement.value
         if choice == PLACEMENTS[1] and self.selected_pair is not None and self.result is not None:
             k = self._pair_index(self.selected_pair)
-            if k is not None and self.result.pairs["size"][k] >= 3:
-                return self.result.pairs["T_ab"][k]
+            if k is not None and self.result.pairs.size[k] >= 3:
+                return self.result.pairs.T_ab[k]
         if choice == PLACEMENTS[2] and self.t_true is not None:
             return self.t_true
         return S.beside_transform(self.maps[0].mu, self.maps[1].mu, gap=2.0 * self.unit)
@@ -351,7 +341,7 @@ class ViewerApp:
             return (self.result.submaps_a, self.result.submaps_b)
         if len(self.maps) == 1 and len(self.maps[0].mu):
             from vista_core.matching.submaps import build
-            return (build(self.maps[0].mu, self.params.submaps, self.maps[0].run.oblique),)
+            return (build(self.maps[0].mu, self.params.submaps, self.maps[0].run.camera_tilt_deg),)
         return None
 
     # ------------------------------------------------------------------ scene: tracks
@@ -556,10 +546,10 @@ class ViewerApp:
     def _summarize(self, params: VistaParams) -> dict:
         p = self.result.pairs
         if self.labels is None:
-            hyp = (p["size"] > params.search.min_correspondences) & ~p["pruned"]
+            hyp = p.hypotheses(params.search.min_correspondences)
             return {"hypotheses": int(hyp.sum())}
         _, relevant, correct = self.labels
-        return evaluation.summarize(p["size"], p["pruned"], correct, relevant, params.search.min_correspondences)
+        return evaluation.summarize(p, correct, relevant, params.search.min_correspondences)
 
     def _show_results(self, params: VistaParams, timing: dict) -> None:
         p, info, s = self.result.pairs, self.result.info, self.summary
@@ -589,15 +579,13 @@ class ViewerApp:
 
     def _pair_options(self, params: VistaParams) -> tuple[str, ...]:
         p = self.result.pairs
-        ok = ~p["pruned"] & (p["size"] > 0)
-        idx = np.flatnonzero(ok)
-        idx = idx[np.lexsort((-p["score"][idx], -p["size"][idx]))][:MAX_PAIR_OPTIONS]
+        idx = p.ranked(MAX_PAIR_OPTIONS)
         out = []
         for k in idx:
             mark = ""
             if self.labels is not None:
                 mark = " ✓" if self.labels[2][k] else " ✗"
-            out.append(f"A{p['sub_a'][k]} × B{p['sub_b'][k]} · |S| {p['size'][k]}{mark}")
+            out.append(f"A{p.sub_a[k]} × B{p.sub_b[k]} · |S| {p.size[k]}{mark}")
         return tuple(out)
 
     def _set_pairs(self, options: tuple[str, ...]) -> None:
@@ -621,8 +609,7 @@ class ViewerApp:
         if self.result is None:
             return None
         p = self.result.pairs
-        k = np.flatnonzero((p["sub_a"] == pair[0]) & (p["sub_b"] == pair[1]))
-        return int(k[0]) if len(k) else None
+        return p.index(*pair)
 
     def select_pair(self, i: int, j: int) -> None:
         """Select submap pair (i, j) (as the dropdown does)."""
@@ -657,17 +644,16 @@ class ViewerApp:
                 self.pair_md.content = f"pair A{self.selected_pair[0]} × B{self.selected_pair[1]} no longer exists"
                 return
             p = self.result.pairs
-            off = p["assoc_offsets"]
-            la, lb = p["assoc_a"][off[k]:off[k + 1]], p["assoc_b"][off[k]:off[k + 1]]
+            la, lb = p.associations(k)
             T = self._place_b()
             segs = S.correspondence_segments(self.maps[0].mu[la], self.maps[1].mu[lb], T)
             colors = np.tile(np.array(S.UNKNOWN, np.uint8), (len(segs), 1))
-            text = [f"**A{p['sub_a'][k]} × B{p['sub_b'][k]}**: |S| = {p['size'][k]}, score {p['score'][k]:.1f}"]
-            rpy = p["rpy_deg"][k]
-            if p["size"][k] >= 3:
+            text = [f"**A{p.sub_a[k]} × B{p.sub_b[k]}**: |S| = {p.size[k]}, score {p.score[k]:.1f}"]
+            rpy = p.rpy_deg[k]
+            if p.size[k] >= 3:
                 text.append(f"\nT_AB: roll {rpy[0]:.1f}°, pitch {rpy[1]:.1f}°, yaw {rpy[2]:.1f}°, "
-                            f"t = ({p['T_ab'][k][0, 3]:.2f}, {p['T_ab'][k][1, 3]:.2f}, {p['T_ab'][k][2, 3]:.2f}) m"
-                            + (" · pruned (θ_RP)" if p["pruned"][k] else ""))
+                            f"t = ({p.T_ab[k][0, 3]:.2f}, {p.T_ab[k][1, 3]:.2f}, {p.T_ab[k][2, 3]:.2f}) m"
+                            + (" · pruned (θ_RP)" if p.pruned[k] else ""))
             if self.t_true is not None and len(segs):
                 err = evaluation.association_errors(self.maps[0].mu, self.maps[1].mu, la, lb, self.t_true)
                 good = err < self.params.evaluation.max_association_error
@@ -675,8 +661,8 @@ class ViewerApp:
                 colors[~good] = S.WRONG
                 text.append(f"\n{int(good.sum())} of {len(good)} associations correct "
                             f"(within {self.params.evaluation.max_association_error:g} m under the true T_AB)")
-                if p["size"][k] >= 3:
-                    rot, trans = evaluation.transform_error(p["T_ab"][k], self.t_true)
+                if p.size[k] >= 3:
+                    rot, trans = evaluation.transform_error(p.T_ab[k], self.t_true)
                     verdict = "correct" if self.labels is not None and self.labels[2][k] else "incorrect"
                     text.append(f"\ntransform error: {trans:.2f} m, yaw {rot[2]:.1f}°, roll {rot[0]:.1f}°, "
                                 f"pitch {rot[1]:.1f}° → {verdict}")
@@ -690,9 +676,9 @@ class ViewerApp:
                 self.server.scene.add_line_segments("/matches/lines", segs.astype(np.float32), colors, thickness=3.0,
                                                     thickness_units="screen")
             z = (float(self.maps[0].mu[:, 2].min()), float(self.maps[0].mu[:, 2].max()))
-            wa = S.window_boxes(self.result.submaps_a.centers[[p["sub_a"][k]]], self.result.submaps_a.window_size, z)
+            wa = S.window_boxes(self.result.submaps_a.centers[[p.sub_a[k]]], self.result.submaps_a.window_size, z)
             zb = (float(self.maps[1].mu[:, 2].min()), float(self.maps[1].mu[:, 2].max()))
-            wb = S.window_boxes(self.result.submaps_b.centers[[p["sub_b"][k]]], self.result.submaps_b.window_size, zb)
+            wb = S.window_boxes(self.result.submaps_b.centers[[p.sub_b[k]]], self.result.submaps_b.window_size, zb)
             self.server.scene.add_line_segments("/map_a/selected_window", wa.astype(np.float32), S.HIGHLIGHT,
                                                 thickness=3.0, thickness_units="screen")
             self.server.scene.add_line_segments("/map_b/selected_window", wb.astype(np.float32), S.HIGHLIGHT,

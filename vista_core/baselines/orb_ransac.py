@@ -30,14 +30,14 @@ import io
 import json
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import ClassVar
 
 import numpy as np
 
-from vista_core.params import EvaluationParams, ParameterError, _check_field, _p
 from vista_core.errors import VistaError
+from vista_core.params import EvaluationParams, ParamSection, param
 
 DESCRIPTOR_BYTES = 32
 PRECISION_LEVELS = (1.0, 0.9, 0.8, 0.5)
@@ -49,42 +49,30 @@ class OrbError(VistaError):
 
 
 @dataclass(frozen=True)
-class OrbParams:
+class OrbParams(ParamSection):
     """ORB + RANSAC keyframe matching and its camera-projection evaluation."""
 
-    keyframe_every: int = _p(5, "k", "frames", "every k-th frame is a keyframe (0.5 s at the simulator's 10 fps)",
+    section: ClassVar[str] = "orb"
+    keyframe_every: int = param(5, "k", "frames", "every k-th frame is a keyframe (0.5 s at the simulator's 10 fps)",
                              1, 10**6)
-    n_features: int = _p(500, "", "features", "most ORB features per keyframe (the paper: 500)", 1, 100000)
-    ratio: float = _p(0.8, "", "ratio", "Lowe's ratio test: keep a match when its distance is below this share of the "
+    n_features: int = param(500, "", "features", "most ORB features per keyframe (the paper: 500)", 1, 100000)
+    ratio: float = param(0.8, "", "ratio", "Lowe's ratio test: keep a match when its distance is below this share of the "
                                         "second-best one (the paper gives no value; Lowe's 0.8)", 0.0, 1.0)
-    model: str = _p("fundamental", "", "", "RANSAC verification model", choices=("fundamental", "homography"))
-    ransac_threshold: float = _p(3.0, "", "px", "RANSAC inlier threshold (epipolar distance, or reprojection "
+    model: str = param("fundamental", "", "", "RANSAC verification model", choices=("fundamental", "homography"))
+    ransac_threshold: float = param(3.0, "", "px", "RANSAC inlier threshold (epipolar distance, or reprojection "
                                                 "error for the homography)", 1e-3, 1e3)
-    ransac_confidence: float = _p(0.99, "", "probability", "RANSAC confidence", 0.5, 1.0 - 1e-9)
-    ransac_iterations: int = _p(1000, "", "iterations", "most RANSAC iterations (OpenCV's default for F); pairs "
+    ransac_confidence: float = param(0.99, "", "probability", "RANSAC confidence", 0.5, 1.0 - 1e-9)
+    ransac_iterations: int = param(1000, "", "iterations", "most RANSAC iterations (OpenCV's default for F); pairs "
                                                         "that share no view use them all", 1, 10**6)
-    min_matches: int = _p(8, "", "matches", "pairs with fewer ratio-test matches score 0", 8, 100000)
-    max_range: float = _p(30.0, "", "m", "footprint: a border ray is cut at this range, or here when it "
+    min_matches: int = param(8, "", "matches", "pairs with fewer ratio-test matches score 0", 8, 100000)
+    max_range: float = param(30.0, "", "m", "footprint: a border ray is cut at this range, or here when it "
                                        "misses the ground", 1e-3, 1e6)
-    footprint_samples: int = _p(8, "", "rays per side", "footprint: rays cast through each side of the image "
+    footprint_samples: int = param(8, "", "rays per side", "footprint: rays cast through each side of the image "
                                                         "border (the hull of their ground points)", 1, 1000)
-    correct_overlap: float = _p(0.05, "", "IoU", "a keyframe pair is a correct match when its footprints' IoU "
+    correct_overlap: float = param(0.05, "", "IoU", "a keyframe pair is a correct match when its footprints' IoU "
                                                  "exceeds this (they truly see common ground)", 0.0, 1.0)
-    seed: int = _p(0, "", "", "RANSAC random seed (set per pair, so results do not depend on the pool)", 0, 2**31 - 1)
+    seed: int = param(0, "", "", "RANSAC random seed (set per pair, so results do not depend on the pool)", 0, 2**31 - 1)
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            _check_field("orb", f, getattr(self, f.name))
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "OrbParams":
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise ParameterError(f"unknown parameter orb.{unknown[0]} (known: {', '.join(known)})")
-        values = {k: float(v) if known[k].type in ("float", float) and isinstance(v, int) and not isinstance(v, bool)
-                  else v for k, v in data.items()}
-        return cls(**values)
 
 
 # ----------------------------------------------------------------------------- keyframes
@@ -201,20 +189,14 @@ def match_pair(xy_a: np.ndarray, desc_a: np.ndarray, xy_b: np.ndarray, desc_b: n
     return len(good), int(mask.sum()) if mask is not None else 0
 
 
-_W: dict = {}
+def _one_opencv_thread() -> None:
+    import cv2
+    cv2.setNumThreads(1)  # a pool worker: the pool already uses every core
 
 
-def _init(kf_a: Keyframes, kf_b: Keyframes, prm: OrbParams) -> None:
-    import multiprocessing as mp
-    if mp.parent_process() is not None:  # a pool worker: one OpenCV thread per process
-        import cv2
-        cv2.setNumThreads(1)
-    _W.update(a=kf_a, b=kf_b, prm=prm)
-
-
-def _row(ka: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+def _row(shared: tuple[Keyframes, Keyframes, OrbParams], ka: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """Keyframe ``ka`` of A against every keyframe of B: matches, inliers, seconds."""
-    a, b, prm = _W["a"], _W["b"], _W["prm"]
+    a, b, prm = shared
     xa, da = a.features(ka)
     n = len(b)
     matches, inliers, secs = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n)
@@ -229,12 +211,13 @@ def _row(ka: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
 def match_keyframes(kf_a: Keyframes, kf_b: Keyframes, prm: OrbParams, workers: int = 0,
                     progress: bool = False) -> dict[str, np.ndarray]:
     """Every keyframe of A against every keyframe of B (a process pool over A's keyframes when there are many pairs)."""
-    from vista_core.parallel import parallel_map
-    workers = workers or os.cpu_count() or 1
+    from vista_core.parallel import parallel_map, worker_count
+    workers = worker_count(workers)
     if len(kf_a) * len(kf_b) < _POOL_MIN_PAIRS:
         workers = 1
-    out = parallel_map(_row, list(range(len(kf_a))), _init, (kf_a, kf_b, prm), workers, min_jobs=2, chunksize=1,
-                       progress="ORB keyframe pairs (rows of A)" if progress else None, unit="keyframe")
+    out = parallel_map(_row, list(range(len(kf_a))), (kf_a, kf_b, prm), workers, min_jobs=2, chunksize=1,
+                       progress="ORB keyframe pairs (rows of A)" if progress else None, unit="keyframe",
+                       setup=_one_opencv_thread if workers > 1 else None)
     nb = len(kf_b)
     ka = np.repeat(np.arange(len(kf_a), dtype=np.int64), nb)
     kb = np.tile(np.arange(nb, dtype=np.int64), len(kf_a))
@@ -303,7 +286,7 @@ def pair_labels(hulls_a: list[np.ndarray], hulls_b: list[np.ndarray], ka: np.nda
 def summarize(score: np.ndarray, seconds: np.ndarray, relevant: np.ndarray, correct: np.ndarray) -> dict:
     """The evaluation keys VISTA's result has: curve over the inlier threshold, recall at precision, counts, time."""
     from vista_core.evaluation import pr_curve, recall_at_precision
-    from vista_core.matching.search import time_stats
+    from vista_core.matching.pairs import time_stats
     curve = pr_curve(score, np.zeros(len(score), bool), correct, relevant)
     recall = {str(int(round(100 * lv))): recall_at_precision(curve, lv) for lv in PRECISION_LEVELS}
     return {"recall_at_precision": recall,

@@ -12,67 +12,59 @@ boundary ring, which the edge detector took from them.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
-from vista_core.params import TrackingParams
-
-EDGE_THRESHOLD = 30.0     # Lab gradient magnitude (per pixel, after smoothing) that separates regions
-STABILITY_SPREAD = 1.35   # the looser threshold for the stability score is this multiple
-SMOOTHING_SIGMA = 1.2     # px
+from vista_core.frontend.frames import Frame, Segmentation
+from vista_core.params import ParamSection, TrackingParams, VistaParams, param
 
 
 @dataclass(frozen=True)
-class Segmentation:
-    labels: np.ndarray     # (H, W) int32, 0 = no mask, k = mask k
-    scores: np.ndarray     # (K + 1,) stability per mask (index 0 unused)
-    areas: np.ndarray      # (K + 1,) px
+class ClassicalParams(ParamSection):
+    """The embedded segmenter's region growing (also the regions the flow propagator snaps to)."""
 
-    @property
-    def count(self) -> int:
-        return len(self.areas) - 1
+    section: ClassVar[str] = "classical"
+    edge_threshold: float = param(30.0, "", "Lab units", "gradient magnitude (after smoothing) that separates regions", 1e-3, 1e4)
+    stability_spread: float = param(1.35, "", "ratio", "the looser edge threshold of the stability score is this multiple "
+                                                       "of the strict one", 1.0, 100.0)
+    smoothing_sigma: float = param(1.2, "", "px", "Gaussian smoothing before the gradient", 0.0, 100.0)
 
 
-class Frame:
-    """One RGB frame and the derived images the embedded stages share (computed once, on demand)."""
+def frame_edges(frame: Frame, prm: ClassicalParams) -> np.ndarray:
+    """The frame's edge strength (computed once per frame and smoothing)."""
+    return frame.derived(("edges", prm.smoothing_sigma), lambda: edge_strength(frame.rgb, prm.smoothing_sigma))
 
-    def __init__(self, rgb: np.ndarray):
-        self.rgb = rgb
 
-    @property
-    def shape(self) -> tuple[int, int]:
-        return self.rgb.shape[:2]
-
-    @cached_property
-    def gray(self) -> np.ndarray:
-        return cv2.cvtColor(self.rgb, cv2.COLOR_RGB2GRAY)
-
-    @cached_property
-    def edges(self) -> np.ndarray:
-        return edge_strength(self.rgb)
-
-    @cached_property
-    def strict_regions(self) -> tuple[int, np.ndarray]:
-        return regions(self.edges, EDGE_THRESHOLD)
+def frame_regions(frame: Frame, prm: ClassicalParams) -> tuple[int, np.ndarray]:
+    """The frame's regions at the strict edge threshold (computed once per frame and setting)."""
+    return frame.derived(("regions", prm.smoothing_sigma, prm.edge_threshold),
+                         lambda: regions(frame_edges(frame, prm), prm.edge_threshold))
 
 
 class ClassicalSegmenter:
     """The embedded segment-everything backend (no weights)."""
 
-    name = "classical"
+    name: ClassVar[str] = "classical"
+    Params: ClassVar[type] = ClassicalParams
 
-    def __init__(self, prm: TrackingParams):
+    def __init__(self, prm: TrackingParams, regions_prm: ClassicalParams = ClassicalParams()):
         self.prm = prm
+        self.regions_prm = regions_prm
+
+    @classmethod
+    def from_params(cls, params: VistaParams) -> "ClassicalSegmenter":
+        return cls(params.tracking, params.backend("classical"))
 
     def segment(self, frame: Frame) -> Segmentation:
-        return segment(frame.rgb, self.prm, frame.edges, frame.strict_regions)
+        return segment(frame.rgb, self.prm, frame_edges(frame, self.regions_prm), frame_regions(frame, self.regions_prm),
+                       self.regions_prm)
 
 
-def edge_strength(rgb: np.ndarray) -> np.ndarray:
+def edge_strength(rgb: np.ndarray, smoothing_sigma: float = ClassicalParams.smoothing_sigma) -> np.ndarray:
     """Largest Lab gradient magnitude over the channels, after Gaussian smoothing."""
-    sm = cv2.GaussianBlur(rgb, (0, 0), SMOOTHING_SIGMA)
+    sm = cv2.GaussianBlur(rgb, (0, 0), smoothing_sigma) if smoothing_sigma > 0 else rgb
     lab = cv2.cvtColor(sm, cv2.COLOR_RGB2LAB).astype(np.float32)
     g = np.zeros(rgb.shape[:2], np.float32)
     for c in range(3):
@@ -82,7 +74,7 @@ def edge_strength(rgb: np.ndarray) -> np.ndarray:
     return g
 
 
-def regions(edges: np.ndarray, threshold: float = EDGE_THRESHOLD) -> tuple[int, np.ndarray]:
+def regions(edges: np.ndarray, threshold: float = ClassicalParams.edge_threshold) -> tuple[int, np.ndarray]:
     """Connected components of pixels below the edge threshold (0 = edge pixels)."""
     return cv2.connectedComponents((edges < threshold).astype(np.uint8), connectivity=4, ltype=cv2.CV_32S)
 
@@ -105,15 +97,16 @@ def grow_back(labels: np.ndarray, px: int = 2) -> np.ndarray:
 
 
 def segment(rgb: np.ndarray, prm: TrackingParams, edges: np.ndarray | None = None,
-            strict: tuple[int, np.ndarray] | None = None) -> Segmentation:
+            strict: tuple[int, np.ndarray] | None = None, regions_prm: ClassicalParams = ClassicalParams()
+            ) -> Segmentation:
     """Masks of distinct objects in an RGB image, as one label image.
 
     ``edges`` and ``strict`` (= ``regions(edges)``) may be passed when already computed.
     """
     h, w = rgb.shape[:2]
-    edges = edge_strength(rgb) if edges is None else edges
-    n, comp = regions(edges, EDGE_THRESHOLD) if strict is None else strict
-    n2, loose = regions(edges, EDGE_THRESHOLD * STABILITY_SPREAD)
+    edges = edge_strength(rgb, regions_prm.smoothing_sigma) if edges is None else edges
+    n, comp = regions(edges, regions_prm.edge_threshold) if strict is None else strict
+    n2, loose = regions(edges, regions_prm.edge_threshold * regions_prm.stability_spread)
     pts = grid_prompts(w, h, prm.grid_points)
     hit = np.unique(comp[pts[:, 1], pts[:, 0]])
     hit = hit[hit > 0]

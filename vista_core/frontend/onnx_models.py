@@ -21,7 +21,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-import onnxruntime as ort
 
 from vista_core.errors import VistaError
 
@@ -56,7 +55,7 @@ def default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def open_session(path: str | os.PathLike, param: str, what: str) -> ort.InferenceSession:
+def open_session(path: str | os.PathLike, param: str, what: str) -> "onnxruntime.InferenceSession":
     """A CPU inference session for ``path``; ``param`` names the setting, ``what`` the model."""
     if path is None or str(path).strip() == "":
         raise ModelError(f"{param} is empty: pass the {what} .onnx")
@@ -65,6 +64,7 @@ def open_session(path: str | os.PathLike, param: str, what: str) -> ort.Inferenc
         raise ModelError(f"{param}: {p} does not exist (expected the {what} .onnx)")
     if p.is_dir():
         raise ModelError(f"{param}: {p} is a folder, not the {what} .onnx file")
+    import onnxruntime as ort  # here, not at import: it takes a while to load and only the ONNX backends need it
     so = ort.SessionOptions()
     so.intra_op_num_threads = default_threads()
     so.inter_op_num_threads = 1
@@ -140,7 +140,7 @@ class Bound:
     """A session matched to a layout: the file's tensor name and shape for every role."""
 
     layout: Layout
-    session: ort.InferenceSession
+    session: "onnxruntime.InferenceSession"
     path: str
     inputs: dict[str, str]
     outputs: dict[str, str]
@@ -168,7 +168,7 @@ def _fmt_shape(shape: list[Any]) -> str:
     return "[" + ", ".join("?" if d is None else str(d) for d in shape) + "]"
 
 
-def describe_session(session: ort.InferenceSession) -> str:
+def describe_session(session: "onnxruntime.InferenceSession") -> str:
     """The file's inputs and outputs, as a one-line text."""
     ins = ", ".join(f"{n} {_fmt_shape(s)} {d}" for n, s, d in tensors(session.get_inputs()))
     outs = ", ".join(f"{n} {_fmt_shape(s)} {d}" for n, s, d in tensors(session.get_outputs()))
@@ -209,7 +209,7 @@ def _match(layout: Layout, ins: list[tuple[str, list[Any], str]],
     return in_map, out_map, None
 
 
-def bind(session: ort.InferenceSession, path: str | os.PathLike, layouts: list[Layout], what: str,
+def bind(session: "onnxruntime.InferenceSession", path: str | os.PathLike, layouts: list[Layout], what: str,
          param: str) -> Bound:
     """Match ``session`` to the first fitting layout, else raise a ModelError explaining why."""
     ins = tensors(session.get_inputs())

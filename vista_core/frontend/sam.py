@@ -49,14 +49,16 @@ smaller mask lying on a larger one keeps its pixels; masks left with fewer than
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
-from vista_core.frontend.onnx_models import (Layout, ModelError, Tensor, is_symbolic, normalise, open_bound, resize_rgb, rgb_uint8,
-                                    static_dim)
-from vista_core.params import TrackingParams
-from vista_core.frontend.classical import Frame, Segmentation, grid_prompts
+from vista_core.frontend.classical import grid_prompts
+from vista_core.frontend.frames import Frame, Segmentation
+from vista_core.frontend.onnx_models import (Layout, ModelError, Tensor, is_symbolic, normalise, open_bound, resize_rgb,
+                                             rgb_uint8, static_dim)
+from vista_core.params import ParamSection, TrackingParams, VistaParams, param
 
 PRED_IOU_THRESHOLD = {"sam1": 0.88, "sam2": 0.8}   # SamAutomaticMaskGenerator / SAM2AutomaticMaskGenerator
 STABILITY_OFFSET = 1.0
@@ -189,20 +191,35 @@ def mask_nms(masks: CroppedMasks, scores: np.ndarray, iou_threshold: float) -> n
     return np.asarray(keep, np.int64)
 
 
+@dataclass(frozen=True)
+class SamParams(ParamSection):
+    """The SAM / SAM 2 segmenter (ONNX files; no weights ship with VISTA)."""
+
+    section: ClassVar[str] = "sam"
+    encoder: str = param("", "", "path", "the image encoder .onnx file")
+    decoder: str = param("", "", "path", "the prompt/mask decoder .onnx file (same model as the encoder)")
+    pred_iou_threshold: float = param(0.88, "", "IoU", "keep masks whose predicted IoU reaches this (SAM's automatic "
+                                                      "mask generator: 0.88)", 0.0, 1.0)
+    pred_iou_threshold_sam2: float = param(0.8, "", "IoU", "the same for SAM 2 image models (SAM 2's generator: 0.8)",
+                                           0.0, 1.0)
+
+
 class SamSegmenter:
     """SAM / SAM 2 automatic mask generation from an ONNX encoder and decoder."""
 
-    name = "sam"
+    name: ClassVar[str] = "sam"
+    Params: ClassVar[type] = SamParams
 
     def __init__(self, encoder_path: str, decoder_path: str, prm: TrackingParams, *,
-                 pred_iou_threshold: float | None = None, batch_size: int | None = None):
+                 pred_iou_threshold: float | None = None, batch_size: int | None = None,
+                 family_thresholds: dict[str, float] | None = None):
         self.prm = prm
-        self.encoder = open_bound(encoder_path, ENCODER_LAYOUTS, "SAM image encoder", "tracking.sam_encoder")
-        self.decoder = open_bound(decoder_path, DECODER_LAYOUTS, "SAM prompt/mask decoder", "tracking.sam_decoder")
+        self.encoder = open_bound(encoder_path, ENCODER_LAYOUTS, "SAM image encoder", "sam.encoder")
+        self.decoder = open_bound(decoder_path, DECODER_LAYOUTS, "SAM prompt/mask decoder", "sam.decoder")
         fe, fd = self.encoder.layout.family, self.decoder.layout.family
         if fe != fd:
-            raise ModelError(f"tracking.sam_encoder {encoder_path} is a {fe} encoder ({self.encoder.layout.name}) but "
-                             f"tracking.sam_decoder {decoder_path} is a {fd} decoder ({self.decoder.layout.name}): "
+            raise ModelError(f"sam.encoder {encoder_path} is a {fe} encoder ({self.encoder.layout.name}) but "
+                             f"sam.decoder {decoder_path} is a {fd} decoder ({self.decoder.layout.name}): "
                              "pass the encoder and decoder of one model")
         self.family = fe
         self.layout = f"{self.encoder.layout.name}+{self.decoder.layout.name}"
@@ -211,11 +228,18 @@ class SamSegmenter:
             self.input_size = 16 * static_dim(embed_shape, 2, 64)
         else:
             self.input_size = static_dim(self.encoder.input_shapes["image"], 2, 1024)
-        self.pred_iou_threshold = PRED_IOU_THRESHOLD[fe] if pred_iou_threshold is None else float(pred_iou_threshold)
+        thresholds = {**PRED_IOU_THRESHOLD, **(family_thresholds or {})}
+        self.pred_iou_threshold = thresholds[fe] if pred_iou_threshold is None else float(pred_iou_threshold)
         self.batched = is_symbolic(self.decoder.input_shapes["coords"], 0)
         self.batch_size = max(1, int(batch_size or POINTS_PER_BATCH)) if self.batched else 1
         self.last_stats: dict[str, int] = {}
         self._maps: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    @classmethod
+    def from_params(cls, params: VistaParams) -> "SamSegmenter":
+        own = params.backend("sam")
+        return cls(own.encoder, own.decoder, params.tracking,
+                   family_thresholds={"sam1": own.pred_iou_threshold, "sam2": own.pred_iou_threshold_sam2})
 
     # ---------------------------------------------------------------- encoder
     def _encode(self, rgb: np.ndarray) -> tuple[dict[str, np.ndarray], int, int]:

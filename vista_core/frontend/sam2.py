@@ -1,7 +1,7 @@
 """Mask propagation with SAM 2 video in ONNX (the ``sam2`` propagator), run by onnxruntime.
 
 Model layout: the four modules exported by sam2-onnx-cpp (github.com/pagarcia/sam2-onnx-cpp,
-``export/onnx_export.py``, its "legacy" set), in one folder ``prm.sam2_models``. File names:
+``export/onnx_export.py``, its "legacy" set), in one folder, the ``sam2.models`` parameter. File names:
 ``image_encoder.onnx``, ``image_decoder.onnx``, ``memory_attention.onnx``,
 ``memory_encoder.onnx`` (its current exporter), or with a model-size suffix such as
 ``image_encoder_tiny.onnx`` (its earlier README); ``mask_decoder*.onnx`` is accepted for the
@@ -79,15 +79,16 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
+from vista_core.frontend.frames import Frame
 from vista_core.frontend.onnx_models import Layout, ModelError, Tensor, normalise, open_bound, resize_rgb, rgb_uint8, static_dim
-from vista_core.params import TrackingParams
-from vista_core.frontend.classical import Frame
+from vista_core.params import ParamSection, TrackingParams, VistaParams, param
 
-PARAM = "tracking.sam2_models"
+PARAM = "sam2.models"
 ROLE_STEMS = {
     "image_encoder": ("image_encoder",),
     "mask_decoder": ("image_decoder", "mask_decoder"),
@@ -192,10 +193,22 @@ class _Track:
     recent: deque = field(default_factory=deque)   # newest first
 
 
+@dataclass(frozen=True)
+class Sam2Params(ParamSection):
+    """The SAM 2 video propagator (ONNX files; no weights ship with VISTA)."""
+
+    section: ClassVar[str] = "sam2"
+    models: str = param("", "", "path", "folder with the image_encoder, memory_attention, memory_encoder and "
+                                        "mask_decoder .onnx files (sam2-onnx-cpp exports)")
+    max_recent: int = param(MAX_RECENT, "", "frames", "recent frames kept in the memory bank besides the conditioning "
+                                                     "frame (SAM 2: num_maskmem = 7)", 0, 64)
+
+
 class Sam2Propagator:
     """Masks in frame k -> masks in frame k+1 with SAM 2's memory, per object (see module doc)."""
 
-    name = "sam2"
+    name: ClassVar[str] = "sam2"
+    Params: ClassVar[type] = Sam2Params
 
     def __init__(self, model_dir: str, prm: TrackingParams, *, max_recent: int = MAX_RECENT):
         if prm.prompt not in ("mask", "box", "point"):
@@ -214,6 +227,11 @@ class Sam2Propagator:
         self._shared_pos: np.ndarray | None = None
         self._tracks: dict[int, _Track] = {}
         self._enc: _Encoded | None = None
+
+    @classmethod
+    def from_params(cls, params: VistaParams) -> "Sam2Propagator":
+        own = params.backend("sam2")
+        return cls(own.models, params.tracking, max_recent=own.max_recent)
 
     # ---------------------------------------------------------------- models
     def _encode(self, frame: Frame) -> _Encoded:

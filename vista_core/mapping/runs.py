@@ -8,7 +8,7 @@
       map.vmap             the landmark map (see vista_core.mapping.landmark_map)
       map.ply              landmark positions, for other tools
       map_ellipsoids.glb   2-sigma covariance ellipsoids
-      masks/               classical tracker only: per frame a 16-bit PNG, pixel = track id, 0 = none
+      masks/               auto tracker only: per frame a 16-bit PNG, pixel = track id, 0 = none
 """
 
 from __future__ import annotations
@@ -28,7 +28,9 @@ from vista_core.params import VistaParams, to_dict
 from vista_core.mapping.triangulation import OK, triangulate_tracks
 from vista_core.errors import VistaError
 
-TRACKERS = ("classical", "groundtruth")
+# auto: the auto-segmentation tracker with the backends tracking.segmenter / .propagator name;
+# groundtruth: one track per object of the sequence's masks/
+TRACKERS = ("auto", "groundtruth")
 
 
 class RunError(VistaError):
@@ -42,8 +44,9 @@ class Run:
     map: landmark_map.LandmarkMap
 
     @property
-    def oblique(self) -> bool:
-        return bool(self.info.get("oblique", False))
+    def camera_tilt_deg(self) -> float:
+        """Median camera tilt off nadir (deg); the submap stage picks Ω by it."""
+        return float(self.info.get("camera_tilt_deg", self.map.meta.get("camera_tilt_deg", 0.0)))
 
     def sequence(self) -> Sequence:
         path = Path(self.info["sequence"])
@@ -80,15 +83,15 @@ def camera_tilt_deg(poses: np.ndarray) -> float:
 
 def make_tracks(seq: Sequence, tracker: str, params: VistaParams, masks_dir: Path | None = None,
                 progress: bool = False) -> tuple[tracks_mod.Tracks, dict]:
-    """Tracks and timings; the classical tracker also writes its label images to ``masks_dir``."""
+    """Tracks and timings; the auto-segmentation tracker also writes its label images to ``masks_dir``."""
     if tracker == "groundtruth":
         return tracks_mod.groundtruth_tracks(seq, params.tracking.min_track_area, progress), {}
-    if tracker == "classical":
+    if tracker == "auto":
         from vista_core.frontend.tracker import track_sequence
         if masks_dir is not None:
             masks_dir.mkdir(parents=True, exist_ok=True)
-        return track_sequence(seq, params.tracking, masks_dir, progress)
-    raise ValueError(f"unknown tracker {tracker!r} (known: {', '.join(TRACKERS)})")
+        return track_sequence(seq, params, masks_dir, progress)
+    raise RunError(f"unknown tracker {tracker!r} (known: {', '.join(TRACKERS)})")
 
 
 def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, workers: int = 0,
@@ -101,8 +104,7 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
     first = np.array([tracks.frame[tracks.offsets[t]] for t in idx], np.int64)
     last = np.array([tracks.frame[tracks.offsets[t + 1] - 1] for t in idx], np.int64)
     tilt = camera_tilt_deg(seq.poses)
-    meta = {"sequence": str(seq.root.resolve()), "camera_tilt_deg": round(tilt, 2),
-            "oblique": tilt > params.submaps.oblique_tilt}
+    meta = {"sequence": str(seq.root.resolve()), "camera_tilt_deg": round(tilt, 2)}
     lm = landmark_map.LandmarkMap(np.arange(1, len(idx) + 1, dtype=np.uint32), tri.position[idx],
                                   tri.covariance[idx], lengths[idx], tracks.track_id[idx].astype(np.int64),
                                   first, last, meta)
@@ -112,7 +114,7 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
     return lm, stats
 
 
-def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaParams, tracker: str = "classical",
+def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaParams, tracker: str = "auto",
             overwrite: bool = False, workers: int = 0, progress: bool = True) -> dict:
     """``vista map``: write RUN from SEQUENCE; returns run.json's content."""
     from vista_core.io_utils import atomic_directory, atomic_write_text
@@ -132,8 +134,10 @@ def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaPa
         map_bytes = landmark_map.save(lm, tmp / "map.vmap")
         landmark_map.export_ply(lm, tmp / "map.ply")
         landmark_map.export_ellipsoids_glb(lm, tmp / "map_ellipsoids.glb")
-        info = {"sequence": str(seq.root.resolve()), "tracker": tracker, "frames": len(seq),
-                "camera_tilt_deg": lm.meta["camera_tilt_deg"], "oblique": lm.meta["oblique"],
+        backends = {"segmenter": params.tracking.segmenter, "propagator": params.tracking.propagator} \
+            if tracker == "auto" else {}
+        info = {"sequence": str(seq.root.resolve()), "tracker": tracker, **backends, "frames": len(seq),
+                "camera_tilt_deg": lm.meta["camera_tilt_deg"],
                 "has_groundtruth": seq.groundtruth is not None, **stats,
                 "map_bytes": map_bytes, "map_bytes_per_landmark": round(map_bytes / len(lm), 2),
                 "tracking_s": round(t_track, 3), "tracking_timing": {k: round(v, 3) for k, v in timing.items()},

@@ -118,21 +118,15 @@ def triangulate_track(poses: np.ndarray, K: np.ndarray, uv: np.ndarray, prm: Map
     return OK, x, cov, chi2
 
 
-_STATE: dict = {}
-
-
-def _init(poses: np.ndarray, K: np.ndarray, prm: MappingParams) -> None:
-    _STATE.update(poses=poses, K=K, prm=prm)
-
-
-def _work(job: tuple[np.ndarray, np.ndarray]):
+def _work(shared: tuple[np.ndarray, np.ndarray, MappingParams], job: tuple[np.ndarray, np.ndarray]):
+    poses, K, prm = shared
     frames, uv = job
-    return triangulate_track(_STATE["poses"][frames], _STATE["K"], uv, _STATE["prm"])
+    return triangulate_track(poses[frames], K, uv, prm)
 
 
 def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
-                       workers: int = 0, progress: bool = False) -> TriangulationResult:
-    """Triangulate every track; poses are camera-to-odometry (N, 4, 4)."""
+                       workers: int = 0, progress: bool | str = False) -> TriangulationResult:
+    """Triangulate every track; poses are camera-to-odometry (N, 4, 4). ``progress``: a bar (its label, if a string)."""
     import time
     t0 = time.perf_counter()
     K = camera.K
@@ -140,8 +134,9 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     for t in range(len(tracks)):
         frames, uv = tracks.detections(t)
         jobs.append((frames.astype(np.int64), undistort(camera, uv)))
-    out = parallel_map(_work, jobs, _init, (poses, K, prm), workers, min_jobs=200, chunksize=32,
-                       progress="triangulating" if progress else None, unit="track")
+    out = parallel_map(_work, jobs, (poses, K, prm), workers, min_jobs=200, chunksize=32,
+                       progress=progress if isinstance(progress, str) else ("triangulating" if progress else None),
+                       unit="track")
     n = len(out)
     status = np.array([r[0] for r in out], np.int8).reshape(n)
     pos = np.array([r[1] for r in out], float).reshape(n, 3)

@@ -1,17 +1,18 @@
 """Re-matching for interactive tuning: rerun only what a parameter change invalidates.
 
-The landmark filter and submaps depend on Ω, w, α, n_max; a pair's CLIPPER result on σ, ε,
-γ and the two submaps' member sets; pruning on θ_RP only (from the cached roll and pitch);
-the hypotheses on S_max only. Pair results are cached by (CLIPPER parameters, members of
-A's submap, members of B's submap), so a change that leaves most windows as they were (Ω,
-n_max) reruns few pairs, and going back to earlier values reruns none. Long searches run on
-a persistent process pool in small batches and stop early when asked to.
+The landmark filter and submaps depend on the ``submaps`` section; a pair's CLIPPER result
+on the ``clipper`` section and the two submaps' member sets; pruning on θ_RP only (from
+the cached roll and pitch); the hypotheses on S_max only. Caches are keyed by the frozen
+parameter sections themselves, so a field added to a section can never serve a stale
+result. Pair results are keyed by (clipper section, members of A's submap, members of B's
+submap): a change that leaves most windows as they were (Ω, n_max) reruns few pairs, and
+going back to earlier values reruns none. Long searches run on a persistent process pool
+in small batches and stop early when asked to.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -20,23 +21,16 @@ from typing import Callable
 import numpy as np
 
 from vista_core.matching import submaps as submaps_mod
-from vista_core.params import ClipperParams, SubmapParams, VistaParams
-from vista_core.matching.search import PairResult, SearchResult, is_pruned, match_submaps, pair_arrays, time_stats
+from vista_core.matching.pairs import PairResult, PairSet, time_stats
+from vista_core.matching.search import SearchResult, all_pairs, match_submaps
+from vista_core.parallel import worker_count
+from vista_core.params import VistaParams
 
 MAX_CACHED_PAIRS = 500_000
 
 
 class Cancelled(Exception):
     """A newer request made this one stale."""
-
-
-def _clipper_key(c: ClipperParams) -> tuple:
-    return (c.sigma, c.epsilon, c.min_pair_distance, c.rounding)
-
-
-def _submap_key(p: SubmapParams, oblique: bool) -> tuple:
-    return (p.inlier_percentile_oblique if oblique else p.inlier_percentile, p.window_size, p.window_step,
-            p.max_landmarks, p.min_landmarks)
 
 
 def _pair_job(job: tuple) -> PairResult:
@@ -54,12 +48,12 @@ class Progress:
 class Rematcher:
     """Submaps and all-to-all search of two maps, recomputed incrementally as parameters change."""
 
-    def __init__(self, points_a: np.ndarray, points_b: np.ndarray, oblique_a: bool = False,
-                 oblique_b: bool = False, workers: int = 0):
+    def __init__(self, points_a: np.ndarray, points_b: np.ndarray, tilt_a_deg: float = 0.0, tilt_b_deg: float = 0.0,
+                 workers: int = 0):
         self.points_a = np.asarray(points_a, float).reshape(-1, 3)
         self.points_b = np.asarray(points_b, float).reshape(-1, 3)
-        self.oblique = (oblique_a, oblique_b)
-        self.workers = workers or os.cpu_count() or 1
+        self.tilts = (float(tilt_a_deg), float(tilt_b_deg))
+        self.workers = worker_count(workers)
         self._pairs: dict[tuple, PairResult] = {}
         self._submaps: dict[tuple, submaps_mod.Submaps] = {}
         self._pool = None
@@ -67,32 +61,28 @@ class Rematcher:
 
     # ------------------------------------------------------------------ submaps
     def submaps(self, params: VistaParams) -> tuple[submaps_mod.Submaps, submaps_mod.Submaps]:
-        """A's and B's submaps under ``params`` (cached per submap parameters)."""
+        """A's and B's submaps under ``params`` (cached per submap section)."""
         out = []
-        for pts, obl in ((self.points_a, self.oblique[0]), (self.points_b, self.oblique[1])):
-            key = (pts is self.points_b,) + _submap_key(params.submaps, obl)
+        for which, (pts, tilt) in enumerate(((self.points_a, self.tilts[0]), (self.points_b, self.tilts[1]))):
+            key = (which, params.submaps)
             if key not in self._submaps:
-                self._submaps[key] = submaps_mod.build(pts, params.submaps, obl)
+                self._submaps[key] = submaps_mod.build(pts, params.submaps, tilt)
             out.append(self._submaps[key])
         return out[0], out[1]
 
     # ------------------------------------------------------------------ pairs
-    def _key(self, params: VistaParams, ma: np.ndarray, mb: np.ndarray) -> tuple:
-        return _clipper_key(params.clipper) + (ma.tobytes(), mb.tobytes())
+    @staticmethod
+    def _key(params: VistaParams, ma: np.ndarray, mb: np.ndarray) -> tuple:
+        return (params.clipper, ma.tobytes(), mb.tobytes())
 
     def seed(self, result: SearchResult, params: VistaParams) -> int:
         """Fill the cache from a saved search made with ``params``; returns the pairs taken."""
         p = result.pairs
-        off = p["assoc_offsets"]
         ma_all, mb_all = result.submaps_a.members, result.submaps_b.members
-        for k in range(len(p["size"])):
-            ma, mb = ma_all[p["sub_a"][k]], mb_all[p["sub_b"][k]]
-            la = np.searchsorted(ma, p["assoc_a"][off[k]:off[k + 1]])
-            lb = np.searchsorted(mb, p["assoc_b"][off[k]:off[k + 1]])
-            self._pairs[self._key(params, ma, mb)] = PairResult(
-                int(p["size"][k]), float(p["score"][k]), p["T_ab"][k], p["rpy_deg"][k], bool(p["pruned"][k]),
-                float(p["seconds"][k]), np.stack([la, lb], 1).astype(np.int64))
-        return len(p["size"])
+        for k in range(len(p)):
+            ma, mb = ma_all[p.sub_a[k]], mb_all[p.sub_b[k]]
+            self._pairs[self._key(params, ma, mb)] = p.result(k, ma, mb)
+        return len(p)
 
     def match_pair(self, params: VistaParams, i: int, j: int) -> PairResult:
         """One pair (submap i of A, submap j of B), in this process."""
@@ -149,14 +139,12 @@ class Rematcher:
     def _assemble(self, params, sa, sb, keys, wall: float, cached: int) -> SearchResult:
         n_a, n_b = len(sa), len(sb)
         res = [self._pairs[keys[i][j]] for i in range(n_a) for j in range(n_b)]
-        ii, jj = np.meshgrid(np.arange(n_a), np.arange(n_b), indexing="ij")
-        rpy = np.array([r.rpy_deg for r in res], float).reshape(-1, 3)
-        sizes = np.array([r.size for r in res], np.int64)
-        pruned = is_pruned(rpy, params.search.max_roll_pitch) | (sizes < 3)  # under this θ_RP, not the cached one
-        pairs = pair_arrays(ii.ravel(), jj.ravel(), res, sa.members, sb.members, pruned)
+        pairs = all_pairs(n_a, n_b)
+        found = PairSet.from_results(pairs[:, 0], pairs[:, 1], res, sa.members, sb.members)
+        found = found.repruned(params.search.max_roll_pitch)  # under this θ_RP, not the cached one
         info = {"n_pairs": len(res), "submaps_a": n_a, "submaps_b": n_b, "wall_s": round(wall, 3),
-                "pairs_from_cache": cached, "workers": self.workers, "time_per_pair_ms": time_stats(pairs["seconds"])}
-        return SearchResult(pairs, sa, sb, info)
+                "pairs_from_cache": cached, "workers": self.workers, "time_per_pair_ms": time_stats(found.seconds)}
+        return SearchResult(found, sa, sb, info)
 
     def close(self) -> None:
         if self._pool is not None:

@@ -36,15 +36,20 @@ def mahalanobis_inliers(points: np.ndarray, percentile: float) -> np.ndarray:
     return d <= np.percentile(d, percentile)
 
 
-def build(points: np.ndarray, prm: SubmapParams, oblique: bool = False) -> Submaps:
-    """Submaps of landmark positions ``points`` (N, 3).
+def inlier_percentile(prm: SubmapParams, camera_tilt_deg: float) -> float:
+    """Ω for a map seen at this median camera tilt (deg off nadir): the oblique one above ``oblique_tilt``."""
+    return prm.inlier_percentile_oblique if camera_tilt_deg > prm.oblique_tilt else prm.inlier_percentile
+
+
+def build(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0) -> Submaps:
+    """Submaps of landmark positions ``points`` (N, 3) of a map seen at ``camera_tilt_deg``.
 
     Centres lie on a grid of spacing α over the inliers' xy extent; each submap holds the
     inliers inside its w x w window, at most the n_max closest to its centre; submaps with
     fewer than ``min_landmarks`` landmarks are dropped.
     """
     points = np.asarray(points, float).reshape(-1, 3)
-    inl = mahalanobis_inliers(points, prm.inlier_percentile_oblique if oblique else prm.inlier_percentile)
+    inl = mahalanobis_inliers(points, inlier_percentile(prm, camera_tilt_deg))
     idx = np.flatnonzero(inl)
     if len(idx) == 0:
         return Submaps(np.zeros((0, 2)), (), prm.window_size, inl)
@@ -68,13 +73,13 @@ def build(points: np.ndarray, prm: SubmapParams, oblique: bool = False) -> Subma
     return Submaps(np.array(keep_c).reshape(-1, 2), tuple(members), prm.window_size, inl)
 
 
-def by_id_order(points: np.ndarray, ids: np.ndarray, prm: SubmapParams, oblique: bool = False) -> Submaps:
+def by_id_order(points: np.ndarray, ids: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0) -> Submaps:
     """SOS-Match style submaps: runs of consecutive landmark ids instead of geometric windows.
 
     Each holds n_max landmarks, consecutive windows overlapping by half (a baseline).
     """
     points = np.asarray(points, float).reshape(-1, 3)
-    inl = mahalanobis_inliers(points, prm.inlier_percentile_oblique if oblique else prm.inlier_percentile)
+    inl = mahalanobis_inliers(points, inlier_percentile(prm, camera_tilt_deg))
     idx = np.flatnonzero(inl)
     idx = idx[np.argsort(ids[idx], kind="stable")]
     n = prm.max_landmarks

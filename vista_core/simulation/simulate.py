@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import time
 import zlib
@@ -13,12 +12,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from vista_core.errors import VistaError
 from vista_core.dataset import Camera, GroundTruthObject, format_tum, write_camera, write_groundtruth
 from vista_core.geometry import invert_pose, make_pose, rot_z
 from vista_core.io_utils import atomic_directory, atomic_write_text
+from vista_core.parallel import imap, worker_count
+from vista_core.progress import bar as progress_bar
 from vista_core.simulation import render as render_mod
 from vista_core.simulation.scenes import INDOOR_SEASON, SCENES, SEASONS, appearance_for, build_layout
 from vista_core.simulation.trajectories import TRAJECTORIES, generate
+
+
+class SimulationError(VistaError):
+    """A simulation cannot be made as configured; the message says which setting."""
 
 
 @dataclass(frozen=True)
@@ -47,31 +53,31 @@ class SimulationConfig:
 
     def resolved(self) -> "SimulationConfig":
         if self.scene not in SCENES:
-            raise ValueError(f"unknown scene {self.scene!r} (known: {', '.join(SCENES)})")
+            raise SimulationError(f"unknown scene {self.scene!r} (known: {', '.join(SCENES)})")
         if self.camera not in ("nadir", "oblique"):
-            raise ValueError(f"unknown camera {self.camera!r} (use nadir or oblique)")
+            raise SimulationError(f"unknown camera {self.camera!r} (use nadir or oblique)")
         indoor = self.scene.startswith("highbay")
         season = self.season or (INDOOR_SEASON if indoor else "summer-1")
         if indoor and season != INDOOR_SEASON:
-            raise ValueError(f"scene {self.scene} is indoors and has no seasons (got --season {season})")
+            raise SimulationError(f"scene {self.scene} is indoors and has no seasons (got --season {season})")
         if not indoor and season not in SEASONS:
-            raise ValueError(f"unknown season {season!r} (known: {', '.join(SEASONS)})")
+            raise SimulationError(f"unknown season {season!r} (known: {', '.join(SEASONS)})")
         traj = self.trajectory or ("lawnmower" if self.camera == "nadir" else "loop")
         if traj not in TRAJECTORIES:
-            raise ValueError(f"unknown trajectory {traj!r} (known: {', '.join(TRAJECTORIES)})")
+            raise SimulationError(f"unknown trajectory {traj!r} (known: {', '.join(TRAJECTORIES)})")
         tilt = self.tilt if self.tilt is not None else (0.0 if self.camera == "nadir" else 45.0)
         if not 0 <= tilt < 80:
-            raise ValueError("tilt must be in [0, 80) degrees off nadir")
+            raise SimulationError("tilt must be in [0, 80) degrees off nadir")
         alt = self.altitude or ((3.5 if self.camera == "nadir" else 3.0) if indoor else (40.0 if self.camera == "nadir" else 35.0))
         frames = self.frames or (300 if indoor else 400)
         if frames < 2:
-            raise ValueError("frames must be at least 2")
+            raise SimulationError("frames must be at least 2")
         if self.image_format not in ("jpg", "png"):
-            raise ValueError("image format must be jpg or png")
+            raise SimulationError("image format must be jpg or png")
         if self.width < 16 or self.height < 16:
-            raise ValueError("image size must be at least 16 x 16")
+            raise SimulationError("image size must be at least 16 x 16")
         if self.drift < 0 or self.noise < 0:
-            raise ValueError("drift and noise must not be negative")
+            raise SimulationError("drift and noise must not be negative")
         return replace(self, season=season, trajectory=traj, tilt=float(tilt), altitude=float(alt), frames=int(frames))
 
     def camera_model(self) -> Camera:
@@ -110,33 +116,43 @@ def odometry(poses_world: np.ndarray, rng: np.random.Generator, pos_walk: float,
     return make_pose(est_r, est_p)
 
 
-# ----------------------------------------------------------------------------- rendering workers
+# ----------------------------------------------------------------------------- rendering
 
-_WORK: dict = {}
+class _FrameWriter:
+    """Renders and writes frames; sent once to each pool worker, which builds its renderer on first use."""
+
+    def __init__(self, appearance, camera: Camera, poses: np.ndarray, seed: int, noise: float, out: Path, fmt: str):
+        self.appearance, self.camera, self.poses = appearance, camera, poses
+        self.seed, self.noise, self.out, self.format = seed, noise, out, fmt
+        self._renderer = None
+        self._sensor = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_renderer": None, "_sensor": None}
+
+    def write(self, index: int) -> int:
+        if self._renderer is None:
+            self._renderer = render_mod.Renderer(self.appearance, self.camera)
+            self._sensor = render_mod.Sensor(self.camera, self.noise, self.seed)
+        rgb, ids, _ = self._renderer.render(self.poses[index])
+        img = self._sensor(rgb, np.random.default_rng([self.seed, index]))
+        stem = f"{index:06d}"
+        if self.format == "jpg":
+            ok = cv2.imwrite(str(self.out / "images" / f"{stem}.jpg"), img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 94])
+        else:
+            ok = cv2.imwrite(str(self.out / "images" / f"{stem}.png"), img[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        ok &= cv2.imwrite(str(self.out / "masks" / f"{stem}.png"), ids, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        if not ok:
+            raise OSError(f"could not write frame {stem} to {self.out}")
+        return index
 
 
-def _init_worker(state: dict, threads: int) -> None:
-    cv2.setNumThreads(threads)
-    _WORK.clear()
-    _WORK.update(state)
-    _WORK["renderer"] = render_mod.Renderer(state["appearance"], state["camera"])
-    _WORK["sensor"] = render_mod.Sensor(state["camera"], state["noise"], state["seed"])
+def _write_frame(writer: _FrameWriter, index: int) -> int:
+    return writer.write(index)
 
 
-def _render_frame(index: int) -> int:
-    w = _WORK
-    rgb, ids, _ = w["renderer"].render(w["poses"][index])
-    img = w["sensor"](rgb, np.random.default_rng([w["seed"], index]))
-    out: Path = w["out"]
-    stem = f"{index:06d}"
-    if w["format"] == "jpg":
-        ok = cv2.imwrite(str(out / "images" / f"{stem}.jpg"), img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 94])
-    else:
-        ok = cv2.imwrite(str(out / "images" / f"{stem}.png"), img[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    ok &= cv2.imwrite(str(out / "masks" / f"{stem}.png"), ids, [cv2.IMWRITE_PNG_COMPRESSION, 3])
-    if not ok:
-        raise OSError(f"could not write frame {stem} to {out}")
-    return index
+def _one_opencv_thread() -> None:
+    cv2.setNumThreads(1)  # a pool worker: the pool already uses every core
 
 
 @dataclass
@@ -180,35 +196,20 @@ def simulate(config: SimulationConfig, out: str | os.PathLike, overwrite: bool =
         atomic_write_text(tmp / "groundtruth_poses.txt", format_tum(stamps, poses_world, "camera-to-world, ground truth"))
         write_groundtruth(tmp / "groundtruth.json", t_world_odom,
                           [GroundTruthObject(o.id, tuple(o.center), tuple(o.size), o.label) for o in layout.objects])
-        state = dict(appearance=appearance, camera=camera, poses=poses_world, seed=cfg.sequence_seed(),
-                     noise=cfg.noise, out=tmp, format=cfg.image_format)
-        workers = cfg.workers or os.cpu_count() or 1
+        writer = _FrameWriter(appearance, camera, poses_world, cfg.sequence_seed(), cfg.noise, tmp, cfg.image_format)
+        workers = worker_count(cfg.workers)
         t_render = time.perf_counter()
         done_at: list[float] = []
-        indices = range(cfg.frames)
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=cfg.frames, desc=f"rendering {Path(out).name}", unit="frame", leave=False)
+        bar = progress_bar(cfg.frames, f"rendering {Path(out).name}", "frame") if progress else None
         try:
-            if workers > 1 and cfg.frames > 16:
-                # spawn, not fork: forking a process whose libraries hold thread pools can deadlock
-                with mp.get_context("spawn").Pool(workers, _init_worker, (state, 1)) as pool:
-                    for _ in pool.imap_unordered(_render_frame, indices, chunksize=4):
-                        done_at.append(time.perf_counter())
-                        if bar:
-                            bar.update()
-            else:
-                _init_worker(state, cv2.getNumThreads())
-                for i in indices:
-                    _render_frame(i)
-                    done_at.append(time.perf_counter())
-                    if bar:
-                        bar.update()
+            for _ in imap(_write_frame, range(cfg.frames), writer, workers, min_jobs=17, chunksize=4, ordered=False,
+                          setup=_one_opencv_thread if workers > 1 else None):
+                done_at.append(time.perf_counter())
+                if bar:
+                    bar.update()
         finally:
             if bar:
                 bar.close()
-            _WORK.clear()
         render_s = time.perf_counter() - t_render
         meta = {"generator": "vista simulate", **asdict(cfg), "sequence_seed": cfg.sequence_seed(), "path_seed": cfg.path_seed(),
                 "drift_position_walk_m_per_sqrt_m": pos_walk * cfg.drift,
