@@ -85,7 +85,9 @@ def pr_curve(size: np.ndarray, pruned: np.ndarray, correct: np.ndarray, relevant
     ``size`` is whatever strength the method thresholds: |S| for VISTA, RANSAC inliers for ORB.
     """
     n_rel = int(relevant.sum())
-    top = int(size.max()) if len(size) else 0
+    pruned = np.asarray(pruned, bool)
+    # beyond the largest pair that can be a hypothesis every point is empty (and pruned pairs' sizes do not matter)
+    top = int(size[~pruned].max()) if (~pruned).any() else 0
     out = []
     for k in range(0, top + 1):
         hyp = is_hypothesis(size, pruned, k)

@@ -185,6 +185,13 @@ class ClipperParams(ParamSection):
                                 choices=("none", "geometric"))
     min_size_ratio: float = param(0.0, "", "ratio", "object-size term: drop associations whose objects' size ratio "
                                                     "min/max is below this (0: keep all)", 0.0, 1.0)
+    tolerance_scale: float = param(1.0, "", "factor", "solver option: multiplies the gradient ascent's stopping "
+                                                      "tolerances (1 = the reference's iterates)", 1.0, 1e9)
+    kcore_pruning: str = param("off", "", "", "solver option (CLIPPER+): before the gradient ascent, drop associations "
+                                              "whose k-core number rules them out of a clique as large as a greedy one",
+                               choices=("off", "on"))
+    warm_start: str = param("off", "", "", "solver option, inspector only: start a pair from its solution under the "
+                                           "previous σ, ε or γ instead of u0 = 1", choices=("off", "on"))
 
 
 @dataclass(frozen=True)
@@ -196,7 +203,10 @@ class SearchParams(ParamSection):
                                      ui=(0, 30, 1), label="min |S|")
     max_roll_pitch: float = param(6.0, "θ_RP", "deg", "prune transforms whose roll or pitch exceeds this", 0.0, 180.0,
                                   ui=(0.0, 45.0, 0.5), label="roll/pitch")
-    workers: int = param(0, "", "processes", "process pool size; 0 = all cores", 0, 1024)
+    workers: int = param(0, "", "threads", "threads matching submap pairs; 0 = all cores", 0, 1024)
+    max_pairs: int = param(5_000_000, "", "pairs", "refuse a search of more submap pairs (α and w decide how many)", 1, 10**9)
+    prefilter_top_k: int = param(0, "K", "submaps", "approximate prefilter: match each submap of A only with the K submaps "
+                                                   "of B of most similar distance histogram (0: off, every pair)", 0, 10**6)
     max_pair_edges: int = param(50_000_000, "", "edges", "refuse a submap pair whose consistency graph would hold more "
                                                          "consistent association pairs (about 24 bytes each)", 1, 10**10)
 

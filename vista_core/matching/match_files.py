@@ -25,7 +25,7 @@ from vista_core.params import VistaParams, to_dict
 
 PAIR_KEYS = tuple(PairSet.__dataclass_fields__)
 # written by older versions without these arrays; read as all-false
-OPTIONAL_PAIR_KEYS = ("bounded",)
+OPTIONAL_PAIR_KEYS = ("bounded", "filtered")
 
 
 def _submaps_arrays(s: submaps_mod.Submaps, prefix: str) -> dict:
@@ -70,7 +70,8 @@ def load_match(path: str | os.PathLike) -> SearchResult:
     except (KeyError, ValueError, OSError) as exc:
         raise SearchError(f"{path}: damaged match files ({exc})") from None
     n = len(arrays["size"])
-    arrays.setdefault("bounded", np.zeros(n, bool))
+    for key in OPTIONAL_PAIR_KEYS:
+        arrays.setdefault(key, np.zeros(n, bool))
     if any(len(arrays[k]) != n for k in ("sub_a", "sub_b", "score", "T_ab", "pruned")) or \
             arrays["assoc_offsets"][-1] != len(arrays["assoc_a"]):
         raise SearchError(f"{path / 'pairs.npz'}: arrays disagree in length")

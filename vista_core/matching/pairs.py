@@ -39,6 +39,8 @@ class PairResult:
     seconds: float
     assoc: np.ndarray  # (|S|, 2) local indices (into submap a's, submap b's members)
     bounded: bool = False  # the solver was skipped: a bound proved |S| < MIN_TRANSFORM_SIZE
+    filtered: bool = False  # not matched: the approximate prefilter left the pair out
+    u_support: tuple[np.ndarray, np.ndarray, int] | None = None  # final u's nonzeros (index, value, of n), for warm starts
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,7 @@ class PairSet:
     assoc_a: np.ndarray        # (sum |S|,) landmark index in A
     assoc_b: np.ndarray        # (sum |S|,) landmark index in B
     bounded: np.ndarray        # (P,) bool, solver skipped by an exact bound (|S| < 3 proved)
+    filtered: np.ndarray       # (P,) bool, not matched: left out by the approximate prefilter
 
     def __len__(self) -> int:
         return len(self.size)
@@ -108,14 +111,19 @@ class PairSet:
             assoc_offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
             assoc_a=np.concatenate(assoc_a).astype(np.int64) if results else empty,
             assoc_b=np.concatenate(assoc_b).astype(np.int64) if results else empty,
-            bounded=np.array([r.bounded for r in results], bool))
+            bounded=np.array([r.bounded for r in results], bool),
+            filtered=np.array([r.filtered for r in results], bool))
 
     def result(self, k: int, members_a: np.ndarray, members_b: np.ndarray) -> PairResult:
         """Pair k as a PairResult, its associations local to the submaps with these members."""
         la, lb = self.associations(k)
         local = np.stack([np.searchsorted(members_a, la), np.searchsorted(members_b, lb)], 1).astype(np.int64)
         return PairResult(int(self.size[k]), float(self.score[k]), self.T_ab[k], self.rpy_deg[k], bool(self.pruned[k]),
-                          float(self.seconds[k]), local, bool(self.bounded[k]))
+                          float(self.seconds[k]), local, bool(self.bounded[k]), bool(self.filtered[k]))
+
+
+# a pair the prefilter left out: no associations, no transform
+FILTERED = PairResult(0, 0.0, np.eye(4), np.full(3, np.nan), True, 0.0, np.zeros((0, 2), np.int64), filtered=True)
 
 
 def time_stats(seconds: np.ndarray) -> dict:

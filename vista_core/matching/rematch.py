@@ -6,13 +6,15 @@ the cached roll and pitch); the hypotheses on S_max only. Caches are keyed by th
 parameter sections themselves, so a field added to a section can never serve a stale
 result. Pair results are keyed by (clipper section, members of A's submap, members of B's
 submap): a change that leaves most windows as they were (Ω, n_max) reruns few pairs, and
-going back to earlier values reruns none. Long searches run on a persistent process pool
-in small batches and stop early when asked to.
+going back to earlier values reruns none.
+
+Pairs run on the compiled path's threads (``engine.PairEngine``). ``cancel()`` stops the
+running pair or search at once, also in the middle of a long solve; a search hands out
+partial results (every pair done so far) at a fixed pace while it runs.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import threading
 import time
 from dataclasses import dataclass
@@ -21,43 +23,48 @@ from typing import Callable
 import numpy as np
 
 from vista_core.matching import submaps as submaps_mod
-from vista_core.matching.pairs import PairResult, PairSet, time_stats
-from vista_core.matching.search import SearchResult, all_pairs, match_submaps
+from vista_core.matching.engine import Cancelled, PairEngine, PairInputs
+from vista_core.matching.pairs import FILTERED, PairResult, PairSet, time_stats
+from vista_core.matching.prefilter import candidate_mask
+from vista_core.matching.search import SearchResult, all_pairs, check_search_size
 from vista_core.parallel import worker_count
 from vista_core.params import VistaParams
 
 MAX_CACHED_PAIRS = 500_000
+# a pair not computed yet, as partial results show it: no associations, no transform
+PENDING = PairResult(0, 0.0, np.eye(4), np.full(3, np.nan), True, 0.0, np.zeros((0, 2), np.int64))
+
+__all__ = ["Cancelled", "Progress", "Rematcher", "PENDING"]
 
 
-class Cancelled(Exception):
-    """A newer request made this one stale."""
-
-
-def _pair_job(job: tuple) -> PairResult:
-    points_a, points_b, params = job
-    return match_submaps(points_a, points_b, params)
-
-
-@dataclass
+@dataclass(frozen=True)
 class Progress:
-    done: int
+    done: int          # pairs with a result, cached ones included
     total: int
-    cached: int
+    cached: int        # pairs taken from the cache when this search began
+    elapsed_s: float
+    remaining_s: float | None  # estimate from the pace so far; None until a few pairs are done
+
+    @property
+    def partial(self) -> bool:
+        return self.done < self.total
 
 
 class Rematcher:
     """Submaps and all-to-all search of two maps, recomputed incrementally as parameters change."""
 
     def __init__(self, points_a: np.ndarray, points_b: np.ndarray, tilt_a_deg: float = 0.0, tilt_b_deg: float = 0.0,
-                 workers: int = 0):
-        self.points_a = np.asarray(points_a, float).reshape(-1, 3)
-        self.points_b = np.asarray(points_b, float).reshape(-1, 3)
+                 workers: int = 0, sizes: tuple[np.ndarray, np.ndarray] | None = None):
+        self.points_a = np.ascontiguousarray(points_a, float).reshape(-1, 3)
+        self.points_b = np.ascontiguousarray(points_b, float).reshape(-1, 3)
         self.tilts = (float(tilt_a_deg), float(tilt_b_deg))
+        self.sizes = sizes
         self.workers = worker_count(workers)
         self._pairs: dict[tuple, PairResult] = {}
+        self._latest: dict[tuple, PairResult] = {}  # by members only: the warm start of a pair
         self._submaps: dict[tuple, submaps_mod.Submaps] = {}
-        self._pool = None
         self._lock = threading.Lock()
+        self._engines: set[PairEngine] = set()
 
     # ------------------------------------------------------------------ submaps
     def submaps(self, params: VistaParams) -> tuple[submaps_mod.Submaps, submaps_mod.Submaps]:
@@ -65,15 +72,33 @@ class Rematcher:
         out = []
         for which, (pts, tilt) in enumerate(((self.points_a, self.tilts[0]), (self.points_b, self.tilts[1]))):
             key = (which, params.submaps)
-            if key not in self._submaps:
-                self._submaps[key] = submaps_mod.build(pts, params.submaps, tilt)
-            out.append(self._submaps[key])
+            with self._lock:
+                hit = self._submaps.get(key)
+            if hit is None:
+                hit = submaps_mod.build(pts, params.submaps, tilt)
+                with self._lock:
+                    self._submaps[key] = hit
+            out.append(hit)
         return out[0], out[1]
 
-    # ------------------------------------------------------------------ pairs
+    # ------------------------------------------------------------------ the cache
     @staticmethod
     def _key(params: VistaParams, ma: np.ndarray, mb: np.ndarray) -> tuple:
         return (params.clipper, ma.tobytes(), mb.tobytes())
+
+    def cached(self, params: VistaParams, i: int, j: int) -> PairResult | None:
+        """The cached result of pair (i, j) under ``params``, or None."""
+        sa, sb = self.submaps(params)
+        with self._lock:
+            return self._pairs.get(self._key(params, sa.members[i], sb.members[j]))
+
+    def _store(self, key: tuple, value: PairResult) -> None:
+        with self._lock:
+            if len(self._pairs) >= MAX_CACHED_PAIRS:
+                self._pairs.clear()
+                self._latest.clear()
+            self._pairs[key] = value
+            self._latest[key[1:]] = value
 
     def seed(self, result: SearchResult, params: VistaParams) -> int:
         """Fill the cache from a saved search made with ``params``; returns the pairs taken."""
@@ -81,73 +106,142 @@ class Rematcher:
         ma_all, mb_all = result.submaps_a.members, result.submaps_b.members
         for k in range(len(p)):
             ma, mb = ma_all[p.sub_a[k]], mb_all[p.sub_b[k]]
-            self._pairs[self._key(params, ma, mb)] = p.result(k, ma, mb)
+            self._store(self._key(params, ma, mb), p.result(k, ma, mb))
         return len(p)
 
+    def _prefilter(self, params: VistaParams, sa, sb) -> np.ndarray:
+        key = ("prefilter", params.submaps, params.search.prefilter_top_k)
+        with self._lock:
+            hit = self._submaps.get(key)
+        if hit is None:
+            hit = candidate_mask(self.points_a, self.points_b, sa, sb, params.search.prefilter_top_k)
+            with self._lock:
+                self._submaps[key] = hit
+        return hit
+
+    # ------------------------------------------------------------------ running
+    def _engine(self, params: VistaParams, sa, sb, threads: int) -> PairEngine:
+        sizes = self.sizes if self.sizes is not None else (None, None)
+        eng = PairEngine(PairInputs(self.points_a, self.points_b, sa.members, sb.members, params, *sizes), threads)
+        with self._lock:
+            self._engines.add(eng)
+        return eng
+
+    def _release(self, eng: PairEngine) -> None:
+        with self._lock:
+            self._engines.discard(eng)
+
+    def cancel(self) -> None:
+        """Stop whatever runs now (its caller gets Cancelled); later calls run normally."""
+        with self._lock:
+            for eng in self._engines:
+                eng.cancel()
+
     def match_pair(self, params: VistaParams, i: int, j: int) -> PairResult:
-        """One pair (submap i of A, submap j of B), in this process."""
+        """One pair (submap i of A, submap j of B), on this thread; cached."""
         sa, sb = self.submaps(params)
         ma, mb = sa.members[i], sb.members[j]
         key = self._key(params, ma, mb)
-        hit = self._pairs.get(key)
-        if hit is None:
-            hit = match_submaps(self.points_a[ma], self.points_b[mb], params)
-            self._store(key, hit)
+        with self._lock:
+            hit = self._pairs.get(key)
+            warm = self._latest.get(key[1:])
+        if hit is not None:
+            return hit
+        eng = self._engine(params, sa, sb, 1)
+        try:
+            hit = eng.match(i, j, warm=warm)
+        finally:
+            self._release(eng)
+        self._store(key, hit)
         return hit
 
-    def _store(self, key: tuple, value: PairResult) -> None:
-        with self._lock:
-            if len(self._pairs) >= MAX_CACHED_PAIRS:
-                self._pairs.clear()
-            self._pairs[key] = value
-
-    def _get_pool(self):
-        if self._pool is None:
-            self._pool = mp.get_context("spawn").Pool(self.workers)
-        return self._pool
-
     def search(self, params: VistaParams, should_stop: Callable[[], bool] | None = None,
-               on_progress: Callable[[Progress], None] | None = None, batch: int = 0) -> SearchResult:
-        """All-to-all search under ``params``; raises Cancelled as soon as ``should_stop()`` is true."""
+               on_progress: Callable[[Progress], None] | None = None,
+               on_partial: Callable[[SearchResult, Progress], None] | None = None,
+               partial_every_s: float = 1.0) -> SearchResult:
+        """All-to-all search under ``params``.
+
+        Raises Cancelled as soon as ``should_stop()`` is true or ``cancel()`` is called.
+        ``on_progress`` is called after every pair; ``on_partial`` with the result so far (pairs
+        not done yet have no associations) every ``partial_every_s`` seconds while it runs.
+        """
         t0 = time.perf_counter()
         sa, sb = self.submaps(params)
         n_a, n_b = len(sa), len(sb)
-        keys = [[self._key(params, sa.members[i], sb.members[j]) for j in range(n_b)] for i in range(n_a)]
-        todo = [(i, j) for i in range(n_a) for j in range(n_b) if keys[i][j] not in self._pairs]
-        total = n_a * n_b
-        cached = total - len(todo)
-        if on_progress:
-            on_progress(Progress(cached, total, cached))
-        batch = batch or 16 * self.workers
-        done = cached
-        for s in range(0, len(todo), batch):
-            if should_stop and should_stop():
-                raise Cancelled()
-            chunk = todo[s:s + batch]
-            jobs = [(self.points_a[sa.members[i]], self.points_b[sb.members[j]], params) for i, j in chunk]
-            if self.workers > 1 and len(todo) > batch:
-                results = self._get_pool().map(_pair_job, jobs, chunksize=max(1, len(jobs) // (4 * self.workers)))
-            else:
-                results = [_pair_job(j) for j in jobs]
-            for (i, j), r in zip(chunk, results):
-                self._store(keys[i][j], r)
-            done += len(chunk)
-            if on_progress:
-                on_progress(Progress(done, total, cached))
-        return self._assemble(params, sa, sb, keys, time.perf_counter() - t0, cached)
+        check_search_size(n_a * n_b, params)
+        pairs = all_pairs(n_a, n_b)
+        keys = [self._key(params, sa.members[i], sb.members[j]) for i, j in pairs]
+        with self._lock:
+            results: list[PairResult | None] = [self._pairs.get(k) for k in keys]
+            warm = [self._latest.get(k[1:]) if r is None else None for k, r in zip(keys, results)]
+        if params.search.prefilter_top_k > 0:
+            mask = self._prefilter(params, sa, sb)
+            results = [FILTERED if r is None and not mask[i, j] else r for r, (i, j) in zip(results, pairs)]
+        todo = [k for k, r in enumerate(results) if r is None]
+        cached = len(pairs) - len(todo)
+        state = {"done": cached, "last_partial": time.perf_counter(), "new": 0}
+        lock = threading.Lock()
 
-    def _assemble(self, params, sa, sb, keys, wall: float, cached: int) -> SearchResult:
+        def progress() -> Progress:
+            elapsed = time.perf_counter() - t0
+            new = state["new"]
+            remaining = elapsed / new * (len(todo) - new) if new >= max(3, len(todo) // 100) else None
+            return Progress(state["done"], len(pairs), cached, elapsed, remaining)
+
+        if on_progress:
+            on_progress(progress())
+        if todo:
+            eng = self._engine(params, sa, sb, self.workers)
+            stop_watch = threading.Event()
+
+            def watch() -> None:  # a stale request stops even inside a long solve
+                while not stop_watch.wait(0.05):
+                    if should_stop is not None and should_stop():
+                        eng.cancel()
+                        return
+
+            watcher = threading.Thread(target=watch, name="vista-rematch-watch", daemon=True)
+            watcher.start()
+
+            def done(t: int, r: PairResult) -> None:
+                k = todo[t]
+                self._store(keys[k], r)
+                results[k] = r
+                with lock:
+                    state["done"] += 1
+                    state["new"] += 1
+                    now = time.perf_counter()
+                    due = on_partial is not None and now - state["last_partial"] >= partial_every_s
+                    if due:
+                        state["last_partial"] = now
+                    prog = progress()
+                if on_progress:
+                    on_progress(prog)
+                if due:
+                    on_partial(self._assemble(params, sa, sb, list(results), time.perf_counter() - t0, cached), prog)
+
+            try:
+                eng.match_batch([tuple(pairs[k]) for k in todo], on_result=done,
+                                warm=[warm[k] for k in todo] if params.clipper.warm_start == "on" else None)
+            finally:
+                stop_watch.set()
+                self._release(eng)
+            if should_stop is not None and should_stop():
+                raise Cancelled()
+        return self._assemble(params, sa, sb, results, time.perf_counter() - t0, cached)
+
+    def _assemble(self, params, sa, sb, results, wall: float, cached: int) -> SearchResult:
         n_a, n_b = len(sa), len(sb)
-        res = [self._pairs[keys[i][j]] for i in range(n_a) for j in range(n_b)]
+        pending = [r is None for r in results]
+        res = [PENDING if r is None else r for r in results]
         pairs = all_pairs(n_a, n_b)
         found = PairSet.from_results(pairs[:, 0], pairs[:, 1], res, sa.members, sb.members)
         found = found.repruned(params.search.max_roll_pitch)  # under this θ_RP, not the cached one
+        done = len(res) - int(sum(pending))
         info = {"n_pairs": len(res), "submaps_a": n_a, "submaps_b": n_b, "wall_s": round(wall, 3),
-                "pairs_from_cache": cached, "workers": self.workers, "time_per_pair_ms": time_stats(found.seconds)}
+                "pairs_from_cache": cached, "pairs_done": done, "partial": done < len(res),
+                "workers": self.workers, "time_per_pair_ms": time_stats(found.seconds[~np.asarray(pending, bool)])}
         return SearchResult(found, sa, sb, info)
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+        self.cancel()

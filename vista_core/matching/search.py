@@ -13,6 +13,7 @@ optional object-size term on the associations (``ClipperParams.size_weighting`` 
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 
@@ -22,9 +23,11 @@ from vista_core.errors import VistaError
 from vista_core.geometry import roll_pitch_yaw
 from vista_core.matching import clipper
 from vista_core.matching import submaps as submaps_mod
-from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult, PairSet, is_pruned, time_stats
+from vista_core.matching.engine import PairEngine, PairInputs
+from vista_core.matching.pairs import FILTERED, MIN_TRANSFORM_SIZE, PairResult, PairSet, is_pruned, time_stats
+from vista_core.matching.prefilter import candidate_mask
 from vista_core.matching.registration import arun
-from vista_core.parallel import parallel_map, worker_count
+from vista_core.parallel import worker_count
 from vista_core.params import VistaParams
 
 
@@ -93,29 +96,6 @@ def transform_of(points_a: np.ndarray, points_b: np.ndarray, sel: np.ndarray, ma
 # ----------------------------------------------------------------------------- all pairs
 
 @dataclass(frozen=True)
-class SearchInputs:
-    """What every pair of a search reads: both maps' points, their submaps' members, optional sizes."""
-
-    points_a: np.ndarray
-    points_b: np.ndarray
-    members_a: tuple[np.ndarray, ...]
-    members_b: tuple[np.ndarray, ...]
-    params: VistaParams
-    sizes_a: np.ndarray | None = None
-    sizes_b: np.ndarray | None = None
-
-    def match(self, i: int, j: int) -> PairResult:
-        ma, mb = self.members_a[i], self.members_b[j]
-        sa = None if self.sizes_a is None else self.sizes_a[ma]
-        sb = None if self.sizes_b is None else self.sizes_b[mb]
-        return match_submaps(self.points_a[ma], self.points_b[mb], self.params, sa, sb)
-
-
-def _match_job(inputs: SearchInputs, job: tuple[int, int]) -> PairResult:
-    return inputs.match(*job)
-
-
-@dataclass(frozen=True)
 class SearchResult:
     pairs: PairSet
     submaps_a: submaps_mod.Submaps
@@ -129,11 +109,19 @@ def all_pairs(n_a: int, n_b: int) -> np.ndarray:
     return np.stack([ii.ravel(), jj.ravel()], 1).astype(np.int64)
 
 
+def pair_inputs(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submaps, sub_b: submaps_mod.Submaps,
+                params: VistaParams, sizes: tuple[np.ndarray, np.ndarray] | None = None) -> PairInputs:
+    """What every pair of a search reads."""
+    return PairInputs(np.ascontiguousarray(points_a, float), np.ascontiguousarray(points_b, float),
+                      sub_a.members, sub_b.members, params, *(sizes if sizes is not None else (None, None)))
+
+
 def search(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submaps, sub_b: submaps_mod.Submaps,
-           params: VistaParams, workers: int = 0, progress: bool = False, pairs: np.ndarray | None = None,
+           params: VistaParams, workers: int = 0, progress: bool | str = False, pairs: np.ndarray | None = None,
            sizes: tuple[np.ndarray, np.ndarray] | None = None) -> SearchResult:
     """Match every submap of A with every submap of B (or only ``pairs``, (P, 2) submap indices).
 
+    The pairs run on the compiled path (``engine``), ``workers`` threads (0: every core).
     ``sizes``: per-landmark object sizes of A and B for the size term (see module docstring).
     """
     if len(sub_a) == 0 or len(sub_b) == 0:
@@ -141,16 +129,43 @@ def search(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submap
         raise SearchError(f"map {which} has no submap with at least {params.submaps.min_landmarks} landmarks "
                           f"(w = {params.submaps.window_size} m): nothing to match")
     pairs = all_pairs(len(sub_a), len(sub_b)) if pairs is None else np.asarray(pairs, np.int64).reshape(-1, 2)
-    jobs = [(int(i), int(j)) for i, j in pairs]
+    check_search_size(len(pairs), params)
     t0 = time.perf_counter()
+    run = np.ones(len(pairs), bool)
+    if params.search.prefilter_top_k > 0:
+        mask = candidate_mask(points_a, points_b, sub_a, sub_b, params.search.prefilter_top_k)
+        run = mask[pairs[:, 0], pairs[:, 1]]
     workers = worker_count(workers or params.search.workers)
-    inputs = SearchInputs(np.asarray(points_a, float), np.asarray(points_b, float), sub_a.members, sub_b.members,
-                          params, *(sizes if sizes is not None else (None, None)))
-    results = parallel_map(_match_job, jobs, inputs, workers, min_jobs=64,
-                           progress="matching submap pairs" if progress else None, unit="pair")
+    eng = PairEngine(pair_inputs(points_a, points_b, sub_a, sub_b, params, sizes), threads=workers)
+    bar = None
+    if progress:
+        from vista_core.progress import bar as make_bar
+        bar = make_bar(int(run.sum()), progress if isinstance(progress, str) else "matching submap pairs", "pair")
+    lock = threading.Lock()
+
+    def tick(_k: int, _r: PairResult) -> None:
+        with lock:
+            bar.update()
+
+    try:
+        matched = eng.match_batch(pairs[run], on_result=tick if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    results = [FILTERED] * len(pairs)
+    for k, r in zip(np.flatnonzero(run), matched):
+        results[k] = r
     wall = time.perf_counter() - t0
     found = PairSet.from_results(pairs[:, 0], pairs[:, 1], results, sub_a.members, sub_b.members)
     info = {"n_pairs": len(found), "submaps_a": len(sub_a), "submaps_b": len(sub_b), "wall_s": round(wall, 3),
             "workers": workers, "time_per_pair_ms": time_stats(found.seconds),
+            "pairs_bounded": int(found.bounded.sum()), "pairs_filtered": int(found.filtered.sum()),
             "hypotheses_at_default_s_max": int(found.hypotheses(params.search.min_correspondences).sum())}
     return SearchResult(found, sub_a, sub_b, info)
+
+
+def check_search_size(n_pairs: int, params: VistaParams) -> None:
+    """Refuse a search of more submap pairs than ``search.max_pairs`` before any work starts."""
+    if n_pairs > params.search.max_pairs:
+        raise SearchError(f"{n_pairs:,} submap pairs to match, more than search.max_pairs = {params.search.max_pairs:,}: "
+                          f"raise α (submaps.window_step) or w, or raise the limit")

@@ -6,7 +6,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vista_core.errors import VistaError
 from vista_core.params import SubmapParams
+
+# more window centres than this cannot be meant (and their grid alone would exhaust memory)
+MAX_WINDOWS = 1_000_000
+
+
+class SubmapError(VistaError):
+    """The submap settings cannot work on this map; the message says why."""
 
 
 @dataclass(frozen=True)
@@ -56,8 +64,12 @@ def build(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0) -
     xy = points[idx, :2]
     lo, hi = xy.min(0), xy.max(0)
     step = prm.window_step
-    gx = lo[0] + step * np.arange(int(np.floor((hi[0] - lo[0]) / step)) + 1)
-    gy = lo[1] + step * np.arange(int(np.floor((hi[1] - lo[1]) / step)) + 1)
+    nx, ny = (np.floor((hi - lo) / step) + 1).tolist()
+    if nx * ny > MAX_WINDOWS:
+        raise SubmapError(f"α = {step:g} m over a {hi[0] - lo[0]:.1f} m x {hi[1] - lo[1]:.1f} m map makes "
+                          f"{nx * ny:.3g} submap windows, more than {MAX_WINDOWS:,}: raise submaps.window_step")
+    gx = lo[0] + step * np.arange(int(nx))
+    gy = lo[1] + step * np.arange(int(ny))
     centers = np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
     half = prm.window_size / 2
     keep_c, members = [], []

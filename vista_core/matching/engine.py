@@ -1,0 +1,250 @@
+"""The search's per-pair path, compiled: affinity, solve and rounding on plain arrays, pairs on threads.
+
+For each submap pair the consistency graph of all-to-all associations is built straight from
+the two point sets (``clipper_jit.candidates``: sorted distances, no m x m work), CLIPPER's
+gradient ascent runs on it (``clipper_jit.solve_pair``), and Arun's method gives T_AB. No
+scipy.sparse object is built. The answers are the numpy path's (``search.match_submaps``)
+to the last bit: the same pairs and scores (the scores' exp is numpy's own, so it is taken
+between the two compiled steps), the same iterates, the same rounding. A batch of pairs
+runs on threads that release the GIL, so the cores share one process and its arrays.
+
+``PairEngine.cancel()`` stops a running batch at once, from any thread, even inside a
+long solve. A pair whose consistency graph would exceed ``search.max_pair_edges`` is
+refused (``PairTooLarge``) before anything is allocated for it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from vista_core.matching import clipper
+from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
+from vista_core.params import VistaParams
+
+ROUNDING_CODES = {"dsd_heu": 0, "nonzero": 1, "dsd": 1}  # dsd refines the nonzero support in Python
+
+
+class Cancelled(Exception):
+    """The batch was cancelled (``PairEngine.cancel``)."""
+
+
+class PairTooLarge(ValueError):
+    """A submap pair's consistency graph would be too large to build; the message says how large."""
+
+
+_KERNELS: list = []
+
+
+def kernels():
+    """The compiled kernels (imported on first use: numba's import and first compile take seconds)."""
+    if not _KERNELS:
+        from vista_core.matching import clipper_jit
+        _KERNELS.append(clipper_jit)
+    return _KERNELS[0]
+
+
+@dataclass(frozen=True)
+class PairInputs:
+    """Everything the pairs of one search read, sent once: points, submap members, optional object sizes."""
+
+    points_a: np.ndarray
+    points_b: np.ndarray
+    members_a: tuple[np.ndarray, ...]
+    members_b: tuple[np.ndarray, ...]
+    params: VistaParams
+    sizes_a: np.ndarray | None = None
+    sizes_b: np.ndarray | None = None
+
+
+@dataclass
+class EngineStats:
+    """Where a batch's time went (seconds summed over pairs) and how much the solver worked."""
+
+    pairs: int = 0
+    bounded: int = 0
+    affinity_s: float = 0.0      # candidates (compiled) + scores (numpy exp) + size term
+    solve_s: float = 0.0         # graph assembly, bound, gradient ascent, rounding (compiled)
+    transform_s: float = 0.0     # Arun + roll/pitch/yaw + θ_RP
+    gradients: int = 0
+    entries_visited: int = 0
+    edges: int = 0
+
+    def add(self, other: "EngineStats") -> None:
+        for k, v in vars(other).items():
+            setattr(self, k, getattr(self, k) + v)
+
+
+class PairEngine:
+    """Matches submap pairs of one ``PairInputs`` with the compiled path, on ``threads`` threads."""
+
+    def __init__(self, inputs: PairInputs, threads: int = 1, skip_bounded: bool = True):
+        self.inputs = inputs
+        self.threads = max(1, int(threads))
+        self.skip_bounded = skip_bounded
+        self._cancel = np.zeros(1, np.int64)
+        self.stats = EngineStats()
+        self._lock = threading.Lock()
+        c = inputs.params.clipper
+        self._size_term = inputs.sizes_a is not None and inputs.sizes_b is not None and \
+            (c.size_weighting != "none" or c.min_size_ratio > 0)
+
+    def cancel(self) -> None:
+        """Stop every running and pending pair of this engine (they raise Cancelled)."""
+        self._cancel[0] = 1
+
+    @property
+    def cancelled(self) -> bool:
+        return bool(self._cancel[0])
+
+    # ------------------------------------------------------------------ one pair
+    def match(self, i: int, j: int, warm: PairResult | None = None) -> PairResult:
+        """Submap i of A against submap j of B (``warm``: a start point, see ``match_points``)."""
+        if self._cancel[0]:
+            raise Cancelled()
+        inp = self.inputs
+        ma, mb = inp.members_a[i], inp.members_b[j]
+        sa = inp.sizes_a[ma] if self._size_term else None
+        sb = inp.sizes_b[mb] if self._size_term else None
+        result, stats = match_points(inp.points_a[ma], inp.points_b[mb], inp.params, sa, sb, self._cancel,
+                                     self.skip_bounded, where=(i, j), warm=warm)
+        with self._lock:
+            self.stats.add(stats)
+        return result
+
+    # ------------------------------------------------------------------ a batch
+    def match_batch(self, jobs: Sequence[tuple[int, int]],
+                    on_result: Callable[[int, PairResult], None] | None = None,
+                    warm: Sequence[PairResult | None] | None = None) -> list[PairResult]:
+        """Every (i, j) of ``jobs``, in order; ``on_result(k, result)`` as each finishes (any thread).
+
+        ``warm``: per job a start point for the solver (see ``match_points``), or None.
+        """
+        jobs = [(int(i), int(j)) for i, j in jobs]
+        out: list[PairResult | None] = [None] * len(jobs)
+
+        def run(k: int) -> None:
+            r = self.match(*jobs[k], warm=None if warm is None else warm[k])
+            out[k] = r
+            if on_result is not None:
+                on_result(k, r)
+
+        if self.threads == 1 or len(jobs) < 2:
+            for k in range(len(jobs)):
+                run(k)
+        else:
+            with ThreadPoolExecutor(self.threads, thread_name_prefix="vista-pairs") as pool:
+                futures = [pool.submit(run, k) for k in range(len(jobs))]
+                try:
+                    for f in futures:
+                        f.result()
+                except BaseException:
+                    self.cancel()  # the others stop at once instead of finishing their pairs
+                    raise
+        return out  # type: ignore[return-value]
+
+
+def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams,
+                 sizes_a: np.ndarray | None = None, sizes_b: np.ndarray | None = None,
+                 cancel: np.ndarray | None = None, skip_bounded: bool = True,
+                 where: tuple[int, int] | None = None, warm: PairResult | None = None
+                 ) -> tuple[PairResult, EngineStats]:
+    """The compiled path on one pair of submaps (points in their own maps' frames): the numpy path's answer.
+
+    The solver options of ``params.clipper`` (tolerance_scale, kcore_pruning) change the iterates;
+    ``warm`` (the pair's result under other CLIPPER parameters) is the start point when
+    ``clipper.warm_start`` is on.
+    """
+    from vista_core.matching.search import size_similarity, transform_of
+    k = kernels()
+    t0 = time.perf_counter()
+    c, st = params.clipper, clipper.SolverSettings()
+    stats = EngineStats(pairs=1)
+    cancel = np.zeros(1, np.int64) if cancel is None else cancel
+    pa = np.ascontiguousarray(points_a, float).reshape(-1, 3)
+    pb = np.ascontiguousarray(points_b, float).reshape(-1, 3)
+    n1, n2 = len(pa), len(pb)
+    limit = params.search.max_pair_edges
+    p, q, cdiff, total = k.candidates(pa, pb, c.epsilon, c.min_pair_distance, limit, cancel)
+    if total < 0:
+        raise Cancelled()
+    if total > limit:
+        at = f"submap pair A{where[0]} × B{where[1]}" if where else "a submap pair"
+        raise PairTooLarge(f"{at} ({n1} × {n2} landmarks) would hold {total:,} consistent association pairs, "
+                           f"more than search.max_pair_edges = {limit:,} (about {24 * total / 1e9:.1f} GB): "
+                           f"lower n_max (submaps.max_landmarks), ε (clipper.epsilon) or w")
+    # the scores with numpy's exp, as the numpy path computes them
+    s = np.exp(-0.5 * cdiff * cdiff / (c.sigma * c.sigma))
+    ok = (cdiff < c.epsilon) & (s > clipper.AFFINITY_EPS)
+    p, q, s = p[ok], q[ok], s[ok]
+    n = n1 * n2
+    keep_assoc = None
+    if sizes_a is not None and sizes_b is not None:
+        w = size_similarity(np.repeat(sizes_a, n2), np.tile(sizes_b, n1))
+        keep = w >= c.min_size_ratio
+        if not keep.all():
+            keep_assoc = np.flatnonzero(keep)
+            rank = np.cumsum(keep) - 1
+            both = keep[p] & keep[q]
+            p, q, s = rank[p[both]].astype(np.int32), rank[q[both]].astype(np.int32), s[both]
+            w = w[keep]
+            n = len(keep_assoc)
+        if c.size_weighting == "geometric":
+            s = s * np.sqrt(w[p] * w[q])
+    stats.edges = len(p)
+    t1 = time.perf_counter()
+    stats.affinity_s = t1 - t0
+    counters = np.zeros(k.STATS, np.int64)
+    u_support = None
+    if n == 0:
+        sel_nodes, F, bounded = np.zeros(0, np.int64), 0.0, False
+    else:
+        # the solver's own nodes: all associations kept so far, or those the k-core test leaves
+        solve_nodes = None
+        if c.kcore_pruning == "on" and len(p):
+            alive = k.kcore_keep(p, q, n)
+            if not alive.all():
+                solve_nodes = np.flatnonzero(alive)
+                rank = np.cumsum(alive) - 1
+                both = alive[p] & alive[q]
+                p, q, s = rank[p[both]].astype(np.int32), rank[q[both]].astype(np.int32), s[both]
+        m = n if solve_nodes is None else len(solve_nodes)
+        u0 = np.zeros(0)
+        if c.warm_start == "on" and warm is not None and warm.u_support is not None and warm.u_support[2] == n \
+                and len(warm.u_support[0]):
+            u0 = np.zeros(n)
+            u0[warm.u_support[0]] = warm.u_support[1]
+            u0 = u0 if solve_nodes is None else u0[solve_nodes]
+            if not u0.any():
+                u0 = np.zeros(0)
+        skip = MIN_TRANSFORM_SIZE if (skip_bounded and c.rounding == "dsd_heu") else 0
+        sel_nodes, F, _, _, status, u = k.solve_pair(
+            p, q, s, m, u0, st.eps, st.tol_u * c.tolerance_scale, st.tol_F * c.tolerance_scale,
+            st.max_inner_iterations, st.max_outer_iterations, st.beta, st.max_line_search_iterations, st.rescale_u0,
+            ROUNDING_CODES[c.rounding], skip, cancel, counters)
+        if status == k.CANCELLED:
+            raise Cancelled()
+        bounded = status == k.BOUNDED
+        if c.rounding == "dsd" and len(sel_nodes):
+            import scipy.sparse as sp
+            upper = sp.coo_matrix((s, (p, q)), shape=(m, m)).tocsr()
+            sel_nodes = clipper.densest_subgraph(upper, sel_nodes)
+        nz = np.flatnonzero(u)
+        u_support = (nz if solve_nodes is None else solve_nodes[nz], u[nz], n)
+        if solve_nodes is not None:
+            sel_nodes = solve_nodes[sel_nodes]
+    t2 = time.perf_counter()
+    stats.solve_s = t2 - t1
+    stats.gradients, stats.entries_visited, stats.bounded = int(counters[0]), int(counters[2]), int(bounded)
+    nodes = sel_nodes if keep_assoc is None else keep_assoc[sel_nodes]
+    sel = np.stack([nodes // n2, nodes % n2], 1).astype(np.int64) if len(nodes) else np.zeros((0, 2), np.int64)
+    T, rpy, pruned = transform_of(pa, pb, sel, params.search.max_roll_pitch)
+    t3 = time.perf_counter()
+    stats.transform_s = t3 - t2
+    score = 0.0 if bounded else float(F)
+    return PairResult(len(sel), score, T, rpy, pruned, t3 - t0, sel, bounded=bounded, u_support=u_support), stats
