@@ -3,6 +3,7 @@
 import json
 import shutil
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -129,6 +130,109 @@ def test_rematcher_stops_when_asked_and_seeds_from_a_saved_match(two_maps, viewe
     r.close()
 
 
+# ----------------------------------------------------------------------------- the state module, no viser
+
+def test_recomputer_publishes_the_selected_pair_then_partial_then_complete_results(viewer_runs):
+    from vista_viewer import state as ST
+    data = ST.load_data(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    snaps = []
+    rec = ST.Recomputer(data, workers=1, partial_every_s=0.2)
+    rec.subscribe(snaps.append)
+    try:
+        assert rec.wait_idle(120)
+        first = rec.latest
+        assert not first.partial and first.result.info["pairs_from_cache"] == first.result.info["n_pairs"]
+        k = int(first.result.pairs.ranked(1)[0])
+        pair = (int(first.result.pairs.sub_a[k]), int(first.result.pairs.sub_b[k]))
+        snaps.clear()
+        rec.request(data.params.replace(clipper={"min_pair_distance": 0.35}), selected=pair)
+        assert rec.wait_idle(300)
+        kinds = [("selected" if s.result is None or (s.partial and s.progress is None) else
+                  "partial" if s.partial else "complete") for s in snaps]
+        assert kinds[0] == "selected" and snaps[0].selected[:2] == pair
+        assert "partial" in kinds and kinds[-1] == "complete"
+        parts = [s for s in snaps if s.partial and s.progress is not None]
+        part = parts[-1]  # the latest partial result, with most pairs done
+        assert 0 < part.progress.done < part.progress.total
+        assert "partial:" in ST.status_text(part) and ST.results_text(data, part).startswith("**partial")
+        assert part.summary["pr_curve"] and part.summary["hypotheses"] <= snaps[-1].summary["hypotheses"]
+        final = snaps[-1]
+        ref = search(data.maps[0].mu, data.maps[1].mu, final.result.submaps_a, final.result.submaps_b,
+                     final.params, workers=1)
+        assert np.array_equal(final.result.pairs.size, ref.pairs.size)
+        assert "partial" not in ST.status_text(final)
+    finally:
+        rec.stop()
+
+
+def test_recomputer_stays_responsive_under_extreme_settings(viewer_runs):
+    """The sliders' worst corners (huge graphs, thousands of windows) never block a newer request."""
+    from vista_viewer import state as ST
+    data = ST.load_data(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    rec = ST.Recomputer(data, workers=2)
+    try:
+        assert rec.wait_idle(120)
+        base = rec.latest.params
+        slow = base.replace(clipper={"sigma": 0.385, "epsilon": 1.2},
+                            submaps={"max_landmarks": 200, "window_size": 10.0, "window_step": 0.25})
+        rec.request(slow, selected=(0, 0))
+        time.sleep(3.0)  # well inside a long pair
+        assert not rec.wait_idle(0.1), "the extreme settings should still be running"
+        t0 = time.perf_counter()
+        rec.request(base)
+        assert rec.wait_idle(60)
+        assert time.perf_counter() - t0 < 15
+        assert rec.latest.params == base and not rec.latest.partial and rec.latest.problem is None
+        # a graph past search.max_pair_edges is refused with a message, not built
+        rec.request(slow.replace(search={"max_pair_edges": 10_000}))
+        assert rec.wait_idle(60)
+        assert "max_pair_edges" in (rec.latest.problem or "")
+        # windows no grid could hold are refused before any is made
+        rec.request(base.replace(submaps={"window_step": 1e-6}))
+        assert rec.wait_idle(60)
+        assert "window_step" in (rec.latest.problem or "")
+    finally:
+        rec.stop()
+
+
+def test_inspector_plot_is_the_evaluation_curve(viewer_runs):
+    from vista_core.evaluation import pr_points, run_evaluate
+    from vista_viewer import state as ST
+    data = ST.load_data(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    rec = ST.Recomputer(data, workers=1)
+    try:
+        assert rec.wait_idle(120)
+        rec_x, prec_y, marker = ST.pr_plot_data(rec.latest)
+    finally:
+        rec.stop()
+    ev = run_evaluate(viewer_runs["match"])
+    r, p, s_max = pr_points(ev["pr_curve"])
+    assert np.array_equal(rec_x[::-1], r) and np.array_equal(prec_y[::-1], p)  # the same points, the same polyline
+    assert np.all(np.diff(rec_x) >= 0)  # as uPlot needs its x
+    current = data.params.search.min_correspondences
+    assert np.array_equal(np.isfinite(marker[::-1]), s_max == current)
+
+
+def test_pair_labels_and_details(viewer_runs):
+    from vista_viewer import state as ST
+    data = ST.load_data(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    rec = ST.Recomputer(data, workers=1)
+    try:
+        assert rec.wait_idle(120)
+        snap = rec.latest
+    finally:
+        rec.stop()
+    options = ST.pair_options(snap)
+    assert options and all(" · |S| " in o for o in options)
+    pair = ST.parse_pair_label(options[0])
+    assert ST.parse_pair_label(ST.NO_PAIR) is None and ST.parse_pair_label("garbage") is None
+    text = ST.pair_details(data, snap, pair)
+    lines = text.split("\n\n")
+    assert lines[0] == f"**A{pair[0]} × B{pair[1]}**"
+    assert any(l.startswith("sizes:") for l in lines) and any(l.startswith("T_AB:") for l in lines)
+    assert any(l.startswith("error against the truth") for l in lines) and any(l.startswith("verdict:") for l in lines)
+
+
 # ----------------------------------------------------------------------------- the app, no browser
 
 @pytest.fixture
@@ -139,10 +243,11 @@ def app_factory():
         from vista_viewer.app import ViewerApp
         kwargs.setdefault("port", _free_port())
         kwargs.setdefault("workers", 1)
+        kwargs.setdefault("per_client", False)
         app = ViewerApp(*args, **kwargs)
         made.append(app)
         assert app.wait_idle(120)
-        return app
+        return app, app.headless_view()
 
     yield _make
     for app in made:
@@ -150,67 +255,80 @@ def app_factory():
 
 
 def test_app_shows_maps_tracks_and_results(viewer_runs, app_factory):
-    app = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
-    nodes = app.node_names()
-    for name in ("/map_a/landmarks", "/map_b/landmarks", "/map_a/ellipsoids", "/map_a/windows", "/map_b/windows",
-                 "/map_a/trajectory", "/map_a/current_camera"):
-        assert name in nodes, name
+    app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    assert view.maps[0].points.visible and view.maps[1].points.visible
+    assert view.maps[0].ellipsoids is not None and view.maps[0].trajectory is not None
+    assert not view.maps[0].windows.visible  # windows are off until asked for
     m = load_match(viewer_runs["match"])
-    p = m.pairs
-    expected = int(p.hypotheses(viewer_runs["params"].search.min_correspondences).sum())
-    assert app.displayed_hypotheses == expected
-    assert f"hypotheses: {expected}" in app.results_md.content
-    assert "recall at 100 / 90 / 80 % precision" in app.results_md.content
+    expected = int(m.pairs.hypotheses(viewer_runs["params"].search.min_correspondences).sum())
+    assert app.snapshot.hypotheses == expected
+    assert f"hypotheses: {expected}" in view.results.text.content
+    assert "recall at 100 / 90 / 80 % precision" in view.results.text.content
     # scrub frames and pick a track: its landmark, cameras and rays are drawn
-    app.frame_slider.value = 20
-    tracks_here = [o for o in app.track_pick.options if o != "(none)"]
+    view.tracks.frame.value = 20
+    tracks_here = [o for o in view.tracks.track.options if o != "(none)"]
     assert tracks_here
-    with_landmark = [t for t in tracks_here if int(t) in app.maps[0].landmark_of]
-    app.track_pick.value = with_landmark[0]
-    nodes = app.node_names()
-    assert "/map_a/track/landmark" in nodes and "/map_a/track/rays" in nodes
-    assert f"track **{with_landmark[0]}**" in app.track_md.content
-    # a pair: its lines, coloured against ground truth, and B moved by its T_AB
-    assert len(app.pair_pick.options) > 1
-    app.pair_pick.value = app.pair_pick.options[1]
-    assert "/matches/lines" in app.node_names()
-    assert "associations correct" in app.pair_md.content
-    app.placement.value = "moved by the pair's T_AB"
-    k = app._pair_index(app.selected_pair)
-    assert np.allclose(app._place_b(), p.T_ab[k])
+    with_landmark = [t for t in tracks_here if int(t) in app.data.maps[0].landmark_of]
+    view.tracks.track.value = with_landmark[0]
+    assert len(view.track_layer.handles) >= 3
+    assert f"track **{with_landmark[0]}**" in view.tracks.text.content
+    # a pair: its lines, coloured against ground truth, its windows, and B moved by its T_AB
+    assert len(view.pairs.pick.options) > 1
+    view.pairs.pick.value = view.pairs.pick.options[1]
+    assert view.selected_pair == __import__("vista_viewer.state", fromlist=["x"]).parse_pair_label(view.pairs.pick.options[1])
+    assert view.pair_layer.lines.visible and view.maps[0].selected_window.visible
+    assert "associations:" in view.pairs.text.content
+    view.pairs.placement.value = "moved by the pair's T_AB"
+    k = m.pairs.index(*view.selected_pair)
+    assert np.allclose(view.placement_transform(), m.pairs.T_ab[k])
+    view.landmarks.all_windows.value = True
+    assert view.maps[0].windows.visible and view.maps[1].windows.visible
 
 
 def test_threshold_change_recomputes_like_the_search(viewer_runs, app_factory):
-    app = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
-    before = app.displayed_hypotheses
-    app.controls["min_correspondences"].value = 2
+    app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    before = app.snapshot.hypotheses
+    view.thresholds.sliders["min_correspondences"][1].value = 2
     assert app.wait_idle(60)
     assert app.params.search.min_correspondences == 2
-    assert app.displayed_hypotheses >= before
-    app.controls["min_pair_distance"].value = 0.5
+    assert app.snapshot.hypotheses >= before
+    view.thresholds.sliders["min_pair_distance"][1].value = 0.5
     assert app.wait_idle(300)
     from vista_core.mapping.runs import load_run
     ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
     prm = viewer_runs["params"].replace(clipper={"min_pair_distance": 0.5}, search={"min_correspondences": 2})
     sa, sb = SM.build(ra.map.mu, prm.submaps, ra.camera_tilt_deg), SM.build(rb.map.mu, prm.submaps, rb.camera_tilt_deg)
     ref = search(ra.map.mu, rb.map.mu, sa, sb, prm, workers=1)
-    assert app.displayed_hypotheses == int(((ref.pairs.size > 2) & ~ref.pairs.pruned).sum())
+    assert app.snapshot.hypotheses == int(ref.pairs.hypotheses(2).sum())
+    assert f"hypotheses: {app.snapshot.hypotheses}" in view.results.text.content
+
+
+def test_omega_sliders_hold_every_valid_percentile(viewer_runs, app_factory):
+    app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"],
+                            params=viewer_runs["params"].replace(submaps={"inlier_percentile": 10.0},
+                                                                 clipper={"sigma": 0.001}))
+    for name in ("inlier_percentile", "inlier_percentile_oblique"):
+        h = view.thresholds.sliders[name][1]
+        assert 0.0 <= h.min and h.max <= 100.0
+    assert view.thresholds.sliders["inlier_percentile"][1].value == 10.0
+    assert view.thresholds.sliders["sigma"][1].min <= 0.001
 
 
 def test_bad_states_are_reported_not_fatal(viewer_runs, app_factory, tmp_path):
-    app = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
-    app.controls["window_size"].value = 0.5
-    app.controls["max_landmarks"].value = 3
-    app.controls["inlier_percentile"].value = 50.0
+    app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    sl = view.thresholds.sliders
+    sl["window_size"][1].value = 0.5
+    sl["max_landmarks"][1].value = 3
+    sl["inlier_percentile"][1].value = 50.0
     assert app.wait_idle(300)
-    if app.result is None:
-        assert "no submap" in app.status_md.content
-    app.controls["min_correspondences"].value = 30  # no hypothesis at all
+    if app.snapshot.result is None:
+        assert "no submap" in view.header.status.content
+    sl["min_correspondences"][1].value = 30  # no hypothesis at all
     assert app.wait_idle(300)
-    assert app.displayed_hypotheses in (None, 0)
+    assert app.snapshot.hypotheses in (None, 0)
     # one map only
-    solo = app_factory(viewer_runs["nadir"])
-    assert "/map_a/windows" in solo.node_names() and "/map_b/landmarks" not in solo.node_names()
+    solo, solo_view = app_factory(viewer_runs["nadir"])
+    assert solo_view.maps[0].windows is not None and len(solo_view.maps) == 1
     # no ground truth: the sequence without groundtruth.json
     info = json.loads((viewer_runs["oblique"] / "run.json").read_text())
     seq = tmp_path / "seq"
@@ -220,9 +338,9 @@ def test_bad_states_are_reported_not_fatal(viewer_runs, app_factory, tmp_path):
     shutil.copytree(viewer_runs["oblique"], run)
     info["sequence"] = str(seq)
     (run / "run.json").write_text(json.dumps(info))
-    nogt = app_factory(viewer_runs["nadir"], run, viewer_runs["match"])
-    assert "precision and recall unavailable" in nogt.results_md.content
-    assert nogt.displayed_hypotheses is not None
+    nogt, nogt_view = app_factory(viewer_runs["nadir"], run, viewer_runs["match"])
+    assert "precision and recall unavailable" in nogt_view.results.text.content
+    assert nogt.snapshot.hypotheses is not None
 
 
 def test_demo_reuses_a_shipped_match_only_for_identical_inputs(viewer_runs, tmp_path):

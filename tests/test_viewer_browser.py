@@ -1,4 +1,4 @@
-"""The inspector in a real browser: headless Chromium against a server on 127.0.0.1."""
+"""The inspector in a real browser: headless Chromium against a server on 127.0.0.1, one view per page."""
 
 from __future__ import annotations
 
@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from tests.browser import (
-    free_port,
+    gui_control_by_handle,
     gui_label,
     is_blank,
+    launch_chromium,
+    free_port,
     open_viser_page,
     read_text,
     render_scene,
@@ -28,16 +30,45 @@ GAMMA = "γ min distance (m)"
 
 
 @pytest.fixture(scope="module")
-def session(viewer_runs):
+def browser():
+    require_chromium()
+    with launch_chromium() as b:
+        yield b
+
+
+@pytest.fixture(scope="module")
+def app(viewer_runs):
     require_chromium()
     from vista_viewer.app import ViewerApp
-    app = ViewerApp(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"], port=free_port(), workers=1)
+    app = ViewerApp(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"], port=free_port(), workers=1,
+                    partial_every_s=0.25)
     try:
         assert app.wait_idle(120)
-        with open_viser_page(app.server, wait_for=GAMMA, timeout_s=90) as s:
-            yield app, s
+        yield app
     finally:
         app.stop()
+
+
+@pytest.fixture(scope="module")
+def session(app, browser):
+    with open_viser_page(app.server, wait_for=GAMMA, timeout_s=90, browser=browser, viewport=(1600, 1000)) as s:
+        yield s, app.views[s.client.client_id]
+
+
+def _in_view(camera, points: np.ndarray) -> float:
+    """Share of ``points`` (world) inside the camera's view, from the pose the server sees."""
+    pos, look, up = (np.asarray(x, float) for x in (camera.position, camera.look_at, camera.up_direction))
+    fwd = look - pos
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, up)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, fwd)
+    rel = points - pos
+    z = rel @ fwd
+    tan_v = np.tan(camera.fov / 2)
+    tan_h = tan_v * camera.aspect
+    inside = (z > 0) & (np.abs(rel @ right) <= tan_h * z * 1.02) & (np.abs(rel @ true_up) <= tan_v * z * 1.02)
+    return float(inside.mean())
 
 
 def _shown_hypotheses(page) -> int:
@@ -45,42 +76,80 @@ def _shown_hypotheses(page) -> int:
     return int(re.search(r"hypotheses: (\d+)", text).group(1))
 
 
-def test_page_shows_the_threshold_controls(session):
-    from vista_viewer.app import THRESHOLDS
-    app, s = session
-    for _, _, label, *_ in THRESHOLDS:
+def test_the_first_view_frames_both_maps(session):
+    s, view = session
+    cam = s.client.camera
+    wait_until(lambda: _in_view(cam, view.data.maps[0].mu) > 0.98, 30, message="map A not in view")
+    b_world = view._world(view.data.maps[1], view.data.maps[1].mu)
+    assert _in_view(cam, b_world) > 0.98
+    img = render_scene(s.client, 300, 480)
+    orange = np.all(np.abs(img[..., :3].astype(int) - (255, 140, 30)) < 60, axis=-1).sum()
+    blue = np.all(np.abs(img[..., :3].astype(int) - (40, 150, 255)) < 60, axis=-1).sum()
+    assert orange > 50 and blue > 50, (orange, blue)
+
+
+def test_page_shows_the_threshold_controls_and_omega_stays_a_percentile(session):
+    from vista_viewer.panels import threshold_specs
+    s, view = session
+    for _, _, label, *_ in threshold_specs(True):
         assert gui_label(s.page, label).is_visible(), label
+    for name in ("inlier_percentile", "inlier_percentile_oblique"):
+        thumb = gui_control_by_handle(s.page, view.thresholds.sliders[name][1]).locator("[role=slider]")
+        assert float(thumb.get_attribute("aria-valuemax")) <= 100.0
+        assert float(thumb.get_attribute("aria-valuemin")) >= 0.0
+    assert gui_label(s.page, "Fit").count() or s.page.get_by_role("button", name="Fit").is_visible()
     assert not s.page_errors
 
 
-def test_gamma_slider_changes_server_value_and_match_count(session):
-    app, s = session
-    before = app.displayed_hypotheses
-    wait_until(lambda: _shown_hypotheses(s.page) == before, 60)
-    set_slider(s.page, GAMMA, 1.0, handle=app.controls["min_pair_distance"])
-    wait_until(lambda: app.params.clipper.min_pair_distance == pytest.approx(1.0), 30)
-    assert app.wait_idle(300)
-    after = app.displayed_hypotheses
-    assert after != before
-    wait_until(lambda: _shown_hypotheses(s.page) == after, 60)
-    # and back: every pair comes from the cache
-    set_slider(s.page, GAMMA, 0.2, handle=app.controls["min_pair_distance"])
-    assert app.wait_idle(120)
-    assert app.displayed_hypotheses == before
-    assert app.result.info["pairs_from_cache"] == app.result.info["n_pairs"]
-
-
-def test_selecting_a_pair_draws_its_correspondences(session, tmp_path):
-    app, s = session
-    option = app.pair_pick.options[1]
-    select_dropdown(s.page, "Submap pair", option, handle=app.pair_pick)
-    wait_until(lambda: "/matches/lines" in app.node_names(), 30)
-    wait_for_text(s.page, "associations correct", timeout_s=30)
-    k = app._pair_index(app.selected_pair)
-    assert app.selected_pair == app._parse_pair(option)
-    assert app.result.pairs.size[k] > 0
+def test_selecting_a_pair_draws_its_correspondences_and_moves_the_camera(session, tmp_path):
+    s, view = session
+    before = np.asarray(s.client.camera.position, float).copy()
+    option = view.pairs.pick.options[1]
+    select_dropdown(s.page, "Submap pair", option, handle=view.pairs.pick)
+    wait_until(lambda: view.pair_layer.lines.visible, 30)
+    wait_for_text(s.page, "associations:", timeout_s=30)
+    wait_until(lambda: np.linalg.norm(np.asarray(s.client.camera.position) - before) > 0.1, 30,
+               message="the camera did not move to the pair")
+    la, lb, *_ = view._pair_geometry()
+    wait_until(lambda: _in_view(s.client.camera, view.data.maps[0].mu[la]) == 1.0, 30)
     img = render_scene(s.client, 240, 320)
     assert not is_blank(img)
     shot = tmp_path / "viewer.png"
     screenshot(s.page, shot)
     assert shot.stat().st_size > 10_000
+
+
+def test_two_browsers_keep_their_own_selection(app, browser, session):
+    s, view = session
+    with open_viser_page(app.server, wait_for=GAMMA, timeout_s=90, browser=browser) as other:
+        other_view = app.views[other.client.client_id]
+        assert other_view is not view and other_view.selected_pair is None
+        option = view.pairs.pick.options[2]
+        select_dropdown(other.page, "Submap pair", option, handle=other_view.pairs.pick)
+        wait_until(lambda: other_view.selected_pair is not None, 30)
+        assert other_view.selected_pair != view.selected_pair
+        select_dropdown(other.page, "Map B", "moved by the pair's T_AB", handle=other_view.pairs.placement)
+        wait_until(lambda: other_view.pairs.placement.value == "moved by the pair's T_AB", 30)
+        assert view.pairs.placement.value == "beside A"
+    wait_until(lambda: other.client.client_id not in app.views, 30)
+
+
+def test_gamma_change_shows_partial_results_then_the_full_search(session, app):
+    s, view = session
+    before = app.snapshot.hypotheses
+    wait_until(lambda: _shown_hypotheses(s.page) == before, 60)
+    set_slider(s.page, GAMMA, 0.45, handle=view.thresholds.sliders["min_pair_distance"][1])
+    wait_until(lambda: app.params.clipper.min_pair_distance == pytest.approx(0.45), 30)
+    # while it runs: the marker, the progress, and partial figures already on the page
+    wait_for_text(s.page, re.compile(r"partial: [\d,]+/[\d,]+ pairs"), timeout_s=60)
+    wait_for_text(s.page, re.compile(r"partial: hypotheses: \d+"), timeout_s=30)
+    assert app.wait_idle(300)
+    after = app.snapshot.hypotheses
+    wait_until(lambda: _shown_hypotheses(s.page) == after, 60)
+    wait_until(lambda: s.page.get_by_text(re.compile(r"partial:")).count() == 0, 60,
+               message="the partial marker stayed after the search finished")
+    # and back: every pair comes from the cache
+    set_slider(s.page, GAMMA, 0.2, handle=view.thresholds.sliders["min_pair_distance"][1])
+    assert app.wait_idle(120)
+    assert app.snapshot.hypotheses == before
+    assert app.snapshot.result.info["pairs_from_cache"] == app.snapshot.result.info["n_pairs"]

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairSet, is_hypothesis, time_stats
+from vista_core.geometry import roll_pitch_yaw
 from vista_core.matching.registration import transform_error
 from vista_core.params import EvaluationParams, VistaParams
 from vista_core.errors import VistaError
@@ -124,23 +125,37 @@ def true_transform(seq_a, seq_b) -> np.ndarray:
     return np.linalg.inv(seq_a.groundtruth.T_world_odom) @ seq_b.groundtruth.T_world_odom
 
 
-def pair_labels(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm: EvaluationParams
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per submap pair of ``match``: footprint IoU, relevant (IoU > θ_o), correct (T_AB within the error limits)."""
+def pair_relevance(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm: EvaluationParams
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Per submap pair of ``match``: footprint IoU, and relevant (IoU > θ_o). Needs no CLIPPER result."""
     Twa, Twb = seq_a.groundtruth.T_world_odom, seq_b.groundtruth.T_world_odom
-    t_true = true_transform(seq_a, seq_b)
     pa, pb = world_points(mu_a, Twa), world_points(mu_b, Twb)
     hulls_a = [_hull(pa[m, :2]) for m in match.submaps_a.members]
     hulls_b = [_hull(pb[m, :2]) for m in match.submaps_b.members]
-    p = match.pairs
-    iou = footprint_iou(hulls_a, hulls_b, p.sub_a, p.sub_b)
-    relevant = iou > prm.overlap_threshold
-    correct = np.zeros(len(iou), bool)
-    for k in np.flatnonzero(p.size >= MIN_TRANSFORM_SIZE):  # pairs with a transform: a small share
-        rpy, trans = transform_error(p.T_ab[k], t_true)
-        correct[k] = (rpy[0] < prm.max_roll_pitch_error and rpy[1] < prm.max_roll_pitch_error
-                      and rpy[2] < prm.max_yaw_error and trans < prm.max_translation_error)
-    return iou, relevant, correct
+    iou = footprint_iou(hulls_a, hulls_b, match.pairs.sub_a, match.pairs.sub_b)
+    return iou, iou > prm.overlap_threshold
+
+
+def transform_errors(t_est: np.ndarray, t_true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per transform of ``t_est`` (P, 4, 4): (|roll|, |pitch|, |yaw|) in degrees (P, 3) and translation (P,)
+    of inv(t_true) @ T."""
+    err = np.linalg.inv(t_true)[None] @ np.asarray(t_est, float).reshape(-1, 4, 4)
+    return np.abs(np.degrees(roll_pitch_yaw(err[:, :3, :3]))), np.linalg.norm(err[:, :3, 3], axis=1)
+
+
+def pair_correct(pairs: PairSet, t_true: np.ndarray, prm: EvaluationParams) -> np.ndarray:
+    """Per pair: its T_AB lies within the error limits of the true one (pairs without a transform: no)."""
+    rpy, trans = transform_errors(pairs.T_ab, t_true)
+    ok = ((rpy[:, 0] < prm.max_roll_pitch_error) & (rpy[:, 1] < prm.max_roll_pitch_error)
+          & (rpy[:, 2] < prm.max_yaw_error) & (trans < prm.max_translation_error))
+    return ok & (pairs.size >= MIN_TRANSFORM_SIZE)
+
+
+def pair_labels(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm: EvaluationParams
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per submap pair of ``match``: footprint IoU, relevant (IoU > θ_o), correct (T_AB within the error limits)."""
+    iou, relevant = pair_relevance(match, mu_a, mu_b, seq_a, seq_b, prm)
+    return iou, relevant, pair_correct(match.pairs, true_transform(seq_a, seq_b), prm)
 
 
 def association_errors(mu_a: np.ndarray, mu_b: np.ndarray, assoc_a: np.ndarray, assoc_b: np.ndarray,
@@ -190,6 +205,13 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     return out
 
 
+def pr_points(curve: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(recall, precision, S_max) of a curve's points that have hypotheses, in S_max order: what the plots draw."""
+    pts = [c for c in curve if c["hypotheses"] > 0]
+    return (np.array([c["recall"] for c in pts], float), np.array([c["precision"] for c in pts], float),
+            np.array([c["s_max"] for c in pts], np.int64))
+
+
 def plot_pr_curves(curves: dict[str, list[dict]], path: str | os.PathLike, title: str = "",
                    annotate: bool = False) -> None:
     """Precision-recall curves (label -> pr_curve) in one PNG; ``annotate`` marks S_max values."""
@@ -200,13 +222,11 @@ def plot_pr_curves(curves: dict[str, list[dict]], path: str | os.PathLike, title
     from vista_core.io_utils import atomic_write_bytes
     fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
     for label, curve in curves.items():
-        pts = [c for c in curve if c["hypotheses"] > 0]
-        ax.plot([c["recall"] for c in pts], [c["precision"] for c in pts], "o-", ms=2 if len(curves) > 1 else 3,
-                label=label)
+        rec, prec, s_max = pr_points(curve)
+        ax.plot(rec, prec, "o-", ms=2 if len(curves) > 1 else 3, label=label)
         if annotate:
-            for c in pts[:: max(1, len(pts) // 8)]:
-                ax.annotate(str(c["s_max"]), (c["recall"], c["precision"]), fontsize=7, xytext=(3, 3),
-                            textcoords="offset points")
+            for k in range(0, len(rec), max(1, len(rec) // 8)):
+                ax.annotate(str(s_max[k]), (rec[k], prec[k]), fontsize=7, xytext=(3, 3), textcoords="offset points")
     ax.set_xlim(0, 1.02)
     ax.set_ylim(0, 1.02)
     ax.set_xlabel("recall")

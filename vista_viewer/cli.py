@@ -9,25 +9,30 @@ from pathlib import Path
 def _server_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080)
-    p.add_argument("--workers", type=int, default=0, help="processes for re-matching (0 = all cores)")
+    p.add_argument("--workers", type=int, default=0, help="threads for re-matching (0 = all cores)")
+    p.add_argument("--verbose", action="store_true", help="show viser's own banner and logs")
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    print(f"[view] loading {' and '.join(str(r) for r in (args.run_a, args.run_b) if r)}"
+          + (f" with the match {args.match}" if args.match else ""), flush=True)
     from vista_core.cli import load_params
     from vista_viewer.app import serve
     params = load_params(args) if (args.preset or args.params) else None
-    serve(args.run_a, args.run_b, args.match, params, args.host, args.port, args.workers)
+    serve(args.run_a, args.run_b, args.match, params, args.host, args.port, args.workers, verbose=args.verbose)
     return 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    print(f"[demo] preparing the default pair (highbay-1, nadir and oblique) under {args.data}/", flush=True)
     from vista_core import demo
     from vista_core.cli import load_params
     paths = demo.prepare(args.data, load_params(args), fresh=args.fresh, workers=args.workers)
     if args.no_view:
         return 0
     from vista_viewer.app import serve
-    serve(paths.run("nadir"), paths.run("oblique"), paths.match, None, args.host, args.port, args.workers)
+    serve(paths.run("nadir"), paths.run("oblique"), paths.match, None, args.host, args.port, args.workers,
+          verbose=args.verbose)
     return 0
 
 

@@ -15,14 +15,15 @@ refused (``PairTooLarge``) before anything is allocated for it.
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 
+from vista_core.errors import VistaError
 from vista_core.matching import clipper
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
 from vista_core.params import VistaParams
@@ -34,7 +35,7 @@ class Cancelled(Exception):
     """The batch was cancelled (``PairEngine.cancel``)."""
 
 
-class PairTooLarge(ValueError):
+class PairTooLarge(VistaError):
     """A submap pair's consistency graph would be too large to build; the message says how large."""
 
 
@@ -137,15 +138,30 @@ class PairEngine:
         if self.threads == 1 or len(jobs) < 2:
             for k in range(len(jobs)):
                 run(k)
-        else:
-            with ThreadPoolExecutor(self.threads, thread_name_prefix="vista-pairs") as pool:
-                futures = [pool.submit(run, k) for k in range(len(jobs))]
+            return out  # type: ignore[return-value]
+        counter = itertools.count()  # each thread takes the next job: the cores stay busy however pairs differ
+        errors: list[BaseException] = []
+
+        def worker() -> None:
+            while not errors:
+                k = next(counter)
+                if k >= len(jobs):
+                    return
                 try:
-                    for f in futures:
-                        f.result()
-                except BaseException:
+                    run(k)
+                except BaseException as exc:  # noqa: BLE001 - handed to the caller below
+                    errors.append(exc)
                     self.cancel()  # the others stop at once instead of finishing their pairs
-                    raise
+
+        threads = [threading.Thread(target=worker, name=f"vista-pairs-{t}", daemon=True)
+                   for t in range(min(self.threads, len(jobs)))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        if errors:
+            first = next((e for e in errors if not isinstance(e, Cancelled)), errors[0])
+            raise first
         return out  # type: ignore[return-value]
 
 

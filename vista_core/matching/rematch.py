@@ -170,7 +170,9 @@ class Rematcher:
         n_a, n_b = len(sa), len(sb)
         check_search_size(n_a * n_b, params)
         pairs = all_pairs(n_a, n_b)
-        keys = [self._key(params, sa.members[i], sb.members[j]) for i, j in pairs]
+        # one bytes object per submap, shared by its pairs' keys
+        bytes_a, bytes_b = [m.tobytes() for m in sa.members], [m.tobytes() for m in sb.members]
+        keys = [(params.clipper, bytes_a[i], bytes_b[j]) for i, j in pairs.tolist()]
         with self._lock:
             results: list[PairResult | None] = [self._pairs.get(k) for k in keys]
             warm = [self._latest.get(k[1:]) if r is None else None for k, r in zip(keys, results)]
@@ -179,7 +181,7 @@ class Rematcher:
             results = [FILTERED if r is None and not mask[i, j] else r for r, (i, j) in zip(results, pairs)]
         todo = [k for k, r in enumerate(results) if r is None]
         cached = len(pairs) - len(todo)
-        state = {"done": cached, "last_partial": time.perf_counter(), "new": 0}
+        state = {"done": cached, "new": 0}
         lock = threading.Lock()
 
         def progress() -> Progress:
@@ -192,39 +194,45 @@ class Rematcher:
             on_progress(progress())
         if todo:
             eng = self._engine(params, sa, sb, self.workers)
-            stop_watch = threading.Event()
+            finished = threading.Event()
 
             def watch() -> None:  # a stale request stops even inside a long solve
-                while not stop_watch.wait(0.05):
+                while not finished.wait(0.05):
                     if should_stop is not None and should_stop():
                         eng.cancel()
                         return
 
-            watcher = threading.Thread(target=watch, name="vista-rematch-watch", daemon=True)
-            watcher.start()
+            def publish() -> None:  # partial results at a steady pace, off the pairs' threads
+                while not finished.wait(partial_every_s):
+                    with lock:
+                        prog, snapshot = progress(), list(results)
+                    if prog.done < prog.total:
+                        partial = self._assemble(params, sa, sb, snapshot, prog.elapsed_s, cached)
+                        if not finished.is_set():  # assembling a huge search can outlast it
+                            on_partial(partial, prog)
+
+            helpers = [threading.Thread(target=watch, name="vista-rematch-watch", daemon=True)]
+            if on_partial is not None:
+                helpers.append(threading.Thread(target=publish, name="vista-rematch-partial", daemon=True))
+            for h in helpers:
+                h.start()
 
             def done(t: int, r: PairResult) -> None:
                 k = todo[t]
                 self._store(keys[k], r)
-                results[k] = r
                 with lock:
+                    results[k] = r
                     state["done"] += 1
                     state["new"] += 1
-                    now = time.perf_counter()
-                    due = on_partial is not None and now - state["last_partial"] >= partial_every_s
-                    if due:
-                        state["last_partial"] = now
                     prog = progress()
                 if on_progress:
                     on_progress(prog)
-                if due:
-                    on_partial(self._assemble(params, sa, sb, list(results), time.perf_counter() - t0, cached), prog)
 
             try:
                 eng.match_batch([tuple(pairs[k]) for k in todo], on_result=done,
                                 warm=[warm[k] for k in todo] if params.clipper.warm_start == "on" else None)
             finally:
-                stop_watch.set()
+                finished.set()
                 self._release(eng)
             if should_stop is not None and should_stop():
                 raise Cancelled()
