@@ -10,26 +10,62 @@
       groundtruth.json       optional: {"T_world_odom": 4x4, "objects": [{"id", "center", "size", "label"}]}
       groundtruth_poses.txt  optional: camera-to-world poses, TUM, one line per image
       masks/                 optional: 16-bit PNG per image (same stem), pixel = object id, 0 = none
+      simulation.json        optional metadata (a JSON object), written by `vista simulate`
 
 Every refusal is a DatasetError whose message starts with the file (and line) at fault.
+Every file is read through ``io_utils.read_bytes`` (regular files of bounded size only), and
+OpenCV only ever sees bytes whose PNG or JPEG signature was checked, never a path.
 """
 
 from __future__ import annotations
 
+import codecs
 import json
 import math
 import os
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-from vista_core.geometry import make_pose, matrix_to_quat, quat_to_matrix
 from vista_core.errors import VistaError
+from vista_core.geometry import make_pose, matrix_to_quat, quat_to_matrix
+from vista_core.io_utils import path_state, read_bytes
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 QUAT_NORM_TOLERANCE = 1e-2  # deviations below this are normalised, above it refused
+
+# Sizes and magnitudes beyond these are refused as broken input, before or while reading.
+MAX_JSON_BYTES = 1 << 20              # camera.json, simulation.json
+MAX_GROUNDTRUTH_BYTES = 64 << 20      # 65535 objects as `vista simulate` writes them take ~15 MB
+MAX_TRAJECTORY_BYTES = 128 << 20      # a million TUM lines of ~100 characters
+MAX_IMAGE_BYTES = 256 << 20           # one image or mask file
+MAX_FRAMES = 1_000_000
+MAX_TRAJECTORY_LINES = 2 * MAX_FRAMES  # comment and blank lines included
+MAX_JSON_DEPTH = 32                   # simulation.json: free-form metadata
+MAX_LABEL_CHARS = 256
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+JPEG_SIGNATURE = b"\xff\xd8"
+# start-of-frame markers: Huffman-coded, then arithmetic-coded
+_SOF_HUFFMAN = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7))
+_SOF_ARITHMETIC = frozenset((0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
+
+# what io_utils.path_state found, said of a file, then of a folder
+_FILE_PROBLEM = {"missing": "is missing", "dangling": "is a symbolic link to nothing",
+                 "loop": "is a loop of symbolic links", "dir": "is a folder, not a file",
+                 "other": "is not a regular file (a FIFO, socket or device)"}
+_FOLDER_PROBLEM = {"missing": "folder is missing", "dangling": "is a symbolic link to nothing, not a folder",
+                   "loop": "is a loop of symbolic links, not a folder", "file": "is a file, not a folder",
+                   "other": "is a FIFO, socket or device, not a folder"}
+
+
+def shown_path(path: str | os.PathLike) -> str:
+    """``path`` as printable text: bytes of its name that are not UTF-8 appear as \\xNN."""
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
 
 
 class DatasetError(VistaError):
@@ -38,7 +74,7 @@ class DatasetError(VistaError):
     def __init__(self, path: str | os.PathLike, message: str, line: int | None = None):
         self.path = Path(path)
         self.line = line
-        where = f"{self.path}:{line}" if line is not None else f"{self.path}"
+        where = f"{shown_path(self.path)}:{line}" if line is not None else shown_path(self.path)
         super().__init__(f"{where}: {message}")
 
 
@@ -104,12 +140,10 @@ class Sequence:
         return len(self.image_paths)
 
     def image(self, index: int) -> np.ndarray:
-        """Frame ``index`` as an RGB uint8 array (H, W, 3)."""
+        """Frame ``index`` as an RGB uint8 array (H, W, 3), pixels as stored (EXIF orientation ignored)."""
         import cv2
         path = self.image_paths[index]
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise DatasetError(path, "cannot decode image")
+        bgr = _opencv_decode(path, _read_image_file(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION, "image")
         if bgr.shape[:2] != (self.camera.height, self.camera.width):
             raise DatasetError(path, f"image is {bgr.shape[1]}x{bgr.shape[0]}, camera.json says "
                                      f"{self.camera.width}x{self.camera.height}")
@@ -121,15 +155,110 @@ class Sequence:
         if self.mask_paths is None:
             raise DatasetError(self.root / "masks", "this sequence has no masks")
         path = self.mask_paths[index]
-        m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if m is None:
-            raise DatasetError(path, "cannot decode mask")
+        m = _opencv_decode(path, _read_image_file(path), cv2.IMREAD_UNCHANGED, "mask")
         if m.dtype != np.uint16 or m.ndim != 2:
             raise DatasetError(path, f"mask must be a single-channel 16-bit PNG, got {m.dtype} with shape {m.shape}")
         if m.shape != (self.camera.height, self.camera.width):
             raise DatasetError(path, f"mask is {m.shape[1]}x{m.shape[0]}, camera.json says "
                                      f"{self.camera.width}x{self.camera.height}")
         return m
+
+
+# ----------------------------------------------------------------------------- reading files
+
+def _state(path: Path) -> str:
+    """``io_utils.path_state`` with its failures as DatasetErrors."""
+    try:
+        return path_state(path)
+    except OSError as exc:
+        raise DatasetError(path, f"cannot inspect: {exc.strerror}") from None
+    except ValueError:  # a NUL character in a path given from Python
+        raise DatasetError(path, "invalid path") from None
+
+
+def _reader_error(path: Path) -> Callable[[str], DatasetError]:
+    return lambda message: DatasetError(path, message)
+
+
+def _line_of(raw: bytes, offset: int) -> int:
+    return raw.count(b"\n", 0, offset) + 1
+
+
+def _read_text(path: Path, limit: int) -> str:
+    """The UTF-8 text of a regular file of at most ``limit`` bytes; a leading byte-order mark is dropped."""
+    raw = read_bytes(path, limit, _reader_error(path))
+    if raw[:2] in (codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE):
+        raise DatasetError(path, "UTF-16 text is not supported (write UTF-8)", 1)
+    if raw.startswith(codecs.BOM_UTF8):
+        raw = raw[len(codecs.BOM_UTF8):]
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        raise DatasetError(path, "NUL byte: binary data, not text", _line_of(raw, nul))
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise DatasetError(path, f"not UTF-8 text (byte 0x{raw[exc.start]:02x})", _line_of(raw, exc.start)) from None
+
+
+def _json_int(text: str) -> int | float:
+    # json would call int(), which refuses literals of more than 4300 digits (ValueError); any
+    # integer this long is beyond a float's range anyway, and float() makes it inf, refused later
+    return int(text) if len(text) <= 20 else float(text)
+
+
+def _read_json(path: Path, limit: int) -> object:
+    text = _read_text(path, limit)
+    try:
+        return json.loads(text, parse_int=_json_int)
+    except json.JSONDecodeError as exc:
+        raise DatasetError(path, f"invalid JSON: {exc.msg}", exc.lineno) from None
+    except RecursionError:
+        raise DatasetError(path, "invalid JSON: nested too deeply") from None
+
+
+def _json_depth(value: object, limit: int) -> int:
+    """Nesting depth of a parsed JSON value, counted up to ``limit + 1`` (without recursion)."""
+    deepest, stack = 0, [(value, 1)]
+    while stack and deepest <= limit:
+        v, depth = stack.pop()
+        children = v.values() if isinstance(v, dict) else v if isinstance(v, list) else None
+        if children is None:
+            continue
+        deepest = max(deepest, depth)
+        stack.extend((c, depth + 1) for c in children)
+    return deepest
+
+
+def _show(value: object) -> str:
+    """A short, single-line description of a JSON value for a message."""
+    if isinstance(value, dict):
+        return "an object"
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    if isinstance(value, str):
+        return json.dumps(value[:40]) + (" ..." if len(value) > 40 else "")
+    if isinstance(value, float) and math.isinf(value):
+        return "infinity (or a number too large)"
+    return json.dumps(value)
+
+
+def _real(value: object) -> float | None:
+    """``value`` as a finite float if it is a JSON number (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond a float's range
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _reals(value: object, n: int) -> list[float] | None:
+    """A list of exactly ``n`` finite numbers as floats, else None."""
+    if not isinstance(value, list) or len(value) != n:
+        return None
+    out = [_real(x) for x in value]
+    return None if any(x is None for x in out) else out
 
 
 # ----------------------------------------------------------------------------- camera.json
@@ -139,40 +268,36 @@ def _number(path: Path, data: dict, key: str, positive: bool = False) -> float:
         raise DatasetError(path, f"field '{key}' is missing")
     v = data[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise DatasetError(path, f"field '{key}' must be a number, got {v!r}")
-    if not math.isfinite(v):
-        raise DatasetError(path, f"field '{key}' is not finite")
-    if positive and v <= 0:
-        raise DatasetError(path, f"field '{key}' must be positive, got {v}")
-    return float(v)
+        raise DatasetError(path, f"field '{key}' must be a number, got {_show(v)}")
+    x = _real(v)
+    if x is None:
+        raise DatasetError(path, f"field '{key}' must be a finite number, got {_show(v)}")
+    if positive and x <= 0:
+        raise DatasetError(path, f"field '{key}' must be positive, got {x:g}")
+    return x
 
 
 def read_camera(path: str | os.PathLike) -> Camera:
+    """Intrinsics from camera.json; refuses missing and malformed values."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DatasetError(path, "file is missing") from None
-    except json.JSONDecodeError as exc:
-        raise DatasetError(path, f"invalid JSON: {exc.msg}", exc.lineno) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(path, f"cannot read: {exc}") from None
+    data = _read_json(path, MAX_JSON_BYTES)
     if not isinstance(data, dict):
-        raise DatasetError(path, "top level must be an object")
+        raise DatasetError(path, f"top level must be an object, got {_show(data)}")
     model = data.get("model", "pinhole")
     if model != "pinhole":
-        raise DatasetError(path, f"camera model {model!r} is not supported (only 'pinhole')")
+        raise DatasetError(path, f"camera model {_show(model)} is not supported (only \"pinhole\")")
     w, h = _number(path, data, "width", True), _number(path, data, "height", True)
     if w != int(w) or h != int(h):
         raise DatasetError(path, "width and height must be whole numbers")
+    fx, fy = _number(path, data, "fx", True), _number(path, data, "fy", True)
+    cx, cy = _number(path, data, "cx"), _number(path, data, "cy")
     dist = data.get("distortion", [])
     if dist is None:
         dist = []
-    if not isinstance(dist, list) or len(dist) not in (0, 4, 5) or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in dist):
+    coeffs = _reals(dist, len(dist)) if isinstance(dist, list) and len(dist) in (0, 4, 5) else None
+    if coeffs is None:
         raise DatasetError(path, "field 'distortion' must be a list of 4 or 5 finite numbers [k1, k2, p1, p2, k3]")
-    return Camera(int(w), int(h), _number(path, data, "fx", True), _number(path, data, "fy", True),
-                  _number(path, data, "cx"), _number(path, data, "cy"), tuple(float(x) for x in dist))
+    return Camera(int(w), int(h), fx, fy, cx, cy, tuple(coeffs))
 
 
 # ----------------------------------------------------------------------------- TUM poses
@@ -180,38 +305,44 @@ def read_camera(path: str | os.PathLike) -> Camera:
 def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Timestamps (N,) and camera-to-frame poses (N, 4, 4) from a TUM trajectory file."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DatasetError(path, "file is missing") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(path, f"cannot read: {exc}") from None
-    stamps, rows = [], []
-    for lineno, line in enumerate(text.splitlines(), start=1):
+    text = _read_text(path, MAX_TRAJECTORY_BYTES)
+    if text.count("\n") >= MAX_TRAJECTORY_LINES:
+        raise DatasetError(path, f"more than {MAX_TRAJECTORY_LINES} lines")
+    rows, linenos = [], []
+    for lineno, line in enumerate(text.split("\n"), start=1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
-        parts = s.split()
+        parts = s.split(None, 8)  # at most 9 pieces: one long line never becomes millions of strings
         if len(parts) != 8:
-            raise DatasetError(path, f"expected 8 columns 'timestamp tx ty tz qx qy qz qw', got {len(parts)}", lineno)
+            got = len(parts) if len(parts) < 8 else "more"
+            raise DatasetError(path, f"expected 8 columns 'timestamp tx ty tz qx qy qz qw', got {got}", lineno)
         try:
-            vals = [float(p) for p in parts]
+            if not s.isascii() or "_" in s:  # float() would also take "1_000" and non-ASCII digits
+                raise ValueError(s)
+            rows.append([float(p) for p in parts])
         except ValueError:
             raise DatasetError(path, "non-numeric value", lineno) from None
-        if not all(math.isfinite(v) for v in vals):
-            raise DatasetError(path, "non-finite value", lineno)
-        q = np.array(vals[4:])
-        norm = float(np.linalg.norm(q))
-        if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
-            raise DatasetError(path, f"quaternion norm {norm:.4f} is far from 1", lineno)
-        if stamps and vals[0] < stamps[-1]:
-            raise DatasetError(path, f"timestamp {vals[0]} goes back in time", lineno)
-        stamps.append(vals[0])
-        rows.append(np.concatenate([vals[1:4], q / norm]))
+        linenos.append(lineno)
     if not rows:
         raise DatasetError(path, "no poses")
-    arr = np.array(rows)
-    return np.array(stamps), make_pose(quat_to_matrix(arr[:, 3:]), arr[:, :3])
+    if len(rows) > MAX_FRAMES:
+        raise DatasetError(path, f"more than {MAX_FRAMES} poses")
+    a = np.array(rows)
+    stamps, t, q = a[:, 0], a[:, 1:4], a[:, 4:]
+    with np.errstate(over="ignore", invalid="ignore"):  # huge components: the norm is inf, refused below
+        norm = np.linalg.norm(q, axis=1)
+    # every check over all lines at once; the earliest bad line is reported
+    checks: list[tuple[np.ndarray, Callable[[int], str]]] = [
+        (~np.isfinite(a).all(axis=1), lambda i: "non-finite value"),
+        (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE, lambda i: f"quaternion norm {norm[i]:.4g} is far from 1"),
+        (np.r_[False, stamps[1:] < stamps[:-1]], lambda i: f"timestamp {stamps[i]} goes back in time"),
+    ]
+    first = [(int(np.argmax(bad)), k) for k, (bad, _) in enumerate(checks) if bad.any()]
+    if first:
+        i, k = min(first)
+        raise DatasetError(path, checks[k][1](i), linenos[i])
+    return stamps.copy(), make_pose(quat_to_matrix(q / norm[:, None]), t)
 
 
 def format_tum(timestamps: np.ndarray, poses: np.ndarray, header: str = "") -> str:
@@ -226,100 +357,216 @@ def format_tum(timestamps: np.ndarray, poses: np.ndarray, header: str = "") -> s
 
 # ----------------------------------------------------------------------------- groundtruth.json
 
+def _rigid(path: Path, value: object) -> np.ndarray:
+    rows = value if isinstance(value, list) and len(value) == 4 else None
+    cells = [_reals(r, 4) for r in rows] if rows is not None else [None]
+    if any(c is None for c in cells):
+        raise DatasetError(path, "'T_world_odom' must be a 4x4 nested list of finite numbers")
+    t = np.array(cells)
+    r = t[:3, :3]
+    if np.abs(r).max() > 1.01 or not np.allclose(r @ r.T, np.eye(3), atol=1e-5) or np.linalg.det(r) < 0 \
+            or not np.allclose(t[3], [0, 0, 0, 1]):
+        raise DatasetError(path, "'T_world_odom' is not a rigid transform")
+    return t
+
+
 def read_groundtruth(path: str | os.PathLike) -> GroundTruth:
+    """World-from-odometry transform and objects from groundtruth.json."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise DatasetError(path, f"invalid JSON: {exc.msg}", exc.lineno) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(path, f"cannot read: {exc}") from None
+    data = _read_json(path, MAX_GROUNDTRUTH_BYTES)
     if not isinstance(data, dict) or "T_world_odom" not in data or "objects" not in data:
         raise DatasetError(path, "must be an object with 'T_world_odom' and 'objects'")
-    try:
-        t = np.array(data["T_world_odom"], dtype=float)
-    except (TypeError, ValueError):
-        raise DatasetError(path, "'T_world_odom' must be a 4x4 nested list of numbers") from None
-    if t.shape != (4, 4) or not np.all(np.isfinite(t)):
-        raise DatasetError(path, "'T_world_odom' must be a 4x4 nested list of finite numbers")
-    r = t[:3, :3]
-    if not np.allclose(r @ r.T, np.eye(3), atol=1e-5) or np.linalg.det(r) < 0 or not np.allclose(t[3], [0, 0, 0, 1]):
-        raise DatasetError(path, "'T_world_odom' is not a rigid transform")
-    objects, seen = [], set()
+    t = _rigid(path, data["T_world_odom"])
     if not isinstance(data["objects"], list):
         raise DatasetError(path, "'objects' must be a list")
+    objects, seen = [], set()
     for k, o in enumerate(data["objects"]):
-        try:
-            oid = o["id"]
-            center = [float(x) for x in o["center"]]
-            size = [float(x) for x in o["size"]]
-            label = str(o.get("label", ""))
-        except (TypeError, KeyError, ValueError):
-            raise DatasetError(path, f"object {k} needs 'id', 'center' [x,y,z], 'size' [dx,dy,dz]") from None
+        if not isinstance(o, dict) or not all(key in o for key in ("id", "center", "size")):
+            raise DatasetError(path, f"object {k} needs 'id', 'center' [x,y,z], 'size' [dx,dy,dz]")
+        oid = o["id"]
         if isinstance(oid, bool) or not isinstance(oid, int) or not 1 <= oid <= 65535:
-            raise DatasetError(path, f"object {k}: id must be an integer in 1..65535, got {oid!r}")
+            raise DatasetError(path, f"object {k}: id must be an integer in 1..65535, got {_show(oid)}")
         if oid in seen:
             raise DatasetError(path, f"object {k}: duplicate id {oid}")
-        if len(center) != 3 or len(size) != 3 or not all(math.isfinite(x) for x in center + size):
-            raise DatasetError(path, f"object {k}: center and size must be 3 finite numbers each")
+        center, size = _reals(o["center"], 3), _reals(o["size"], 3)
+        for key, v in (("center", center), ("size", size)):
+            if v is None:
+                raise DatasetError(path, f"object {k}: '{key}' must be a list of 3 finite numbers, got {_show(o[key])}")
+        label = o.get("label", "")
+        if not isinstance(label, str) or len(label) > MAX_LABEL_CHARS or not label.isprintable():
+            raise DatasetError(path, f"object {k}: 'label' must be a printable string of at most "
+                                     f"{MAX_LABEL_CHARS} characters, got {_show(label)}")
         seen.add(oid)
         objects.append(GroundTruthObject(oid, tuple(center), tuple(size), label))
     return GroundTruth(t, tuple(objects))
 
 
-# ----------------------------------------------------------------------------- image headers
+# ----------------------------------------------------------------------------- simulation.json
 
-def image_header_size(path: Path) -> tuple[int, int, str]:
-    """(width, height, kind) from a PNG or JPEG header; refuses unreadable or truncated files.
+def read_metadata(path: str | os.PathLike) -> dict:
+    """simulation.json: a JSON object, kept as it is (metadata, not used by any computation)."""
+    path = Path(path)
+    data = _read_json(path, MAX_JSON_BYTES)
+    if not isinstance(data, dict):
+        raise DatasetError(path, f"top level must be an object, got {_show(data)}")
+    if _json_depth(data, MAX_JSON_DEPTH) > MAX_JSON_DEPTH:
+        raise DatasetError(path, f"nested more than {MAX_JSON_DEPTH} levels deep")
+    return data
 
-    kind is "png8", "png16", "png-other" or "jpeg". Reads only the header and the last bytes.
+
+# ----------------------------------------------------------------------------- image files
+
+def _read_image_file(path: Path) -> bytes:
+    return read_bytes(path, MAX_IMAGE_BYTES, _reader_error(path))
+
+
+def _image_format(path: Path, data: bytes) -> str:
+    """ "PNG" or "JPEG" by the file's signature (its suffix does not count)."""
+    if data.startswith(PNG_SIGNATURE):
+        return "PNG"
+    if data.startswith(JPEG_SIGNATURE):
+        return "JPEG"
+    raise DatasetError(path, "not a PNG or JPEG image")
+
+
+def _jpeg_frame(path: Path, data: bytes) -> tuple[int, int, int]:
+    """(width, height, start-of-frame marker) from the first frame header of a JPEG."""
+    i, n = 2, len(data)
+    while True:
+        i = data.find(b"\xff", i)  # bytes between segments are skipped, as libjpeg does
+        if i < 0 or i + 1 >= n:
+            break
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _SOF_HUFFMAN or marker in _SOF_ARITHMETIC:
+            if i + 9 > n:
+                break
+            h, w = struct.unpack(">HH", data[i + 5:i + 9])
+            return w, h, marker
+        if marker in (0xDA, 0xD9):  # a scan or the end before any frame header
+            break
+        if marker in (0x00, 0x01, 0xD8) or 0xD0 <= marker <= 0xD7:  # no length field
+            i += 2
+            continue
+        if i + 4 > n:
+            break
+        length = struct.unpack(">H", data[i + 2:i + 4])[0]
+        if length < 2:
+            raise DatasetError(path, f"corrupt JPEG: segment 0xff{marker:02x} has length {length}")
+        i += 2 + length
+    raise DatasetError(path, "JPEG without a frame header")
+
+
+def _image_header(path: Path, data: bytes) -> tuple[int, int, str]:
+    """(width, height, kind) from a PNG or JPEG held in ``data``; refuses corrupt or truncated headers.
+
+    kind is "png8", "png16" (single-channel 16-bit), "png-other", "jpeg" (Huffman-coded) or
+    "jpeg-arithmetic".
     """
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(64 * 1024)
-            fh.seek(0, os.SEEK_END)
-            size = fh.tell()
-            fh.seek(max(0, size - 16))
-            tail = fh.read()
-    except OSError as exc:
-        raise DatasetError(path, f"cannot read: {exc.strerror}") from None
-    if head.startswith(b"\x89PNG\r\n\x1a\n"):
-        if len(head) < 33 or head[12:16] != b"IHDR":
-            raise DatasetError(path, "truncated PNG header")
-        w, h, depth, ctype = struct.unpack(">IIBB", head[16:26])
+    tail = data[-16:]
+    if _image_format(path, data) == "PNG":
+        if len(data) < 33 or data[8:16] != b"\x00\x00\x00\x0dIHDR":
+            raise DatasetError(path, "truncated or corrupt PNG header")
+        w, h, depth, ctype = struct.unpack(">IIBB", data[16:26])
+        if not (1 <= w < 2 ** 31 and 1 <= h < 2 ** 31):
+            raise DatasetError(path, f"corrupt PNG header: size {w}x{h}")
+        if zlib.crc32(data[12:29]) != struct.unpack(">I", data[29:33])[0]:
+            raise DatasetError(path, "corrupt PNG header (IHDR checksum)")
         if b"IEND" not in tail:
             raise DatasetError(path, "truncated PNG (no IEND chunk)")
         kind = "png16" if (depth == 16 and ctype == 0) else ("png8" if depth == 8 else "png-other")
         return w, h, kind
-    if head.startswith(b"\xff\xd8"):
-        if not tail.rstrip(b"\x00").endswith(b"\xff\xd9"):
-            raise DatasetError(path, "truncated JPEG (no end-of-image marker)")
-        i = 2
-        while i + 9 < len(head):
-            if head[i] != 0xFF:
-                i += 1
-                continue
-            marker = head[i + 1]
-            if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
-                h, w = struct.unpack(">HH", head[i + 5:i + 9])
-                return w, h, "jpeg"
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                i += 2
-                continue
-            seg = struct.unpack(">H", head[i + 2:i + 4])[0]
-            i += 2 + seg
-        raise DatasetError(path, "JPEG without a frame header")
-    raise DatasetError(path, "not a PNG or JPEG image")
+    if not tail.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        raise DatasetError(path, "truncated JPEG (no end-of-image marker)")
+    w, h, marker = _jpeg_frame(path, data)
+    return w, h, "jpeg" if marker in _SOF_HUFFMAN else "jpeg-arithmetic"
+
+
+def image_header_size(path: str | os.PathLike) -> tuple[int, int, str]:
+    """(width, height, kind) from a PNG or JPEG file's header; refuses unreadable or truncated files.
+
+    kind is "png8", "png16", "png-other", "jpeg" or "jpeg-arithmetic". Pixels are not decoded.
+    """
+    path = Path(path)
+    return _image_header(path, _read_image_file(path))
+
+
+def _opencv_decode(path: Path, data: bytes, flags: int, what: str) -> np.ndarray:
+    """Pixels as OpenCV decodes them (the pipeline's decoder); only PNG and JPEG bytes reach it."""
+    import cv2
+    _image_format(path, data)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error as exc:
+        raise DatasetError(path, f"cannot decode {what}: {' '.join(str(exc).split())[:200]}") from None
+    if img is None:
+        raise DatasetError(path, f"cannot decode {what}")
+    return img
+
+
+def _check_size(path: Path, what: str, size: tuple[int, int], camera: Camera) -> None:
+    if size != (camera.width, camera.height):
+        raise DatasetError(path, f"{what} is {size[0]}x{size[1]}, camera.json says {camera.width}x{camera.height}")
 
 
 def _list_images(folder: Path) -> list[Path]:
-    if not folder.is_dir():
-        raise DatasetError(folder, "folder is missing")
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+    """The PNG and JPEG files of ``folder`` by sorted name; an entry with such a suffix that is
+    not a regular file (a FIFO, a folder, a broken link) is refused, not skipped."""
+    state = _state(folder)
+    if state != "dir":
+        raise DatasetError(folder, _FOLDER_PROBLEM[state])
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError as exc:
+        raise DatasetError(folder, f"cannot list: {exc.strerror}") from None
+    files = []
+    for name in names:
+        p = folder / name
+        if p.suffix.lower() not in IMAGE_SUFFIXES:
+            continue
+        state = _state(p)
+        if state != "file":
+            raise DatasetError(p, _FILE_PROBLEM[state])
+        files.append(p)
+    if len(files) > MAX_FRAMES:
+        raise DatasetError(folder, f"more than {MAX_FRAMES} images")
     return files
 
 
 # ----------------------------------------------------------------------------- the loader
+
+def _present(path: Path) -> bool:
+    """Whether an optional file or folder is there; a broken link or a FIFO counts as there
+    (and is then refused by its reader), only a missing name as absent."""
+    return _state(path) != "missing"
+
+
+def _masks(root: Path, images: list[Path], camera: Camera) -> tuple[Path, ...]:
+    folder = root / "masks"
+    by_stem: dict[str, Path] = {}
+    for p in _list_images(folder):
+        if p.stem in by_stem:
+            raise DatasetError(p, f"a second mask for stem {shown_path(p.stem)!r} (also {shown_path(by_stem[p.stem].name)})")
+        by_stem[p.stem] = p
+    stems: dict[str, Path] = {}
+    masks = []
+    for img in images:
+        if img.stem in stems:  # masks are matched by stem: two images would share one
+            raise DatasetError(img, f"shares its stem with {shown_path(stems[img.stem].name)}; masks are matched by stem")
+        stems[img.stem] = img
+        m = by_stem.get(img.stem)
+        if m is None:
+            raise DatasetError(folder, f"no mask for image {shown_path(img.name)} (expected {shown_path(img.stem)}.png)")
+        w, h, kind = image_header_size(m)
+        if kind != "png16":
+            what = "a JPEG" if kind.startswith("jpeg") else f"a PNG of another type ({kind})"
+            raise DatasetError(m, f"mask must be a single-channel 16-bit PNG, this is {what}")
+        _check_size(m, "mask", (w, h), camera)
+        masks.append(m)
+    return tuple(masks)
+
 
 def load_sequence(root: str | os.PathLike) -> Sequence:
     """Load and validate a sequence folder; raise DatasetError on the first bad input.
@@ -328,8 +575,9 @@ def load_sequence(root: str | os.PathLike) -> Sequence:
     ``check_sequence`` decodes everything.
     """
     root = Path(root)
-    if not root.is_dir():
-        raise DatasetError(root, "sequence folder does not exist")
+    state = _state(root)
+    if state != "dir":
+        raise DatasetError(root, "sequence folder does not exist" if state == "missing" else _FOLDER_PROBLEM[state])
     camera = read_camera(root / "camera.json")
     stamps, poses = read_tum(root / "poses.txt")
     images = _list_images(root / "images")
@@ -339,56 +587,40 @@ def load_sequence(root: str | os.PathLike) -> Sequence:
         raise DatasetError(root / "poses.txt", f"{len(poses)} poses for {len(images)} images in images/")
     for p in images:
         w, h, _ = image_header_size(p)
-        if (w, h) != (camera.width, camera.height):
-            raise DatasetError(p, f"image is {w}x{h}, camera.json says {camera.width}x{camera.height}")
-    gt = None
-    if (root / "groundtruth.json").exists():
-        gt = read_groundtruth(root / "groundtruth.json")
+        _check_size(p, "image", (w, h), camera)
+    gt = read_groundtruth(root / "groundtruth.json") if _present(root / "groundtruth.json") else None
     gt_poses = None
-    if (root / "groundtruth_poses.txt").exists():
+    if _present(root / "groundtruth_poses.txt"):
         _, gt_poses = read_tum(root / "groundtruth_poses.txt")
         if len(gt_poses) != len(images):
             raise DatasetError(root / "groundtruth_poses.txt", f"{len(gt_poses)} poses for {len(images)} images")
-    masks = None
-    if (root / "masks").exists():
-        mask_files = {p.stem: p for p in _list_images(root / "masks")}
-        masks = []
-        for img in images:
-            m = mask_files.get(img.stem)
-            if m is None:
-                raise DatasetError(root / "masks", f"no mask for image {img.name} (expected {img.stem}.png)")
-            w, h, kind = image_header_size(m)
-            if kind != "png16":
-                raise DatasetError(m, "mask must be a single-channel 16-bit PNG")
-            if (w, h) != (camera.width, camera.height):
-                raise DatasetError(m, f"mask is {w}x{h}, camera.json says {camera.width}x{camera.height}")
-            masks.append(m)
-        masks = tuple(masks)
-    meta = {}
-    if (root / "simulation.json").exists():
-        try:
-            meta = json.loads((root / "simulation.json").read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DatasetError(root / "simulation.json", f"invalid: {exc}") from None
+    masks = _masks(root, images, camera) if _present(root / "masks") else None
+    meta = read_metadata(root / "simulation.json") if _present(root / "simulation.json") else {}
     return Sequence(root, camera, stamps, poses, tuple(images), gt, gt_poses, masks, meta)
 
 
 def check_sequence(seq: Sequence, progress: bool = False) -> None:
     """Decode every image and mask; masks may only hold ids listed in groundtruth.json."""
-    known = set(int(i) for i in seq.groundtruth.ids()) if seq.groundtruth is not None else None
-    rng = range(len(seq))
+    known = np.unique(seq.groundtruth.ids()) if seq.groundtruth is not None else None
+    bar = None
     if progress:
         from tqdm import tqdm
-        rng = tqdm(rng, desc="decoding", unit="frame", leave=False)
-    for i in rng:
-        seq.image(i)
-        if seq.mask_paths is not None:
-            m = seq.mask(i)
-            if known is not None:
-                ids = np.unique(m)
-                bad = [int(x) for x in ids if x != 0 and int(x) not in known]
-                if bad:
-                    raise DatasetError(seq.mask_paths[i], f"object ids {bad[:5]} are not in groundtruth.json")
+        bar = tqdm(total=len(seq), desc="decoding", unit="frame", leave=False)
+    try:
+        for i in range(len(seq)):
+            seq.image(i)
+            if seq.mask_paths is not None:
+                m = seq.mask(i)
+                if known is not None:
+                    ids = np.flatnonzero(np.bincount(m.ravel()))
+                    bad = ids[(ids != 0) & ~np.isin(ids, known)]
+                    if len(bad):
+                        raise DatasetError(seq.mask_paths[i], f"object ids {bad[:5].tolist()} are not in groundtruth.json")
+            if bar is not None:
+                bar.update()
+    finally:
+        if bar is not None:  # cleared before the caller reports a refusal on the same terminal
+            bar.close()
 
 
 # ----------------------------------------------------------------------------- summary
@@ -416,10 +648,19 @@ def drift_statistics(seq: Sequence) -> dict | None:
             "final_error_percent_of_path": float(100 * err[-1] / length) if length > 0 else 0.0}
 
 
+def _printable(value: object, limit: int = 60) -> str:
+    """A metadata value as one short printable line (control characters and lone surrogates escaped)."""
+    if isinstance(value, (dict, list)):
+        return "?"
+    text = value if isinstance(value, str) else str(value)
+    shown = "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text[:limit])
+    return shown + (" ..." if len(text) > limit else "")
+
+
 def summary(seq: Sequence) -> str:
     c = seq.camera
     duration = float(seq.timestamps[-1] - seq.timestamps[0])
-    lines = [f"sequence     {seq.root}",
+    lines = [f"sequence     {shown_path(seq.root)}",
              f"frames       {len(seq)}  ({duration:.1f} s, {len(seq) / duration if duration > 0 else 0:.1f} Hz)",
              f"image size   {c.width} x {c.height}, fx {c.fx:.1f} fy {c.fy:.1f} cx {c.cx:.1f} cy {c.cy:.1f}"
              + (f", distortion {list(c.distortion)}" if c.distortion else ""),
@@ -442,8 +683,8 @@ def summary(seq: Sequence) -> str:
     lines.append(f"masks        {'yes' if seq.mask_paths is not None else 'no'}")
     if seq.meta:
         m = seq.meta
-        lines.append(f"simulated    scene {m.get('scene')}, camera {m.get('camera')}, season {m.get('season')}, "
-                     f"trajectory {m.get('trajectory')}, seed {m.get('seed')}")
+        lines.append("simulated    " + ", ".join(f"{key} {_printable(m.get(key))}"
+                                                 for key in ("scene", "camera", "season", "trajectory", "seed")))
     return "\n".join(lines)
 
 
