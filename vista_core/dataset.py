@@ -46,6 +46,13 @@ MAX_IMAGE_BYTES = 256 << 20           # one image or mask file
 MAX_FRAMES = 1_000_000
 MAX_TRAJECTORY_LINES = 2 * MAX_FRAMES  # comment and blank lines included
 MAX_JSON_DEPTH = 32                   # simulation.json: free-form metadata
+MIN_IMAGE_SIDE, MAX_IMAGE_SIDE = 16, 100_000
+MAX_PIXELS = 80_000_000
+FOCAL_RANGE = (0.05, 100.0)           # fx / width and fy / height: ~170 deg to ~0.6 deg field of view
+PRINCIPAL_MARGIN = 0.5                # cx may lie half an image width outside the image, cy likewise
+MAX_DISTORTION = 100.0                # |k1|, |k2|, |p1|, |p2|, |k3|
+MAX_COORDINATE_M = 1e6                # translations, object centres and sizes
+MAX_TIMESTAMP_S = 1e12                # TUM timestamps are seconds; 1e12 s is ~31700 years
 MAX_LABEL_CHARS = 256
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -278,7 +285,7 @@ def _number(path: Path, data: dict, key: str, positive: bool = False) -> float:
 
 
 def read_camera(path: str | os.PathLike) -> Camera:
-    """Intrinsics from camera.json; refuses missing and malformed values."""
+    """Intrinsics from camera.json; refuses missing, malformed and implausible values."""
     path = Path(path)
     data = _read_json(path, MAX_JSON_BYTES)
     if not isinstance(data, dict):
@@ -289,14 +296,30 @@ def read_camera(path: str | os.PathLike) -> Camera:
     w, h = _number(path, data, "width", True), _number(path, data, "height", True)
     if w != int(w) or h != int(h):
         raise DatasetError(path, "width and height must be whole numbers")
+    for key, side in (("width", w), ("height", h)):
+        if not MIN_IMAGE_SIDE <= side <= MAX_IMAGE_SIDE:
+            raise DatasetError(path, f"field '{key}' must be {MIN_IMAGE_SIDE}..{MAX_IMAGE_SIDE} pixels, got {side:g}")
+    if w * h > MAX_PIXELS:
+        raise DatasetError(path, f"{w:g}x{h:g} images are larger than {MAX_PIXELS} pixels")
     fx, fy = _number(path, data, "fx", True), _number(path, data, "fy", True)
     cx, cy = _number(path, data, "cx"), _number(path, data, "cy")
+    for key, f, side, what in (("fx", fx, w, "wide"), ("fy", fy, h, "high")):
+        lo, hi = FOCAL_RANGE[0] * side, FOCAL_RANGE[1] * side
+        if not lo <= f <= hi:
+            raise DatasetError(path, f"field '{key}' = {f:g} px is implausible for an image {side:g} px {what} "
+                                     f"(expected {lo:g}..{hi:g} px)")
+    for key, c, side in (("cx", cx, w), ("cy", cy, h)):
+        if not -PRINCIPAL_MARGIN * side <= c <= (1 + PRINCIPAL_MARGIN) * side:
+            raise DatasetError(path, f"field '{key}' = {c:g} px lies far outside the {w:g}x{h:g} image "
+                                     f"(expected {-PRINCIPAL_MARGIN * side:g}..{(1 + PRINCIPAL_MARGIN) * side:g} px)")
     dist = data.get("distortion", [])
     if dist is None:
         dist = []
     coeffs = _reals(dist, len(dist)) if isinstance(dist, list) and len(dist) in (0, 4, 5) else None
     if coeffs is None:
         raise DatasetError(path, "field 'distortion' must be a list of 4 or 5 finite numbers [k1, k2, p1, p2, k3]")
+    if any(abs(k) > MAX_DISTORTION for k in coeffs):
+        raise DatasetError(path, f"field 'distortion' has a coefficient of magnitude above {MAX_DISTORTION:g}: {coeffs}")
     return Camera(int(w), int(h), fx, fy, cx, cy, tuple(coeffs))
 
 
@@ -335,6 +358,10 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     # every check over all lines at once; the earliest bad line is reported
     checks: list[tuple[np.ndarray, Callable[[int], str]]] = [
         (~np.isfinite(a).all(axis=1), lambda i: "non-finite value"),
+        (np.abs(stamps) > MAX_TIMESTAMP_S,
+         lambda i: f"timestamp {stamps[i]:g} is implausible (TUM timestamps are seconds, at most {MAX_TIMESTAMP_S:g})"),
+        (np.abs(t).max(axis=1) > MAX_COORDINATE_M,
+         lambda i: f"translation {np.abs(t[i]).max():g} m is implausibly large (more than {MAX_COORDINATE_M:g} m)"),
         (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE, lambda i: f"quaternion norm {norm[i]:.4g} is far from 1"),
         (np.r_[False, stamps[1:] < stamps[:-1]], lambda i: f"timestamp {stamps[i]} goes back in time"),
     ]
@@ -367,6 +394,8 @@ def _rigid(path: Path, value: object) -> np.ndarray:
     if np.abs(r).max() > 1.01 or not np.allclose(r @ r.T, np.eye(3), atol=1e-5) or np.linalg.det(r) < 0 \
             or not np.allclose(t[3], [0, 0, 0, 1]):
         raise DatasetError(path, "'T_world_odom' is not a rigid transform")
+    if np.abs(t[:3, 3]).max() > MAX_COORDINATE_M:
+        raise DatasetError(path, f"'T_world_odom' translates by more than {MAX_COORDINATE_M:g} m")
     return t
 
 
@@ -392,6 +421,10 @@ def read_groundtruth(path: str | os.PathLike) -> GroundTruth:
         for key, v in (("center", center), ("size", size)):
             if v is None:
                 raise DatasetError(path, f"object {k}: '{key}' must be a list of 3 finite numbers, got {_show(o[key])}")
+            if max(abs(x) for x in v) > MAX_COORDINATE_M:
+                raise DatasetError(path, f"object {k}: '{key}' has a value beyond {MAX_COORDINATE_M:g} m")
+        if min(size) < 0:
+            raise DatasetError(path, f"object {k}: 'size' must not be negative, got {size}")
         label = o.get("label", "")
         if not isinstance(label, str) or len(label) > MAX_LABEL_CHARS or not label.isprintable():
             raise DatasetError(path, f"object {k}: 'label' must be a printable string of at most "
