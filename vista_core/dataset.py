@@ -14,12 +14,13 @@
 
 Every refusal is a DatasetError whose message starts with the file (and line) at fault.
 Every file is read through ``io_utils.read_bytes`` (regular files of bounded size only), and
-OpenCV only ever sees bytes whose PNG or JPEG signature was checked, never a path.
+OpenCV and Pillow only ever see bytes whose PNG or JPEG signature was checked, never a path.
 """
 
 from __future__ import annotations
 
 import codecs
+import io
 import json
 import math
 import os
@@ -47,7 +48,7 @@ MAX_FRAMES = 1_000_000
 MAX_TRAJECTORY_LINES = 2 * MAX_FRAMES  # comment and blank lines included
 MAX_JSON_DEPTH = 32                   # simulation.json: free-form metadata
 MIN_IMAGE_SIDE, MAX_IMAGE_SIDE = 16, 100_000
-MAX_PIXELS = 80_000_000
+MAX_PIXELS = 80_000_000               # below Pillow's decompression-bomb limit (89.5 Mpx)
 FOCAL_RANGE = (0.05, 100.0)           # fx / width and fy / height: ~170 deg to ~0.6 deg field of view
 PRINCIPAL_MARGIN = 0.5                # cx may lie half an image width outside the image, cy likewise
 MAX_DISTORTION = 100.0                # |k1|, |k2|, |p1|, |p2|, |k3|
@@ -60,6 +61,8 @@ JPEG_SIGNATURE = b"\xff\xd8"
 # start-of-frame markers: Huffman-coded, then arithmetic-coded
 _SOF_HUFFMAN = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7))
 _SOF_ARITHMETIC = frozenset((0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
+# Fill for the truncation probe of ``check_sequence``: fixed bytes without 0xFF, so never a marker.
+_SCAN_PROBE = np.random.default_rng(20240601).integers(0, 255, 256, dtype=np.uint8).tobytes()
 
 # what io_utils.path_state found, said of a file, then of a folder
 _FILE_PROBLEM = {"missing": "is missing", "dangling": "is a symbolic link to nothing",
@@ -539,9 +542,67 @@ def _opencv_decode(path: Path, data: bytes, flags: int, what: str) -> np.ndarray
     return img
 
 
+def _pillow_image(path: Path, data: bytes):
+    """The decoded ``PIL.Image``. Unlike OpenCV, Pillow refuses data that ends early (unless
+    ImageFile.LOAD_TRUNCATED_IMAGES is set) and prints nothing to stderr."""
+    from PIL import Image
+    fmt = _image_format(path, data)
+    try:
+        im = Image.open(io.BytesIO(data), formats=[fmt])
+        im.load()
+        return im
+    except (OSError, SyntaxError, ValueError, EOFError, struct.error, zlib.error, Image.DecompressionBombError) as exc:
+        raise DatasetError(path, f"cannot decode {fmt}: {' '.join(str(exc).split())[:200]}") from None
+
+
+def _scan_complete(path: Path, data: bytes, decoded) -> bool:
+    """Whether a Huffman-coded JPEG's scan data reaches its last block before the end marker.
+
+    libjpeg does not fail on a scan cut short: it fills the missing blocks and goes on. So
+    decode again with junk inserted before the end-of-image marker: a complete scan has been
+    decoded before it and skips the junk (same pixels); a short one decodes the junk as
+    further blocks (other pixels).
+    """
+    from PIL import ImageChops
+    end = data.rfind(b"\xff\xd9")
+    while end > 0 and data[end - 1] == 0xFF:  # keep fill bytes after the junk: 0xFF + junk would be a marker
+        end -= 1
+    try:
+        probe = _pillow_image(path, data[:end] + _SCAN_PROBE + data[end:])
+    except DatasetError:
+        return False  # the junk was decoded as scan data, and broke it
+    if probe.mode != decoded.mode or probe.size != decoded.size:
+        return False
+    try:
+        return ImageChops.difference(probe, decoded).getbbox() is None
+    except ValueError:  # a mode ImageChops does not handle
+        return probe.tobytes() == decoded.tobytes()
+
+
 def _check_size(path: Path, what: str, size: tuple[int, int], camera: Camera) -> None:
     if size != (camera.width, camera.height):
         raise DatasetError(path, f"{what} is {size[0]}x{size[1]}, camera.json says {camera.width}x{camera.height}")
+
+
+def _verify_image(path: Path, camera: Camera, mask: bool) -> np.ndarray | None:
+    """Decode an image or mask file completely; refuses broken, truncated or wrongly sized ones.
+    Returns a mask's ids (H, W), None for an image."""
+    data = _read_image_file(path)
+    what = "mask" if mask else "image"
+    w, h, kind = _image_header(path, data)
+    if mask and kind != "png16":
+        raise DatasetError(path, "mask must be a single-channel 16-bit PNG")
+    _check_size(path, what, (w, h), camera)  # before decoding: nothing allocated for a wrong size
+    im = _pillow_image(path, data)
+    if kind == "jpeg" and not _scan_complete(path, data, im):
+        raise DatasetError(path, "truncated JPEG: its scan data ends before the last block")
+    _check_size(path, what, im.size, camera)
+    if not mask:
+        return None
+    ids = np.asarray(im)
+    if ids.dtype != np.uint16 or ids.ndim != 2:
+        raise DatasetError(path, f"mask must be a single-channel 16-bit PNG, decodes as {ids.dtype} {ids.shape}")
+    return ids
 
 
 def _list_images(folder: Path) -> list[Path]:
@@ -633,7 +694,8 @@ def load_sequence(root: str | os.PathLike) -> Sequence:
 
 
 def check_sequence(seq: Sequence, progress: bool = False) -> None:
-    """Decode every image and mask; masks may only hold ids listed in groundtruth.json."""
+    """Decode every image and mask completely (truncated JPEG scans included); masks may only
+    hold ids listed in groundtruth.json."""
     known = np.unique(seq.groundtruth.ids()) if seq.groundtruth is not None else None
     bar = None
     if progress:
@@ -641,9 +703,9 @@ def check_sequence(seq: Sequence, progress: bool = False) -> None:
         bar = tqdm(total=len(seq), desc="decoding", unit="frame", leave=False)
     try:
         for i in range(len(seq)):
-            seq.image(i)
+            _verify_image(seq.image_paths[i], seq.camera, mask=False)
             if seq.mask_paths is not None:
-                m = seq.mask(i)
+                m = _verify_image(seq.mask_paths[i], seq.camera, mask=True)
                 if known is not None:
                     ids = np.flatnonzero(np.bincount(m.ravel()))
                     bad = ids[(ids != 0) & ~np.isin(ids, known)]
