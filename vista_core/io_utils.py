@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import os
 import shutil
 import stat
 import tempfile
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 
 # ----------------------------------------------------------------------------- reading
@@ -49,12 +50,14 @@ def read_bytes(path: str | os.PathLike, limit: int, error: Callable[[str], Excep
 
     Anything else is refused by raising ``error(message)``: a missing file, a dangling or
     looping symbolic link, a folder, a FIFO or device (which would block a plain read
-    forever), an unreadable or too large file.
+    forever), an unreadable or too large file, a name with a NUL byte.
     """
     try:
         state = path_state(path)
     except OSError as exc:
         raise error(f"cannot read: {exc.strerror}") from None
+    except ValueError:  # a NUL byte or a character the file system cannot encode (os.stat refuses)
+        raise error("not a usable file name") from None
     if state != "file":
         raise error(_STATE_PROBLEMS[state])
     try:
@@ -82,6 +85,55 @@ def read_bytes(path: str | os.PathLike, limit: int, error: Callable[[str], Excep
         raise error(f"cannot read: {exc.strerror}") from None
     finally:
         os.close(fd)
+
+
+# JSON files of the project are shallow (a few levels); deeper is not one of them
+MAX_JSON_DEPTH = 32
+
+
+def json_depth(value: Any) -> int:
+    """How deeply lists and objects nest in a parsed JSON value (0 for a scalar)."""
+    depth, stack = 0, [(value, 1)]
+    while stack:  # iterative: a hostile value must not exhaust the recursion limit here
+        v, d = stack.pop()
+        if isinstance(v, dict):
+            v = list(v.values())
+        if isinstance(v, list):
+            depth = max(depth, d)
+            stack.extend((x, d + 1) for x in v)
+    return depth
+
+
+def parse_json(data: bytes | str, error: Callable[[str], Exception], max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """The JSON value in ``data`` (UTF-8); text that is not JSON, or nests deeper than ``max_depth``,
+    is refused by raising ``error(message)``."""
+    try:
+        text = data.decode("utf-8") if isinstance(data, bytes) else data
+    except UnicodeDecodeError as exc:
+        raise error(f"not UTF-8 text (byte {exc.start})") from None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise error("JSON nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise error(f"not valid JSON ({short(exc)})") from None
+    if json_depth(value) > max_depth:
+        raise error(f"JSON nested more than {max_depth} levels deep")
+    return value
+
+
+def read_json(path: str | os.PathLike, limit: int, error: Callable[[str], Exception],
+              max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """The JSON value of a file of at most ``limit`` bytes; refusals as ``read_bytes`` and ``parse_json``."""
+    return parse_json(read_bytes(path, limit, error), error, max_depth)
+
+
+def short(value: Any, limit: int = 80) -> str:
+    """``str(value)`` on one line, cut short: an error message never prints a huge input."""
+    text = " ".join(str(value).split())
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"
 
 
 # ----------------------------------------------------------------------------- writing
