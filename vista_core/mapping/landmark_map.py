@@ -11,23 +11,50 @@ Binary file ``map.vmap`` (little-endian), loaded without pickle and checked on l
     u32       CRC-32 of everything before it
 
 56 bytes per landmark plus a header of a few hundred bytes.
+
+Loading checks, in this order, and refuses the file (``MapFormatError`` naming it) unless:
+the file is a regular file of at most ``MAX_FILE_BYTES``; magic and version match; the
+header length fits the file and is at most ``MAX_HEADER_BYTES``; the CRC-32 matches; the
+header is a JSON object (nested at most ``MAX_JSON_DEPTH`` levels) whose ``count`` is an
+integer >= 0 (not a bool, float or string) matching the records' length, whose ``frame``
+is "odometry", whose ``sequence`` (if present) is a string and ``camera_tilt_deg`` (if
+present) a finite number in [0, 180]; and every record is plausible (the CRC only
+proves the file was not damaged, not that its writer was sane):
+
+* ids are >= 1 and unique; source track ids are unique;
+* first_frame <= last_frame; n_obs >= 1; flags (reserved) are 0;
+* μ is finite with |μ| <= ``MAX_ABS_POSITION`` (1e6 m) per axis;
+* Σ is finite with every eigenvalue in [``MIN_COV_EIGENVALUE``, ``MAX_COV_EIGENVALUE``]
+  = [1e-12, 1e8] m² (a standard deviation of 1 µm to 10 km).
+
+``vista_core.mapping.runs.load_run`` adds that no landmark is seen after the run's last frame.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from vista_core.errors import VistaError
+from vista_core.io_utils import MAX_JSON_DEPTH, parse_json, read_bytes, short
 
 MAGIC = b"VISTAMAP"
 VERSION = 1
+# 256 MiB: over four million landmarks; the header holds metadata of a few hundred bytes
+MAX_FILE_BYTES = 256 << 20
+MAX_HEADER_BYTES = 1 << 20
+# plausibility bounds of a record (m, m²); see the module docstring
+MAX_ABS_POSITION = 1e6
+MIN_COV_EIGENVALUE = 1e-12
+MAX_COV_EIGENVALUE = 1e8
 RECORD = np.dtype([("id", "<u4"), ("track", "<u4"), ("first_frame", "<u4"), ("last_frame", "<u4"),
                    ("n_obs", "<u2"), ("flags", "<u2"), ("mu", "<f4", (3,)), ("cov", "<f4", (6,))])
 _TRI = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
@@ -68,7 +95,65 @@ def to_bytes(m: LandmarkMap) -> bytes:
     return body + struct.pack("<I", zlib.crc32(body))
 
 
+def _number(value: object) -> bool:
+    """A JSON number that is finite (bools are not numbers here)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_header(header: object, fail: Callable[[str], MapFormatError]) -> int:
+    """The record count of a parsed header; raises ``fail(message)`` unless the header is well formed."""
+    if not isinstance(header, dict):
+        raise fail("header is not a JSON object")
+    count = header.get("count")
+    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+        raise fail(f"header count must be an integer >= 0, got {short(repr(count), 40)}")
+    if header.get("frame") != "odometry":
+        raise fail(f"header frame must be \"odometry\", got {short(repr(header.get('frame')), 40)}")
+    if "sequence" in header and not isinstance(header["sequence"], str):
+        raise fail("header sequence must be a string")
+    tilt = header.get("camera_tilt_deg", 0.0)
+    if not _number(tilt) or not 0.0 <= tilt <= 180.0:
+        raise fail(f"header camera_tilt_deg must be a number in [0, 180], got {short(repr(tilt), 40)}")
+    return count
+
+
+def _check_records(rec: np.ndarray, mu: np.ndarray, cov: np.ndarray,
+                   fail: Callable[[str], MapFormatError]) -> None:
+    """Raise ``fail(message)`` naming the first implausible landmark (bounds in the module docstring)."""
+    ids = rec["id"]
+
+    def first(bad: np.ndarray, what: str) -> None:
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise fail(f"landmark {int(ids[k])}: {what}")
+
+    first(ids == 0, "id 0 (ids start at 1)")
+    uniq, counts = np.unique(ids, return_counts=True)
+    if np.any(counts > 1):
+        raise fail(f"duplicate landmark ids (e.g. {int(uniq[np.argmax(counts > 1)])})")
+    tracks, counts = np.unique(rec["track"], return_counts=True)
+    if np.any(counts > 1):
+        raise fail(f"two landmarks from the same track (e.g. track {int(tracks[np.argmax(counts > 1)])})")
+    first(rec["first_frame"] > rec["last_frame"], "first frame after last frame")
+    first(rec["n_obs"] == 0, "no observations")
+    first(rec["flags"] != 0, "reserved flags are not 0")
+    first(~np.all(np.isfinite(mu), axis=1) | ~np.all(np.isfinite(cov), axis=(1, 2)),
+          "non-finite position or covariance")
+    first(np.any(np.abs(mu) > MAX_ABS_POSITION, axis=1),
+          f"position beyond {MAX_ABS_POSITION:g} m")
+    eig = np.linalg.eigvalsh(cov) if len(cov) else np.zeros((0, 3))
+    if np.any(eig[:, 0] <= 0):
+        k = int(np.argmax(eig[:, 0] <= 0))
+        raise fail(f"covariance of landmark {int(ids[k])} is not positive definite")
+    bad = (eig[:, 0] < MIN_COV_EIGENVALUE) | (eig[:, 2] > MAX_COV_EIGENVALUE)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise fail(f"covariance of landmark {int(ids[k])} has eigenvalues {eig[k, 0]:.3g} to {eig[k, 2]:.3g} m², "
+                   f"outside [{MIN_COV_EIGENVALUE:g}, {MAX_COV_EIGENVALUE:g}] m²")
+
+
 def from_bytes(data: bytes, path: str | os.PathLike = "<bytes>") -> LandmarkMap:
+    """The map in ``data`` (the bytes of a map.vmap), after every check of the module docstring."""
     def fail(msg: str) -> MapFormatError:
         return MapFormatError(f"{path}: {msg}")
 
@@ -80,29 +165,23 @@ def from_bytes(data: bytes, path: str | os.PathLike = "<bytes>") -> LandmarkMap:
     start = len(MAGIC) + 8
     if start + hlen + 4 > len(data):
         raise fail("truncated header")
+    if hlen > MAX_HEADER_BYTES:
+        raise fail(f"header of {hlen} bytes is longer than the {MAX_HEADER_BYTES} allowed")
     (crc,) = struct.unpack_from("<I", data, len(data) - 4)
     if zlib.crc32(data[:-4]) != crc:
         raise fail("checksum mismatch: the file is damaged or was modified")
-    try:
-        header = json.loads(data[start:start + hlen].decode("utf-8"))
-        count = int(header["count"])
-    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError):
-        raise fail("header is not valid JSON with a count") from None
+    header = parse_json(data[start:start + hlen], lambda msg: fail(f"header: {msg}"), MAX_JSON_DEPTH)
+    count = _check_header(header, fail)
     body = data[start + hlen:-4]
     if len(body) != count * RECORD.itemsize:
         raise fail(f"expected {count} records ({count * RECORD.itemsize} bytes), found {len(body)} bytes")
     rec = np.frombuffer(body, RECORD)
-    mu = rec["mu"].astype(float)
-    cov = np.zeros((count, 3, 3))
-    cov[:, _TRI[0], _TRI[1]] = rec["cov"]
-    cov[:, _TRI[1], _TRI[0]] = rec["cov"]
-    if not np.all(np.isfinite(mu)) or not np.all(np.isfinite(cov)):
-        raise fail("non-finite positions or covariances")
-    if count and np.min(np.linalg.eigvalsh(cov)) <= 0:
-        bad = int(np.argmin(np.linalg.eigvalsh(cov).min(1)))
-        raise fail(f"covariance of landmark {int(rec['id'][bad])} is not positive definite")
-    if len(np.unique(rec["id"])) != count:
-        raise fail("duplicate landmark ids")
+    with np.errstate(invalid="ignore"):  # signalling NaNs warn when widened; they are refused below
+        mu = rec["mu"].astype(float)
+        cov = np.zeros((count, 3, 3))
+        cov[:, _TRI[0], _TRI[1]] = rec["cov"]
+        cov[:, _TRI[1], _TRI[0]] = rec["cov"]
+    _check_records(rec, mu, cov, fail)
     meta = {k: v for k, v in header.items() if k not in ("count", "frame")}
     return LandmarkMap(rec["id"].astype(np.uint32), mu, cov, rec["n_obs"].astype(np.int64),
                        rec["track"].astype(np.int64), rec["first_frame"].astype(np.int64),
@@ -118,13 +197,9 @@ def save(m: LandmarkMap, path: str | os.PathLike) -> int:
 
 
 def load(path: str | os.PathLike) -> LandmarkMap:
+    """The map file at ``path``; anything ``from_bytes`` or ``io_utils.read_bytes`` refuses is a MapFormatError."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise MapFormatError(f"{path}: map file is missing") from None
-    except OSError as exc:
-        raise MapFormatError(f"{path}: cannot read: {exc.strerror}") from None
+    data = read_bytes(path, MAX_FILE_BYTES, lambda msg: MapFormatError(f"{path}: {msg}"))
     return from_bytes(data, path)
 
 
