@@ -9,6 +9,15 @@ File format ``tracks.npz`` (numpy, loaded without pickle)::
     area      (D,)   int32   mask area (px)
     source_id (T,)   int32   ground-truth object id behind the track (0 = unknown)
     meta      ()     str     JSON: tracker, frame count, image size
+
+Loading (``load``) reads it with ``vista_core.npz.read_npz`` (exactly these members, dtypes
+of the right kind, bounded sizes) and refuses, with a ``TrackFormatError`` naming the file,
+anything inconsistent: offsets that do not start at 0, end at D and grow by at least one
+per track; track ids that are not >= 1 and strictly ascending; frames that are negative,
+not strictly ascending within a track, or not below the frame count (meta's ``frames``
+or the run's); non-finite centroids or, when meta gives the image size, centroids more
+than a pixel outside the image; areas < 1; negative source ids; meta that is not a JSON
+object with ``frames``, ``width``, ``height`` positive integers when present.
 """
 
 from __future__ import annotations
@@ -19,10 +28,20 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from vista_core.errors import VistaError
+from vista_core.io_utils import parse_json, short
+from vista_core.npz import Member, read_npz
+
+# tracks of a few hundred thousand detections take a few MiB; 256 MiB is far beyond any sequence
+MAX_FILE_BYTES = 256 << 20
+MAX_ARRAY_BYTES = 256 << 20
+MEMBERS = {"track_id": Member("iu", 1), "offsets": Member("iu", 1), "frame": Member("iu", 1),
+           "uv": Member("f", 2, (2,)), "area": Member("iu", 1), "source_id": Member("iu", 1),
+           "meta": Member("U", 0)}
 
 
 class TrackFormatError(VistaError):
@@ -82,30 +101,72 @@ def save(tracks: Tracks, path: str | os.PathLike) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def load(path: str | os.PathLike) -> Tracks:
+def _check_meta(meta: object, fail: Callable[[str], TrackFormatError]) -> dict:
+    """meta, if it is a JSON object with sensible counts (see the module docstring)."""
+    if not isinstance(meta, dict):
+        raise fail("meta is not a JSON object")
+    for key in ("frames", "width", "height"):
+        v = meta.get(key, 1)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise fail(f"meta {key} must be a positive integer, got {short(repr(v), 40)}")
+    return meta
+
+
+def _check_arrays(data: dict[str, np.ndarray], n_frames: int | None, meta: dict,
+                  fail: Callable[[str], TrackFormatError]) -> None:
+    """Raise ``fail(message)`` unless the arrays are consistent (see the module docstring)."""
+    t, off, frame = data["track_id"], data["offsets"], data["frame"]
+    d = len(frame)
+    if len(off) != len(t) + 1 or off[0] != 0 or off[-1] != d:
+        raise fail(f"offsets do not match the detections ({len(off)} offsets for {len(t)} tracks, "
+                   f"{d} detections)")
+    if np.any(off[1:] <= off[:-1]):
+        raise fail("offsets do not grow by at least one detection per track")
+    if len(data["uv"]) != d or len(data["area"]) != d or len(data["source_id"]) != len(t):
+        raise fail("array lengths disagree")
+    if np.any(t < 1) or np.any(t[1:] <= t[:-1]):
+        raise fail("track ids are not >= 1 and strictly ascending")
+    if np.any(t > np.iinfo(np.int32).max) or np.any(data["source_id"] > np.iinfo(np.int32).max):
+        raise fail("track or source ids beyond int32")
+    if np.any(data["source_id"] < 0):
+        raise fail("negative source ids")
+    if d and (frame.min() < 0 or frame.max() > np.iinfo(np.int32).max):
+        raise fail(f"frame index {int(frame.min() if frame.min() < 0 else frame.max())} is out of range")
+    frames = meta.get("frames")
+    if n_frames is not None and frames is not None and frames != n_frames:
+        raise fail(f"meta says {frames} frames, the run {n_frames}")
+    limit = n_frames if n_frames is not None else frames
+    if limit is not None and d and frame.max() >= limit:
+        raise fail(f"frame index {int(frame.max())} is beyond the sequence's {limit} frames")
+    # within a track frames strictly ascend; across a track boundary they may fall
+    start = np.zeros(d, bool)
+    start[off[:-1].astype(np.int64)] = True
+    if np.any((np.diff(frame.astype(np.int64)) <= 0) & ~start[1:]):
+        raise fail("frames are not strictly ascending within a track")
+    uv = data["uv"]
+    if not np.all(np.isfinite(uv)):
+        raise fail("non-finite detections")
+    if "width" in meta and "height" in meta and d:
+        # centroids of pixel masks lie in [0, size - 1]; a pixel of slack for other conventions
+        outside = (uv.min(0) < -1) | (uv.max(0) > np.array([meta["width"], meta["height"]]))
+        if np.any(outside):
+            raise fail(f"detections outside the {meta['width']}x{meta['height']} image")
+    if np.any(data["area"] < 1):
+        raise fail("mask areas below 1 pixel")
+
+
+def load(path: str | os.PathLike, n_frames: int | None = None) -> Tracks:
+    """The tracks file at ``path`` of a sequence of ``n_frames`` frames (if known), after the checks
+    of the module docstring; anything else is a TrackFormatError naming the file."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in ("track_id", "offsets", "frame", "uv", "area", "source_id", "meta")}
-    except FileNotFoundError:
-        raise TrackFormatError(f"{path}: file is missing") from None
-    except KeyError as exc:
-        raise TrackFormatError(f"{path}: missing array {exc}") from None
-    except Exception as exc:  # zip and npy parsers raise many kinds
-        raise TrackFormatError(f"{path}: not a readable tracks file ({exc})") from None
-    t, off = data["track_id"], data["offsets"]
-    d = len(data["frame"])
-    if off.shape != (len(t) + 1,) or off[0] != 0 or off[-1] != d or np.any(np.diff(off) < 0):
-        raise TrackFormatError(f"{path}: offsets do not match the detections")
-    if data["uv"].shape != (d, 2) or data["area"].shape != (d,) or data["source_id"].shape != t.shape:
-        raise TrackFormatError(f"{path}: array shapes disagree")
-    if not np.all(np.isfinite(data["uv"])):
-        raise TrackFormatError(f"{path}: non-finite detections")
-    try:
-        meta = json.loads(str(data["meta"]))
-    except json.JSONDecodeError:
-        raise TrackFormatError(f"{path}: meta is not JSON") from None
-    return Tracks(t, off, data["frame"], data["uv"], data["area"], data["source_id"], meta)
+
+    def fail(msg: str) -> TrackFormatError:
+        return TrackFormatError(f"{path}: {msg}")
+
+    data = read_npz(path, MEMBERS, fail, MAX_FILE_BYTES, MAX_ARRAY_BYTES)
+    meta = _check_meta(parse_json(str(data["meta"]), lambda msg: fail(f"meta: {msg}")), fail)
+    _check_arrays(data, n_frames, meta, fail)
+    return Tracks(data["track_id"], data["offsets"], data["frame"], data["uv"], data["area"], data["source_id"], meta)
 
 
 # ----------------------------------------------------------------------------- groundtruth tracker
