@@ -125,6 +125,8 @@ def true_transform(seq_a, seq_b) -> np.ndarray:
 def pair_labels(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm: EvaluationParams
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per submap pair of ``match``: footprint IoU, relevant (IoU > θ_o), correct (T_AB within the error limits)."""
+    from vista_core.matching.match_files import check_against_maps
+    check_against_maps(match, len(mu_a), len(mu_b))  # its indices address these maps
     Twa, Twb = seq_a.groundtruth.T_world_odom, seq_b.groundtruth.T_world_odom
     t_true = true_transform(seq_a, seq_b)
     pa, pb = world_points(mu_a, Twa), world_points(mu_b, Twb)
@@ -163,6 +165,8 @@ def summarize(pairs: PairSet, correct: np.ndarray, relevant: np.ndarray, s_max: 
 
 def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     """The evaluation JSON of a search result between two runs with ground truth."""
+    from vista_core.matching.match_files import check_against_maps
+    check_against_maps(match, len(run_a.map), len(run_b.map))  # before the sequences are read
     seq_a, seq_b = run_a.sequence(), run_b.sequence()
     for run, seq in ((run_a, seq_a), (run_b, seq_b)):
         if seq.groundtruth is None:
