@@ -9,11 +9,19 @@
       map.ply              landmark positions, for other tools
       map_ellipsoids.glb   2-sigma covariance ellipsoids
       masks/               auto tracker only: per frame a 16-bit PNG, pixel = track id, 0 = none
+
+``load_run`` refuses (``RunError`` naming the file) a run.json that is not a JSON object
+with ``sequence`` a non-empty string, ``camera_tilt_deg`` a finite number in [0, 180],
+``frames`` a positive integer, ``tracker`` a string, ``map_bytes`` an integer >= 0 (each when
+present) and ``params`` a table ``vista_core.params.from_dict`` accepts; and a map (see
+``landmark_map``) with a landmark seen after the run's last frame. ``Run.tracks`` checks
+the tracks against the run's frame count, ``Run.sequence`` that the sequence still has it.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -23,14 +31,19 @@ import numpy as np
 
 from vista_core.mapping import landmark_map
 from vista_core.frontend import tracks as tracks_mod
-from vista_core.dataset import Sequence, load_sequence
-from vista_core.params import VistaParams, to_dict
+from vista_core.dataset import DatasetError, Sequence, load_sequence
+from vista_core.io_utils import path_state, read_bytes, read_json, short
+from vista_core.params import ParameterError, VistaParams, from_dict, to_dict
 from vista_core.mapping.triangulation import OK, triangulate_tracks
 from vista_core.errors import VistaError
 
 # auto: the auto-segmentation tracker with the backends tracking.segmenter / .propagator name;
 # groundtruth: one track per object of the sequence's masks/
 TRACKERS = ("auto", "groundtruth")
+# run.json holds counts, timings and parameters: a few KiB
+MAX_JSON_BYTES = 4 << 20
+# a 16-bit label PNG of a 4K frame is well below this
+MAX_LABEL_BYTES = 64 << 20
 
 
 class RunError(VistaError):
@@ -48,14 +61,23 @@ class Run:
         """Median camera tilt off nadir (deg); the submap stage picks Ω by it."""
         return float(self.info.get("camera_tilt_deg", self.map.meta.get("camera_tilt_deg", 0.0)))
 
+    @property
+    def frames(self) -> int | None:
+        """Frames of the sequence the run was made from, when run.json says."""
+        return self.info.get("frames")
+
     def sequence(self) -> Sequence:
+        """The sequence the run was made from; a DatasetError if it is gone or no longer has the run's frames."""
         path = Path(self.info["sequence"])
         if not path.is_absolute():
             path = (self.root / path).resolve()
-        return load_sequence(path)
+        seq = load_sequence(path)
+        if self.frames is not None and len(seq) != self.frames:
+            raise DatasetError(seq.root, f"has {len(seq)} frames; the run {self.root} was made from {self.frames}")
+        return seq
 
     def tracks(self) -> tracks_mod.Tracks:
-        return tracks_mod.load(self.root / "tracks.npz")
+        return tracks_mod.load(self.root / "tracks.npz", self.frames)
 
     def labels(self, frame: int, sequence: Sequence | None = None) -> np.ndarray | None:
         """Frame ``frame``'s track label image (pixel = track id, 0 = none), or None if not kept.
@@ -64,16 +86,22 @@ class Run:
         are the ground-truth object ids, so the sequence's masks serve.
         """
         path = self.root / "masks" / f"{frame:06d}.png"
-        if path.exists():
-            import cv2
-            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-            if img is None:
-                raise RunError(f"{path}: unreadable label image")
-            return img.astype(np.int32)
+        if path_state(path) != "missing":
+            return read_label_image(path)
         if self.info.get("tracker") == "groundtruth":
             seq = sequence if sequence is not None else self.sequence()
             return seq.mask(frame).astype(np.int32) if seq.mask_paths is not None else None
         return None
+
+
+def read_label_image(path: Path) -> np.ndarray:
+    """A label image (2-D, integer pixels) as int32; anything else is a RunError naming it."""
+    import cv2
+    data = read_bytes(path, MAX_LABEL_BYTES, lambda msg: RunError(f"{path}: {msg}"))
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    if img is None or img.ndim != 2 or img.dtype.kind not in "iu":
+        raise RunError(f"{path}: unreadable label image (a one-channel integer PNG is expected)")
+    return img.astype(np.int32)
 
 
 def camera_tilt_deg(poses: np.ndarray) -> float:
@@ -147,14 +175,48 @@ def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaPa
     return info
 
 
+def _check_info(info: object, where: Path) -> dict:
+    """run.json's content, if its fields have the types and ranges of the module docstring."""
+    def fail(msg: str) -> RunError:
+        return RunError(f"{where}: {msg}")
+
+    if not isinstance(info, dict):
+        raise fail("not a JSON object")
+    seq = info.get("sequence")
+    if not isinstance(seq, str) or not seq or "\0" in seq:
+        raise fail(f"sequence must be the path of a sequence folder, got {short(repr(seq), 60)}")
+    tilt = info.get("camera_tilt_deg", 0.0)
+    if isinstance(tilt, bool) or not isinstance(tilt, (int, float)) or not math.isfinite(tilt) \
+            or not 0.0 <= tilt <= 180.0:
+        raise fail(f"camera_tilt_deg must be a number in [0, 180], got {short(repr(tilt), 40)}")
+    for key, lo in (("frames", 1), ("map_bytes", 0)):
+        v = info.get(key, lo)
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise fail(f"{key} must be an integer >= {lo}, got {short(repr(v), 40)}")
+    if not isinstance(info.get("tracker", ""), str):
+        raise fail("tracker must be a string")
+    if "params" in info:
+        try:
+            from_dict(info["params"])
+        except ParameterError as exc:
+            raise fail(f"params: {exc}") from None
+    return info
+
+
 def load_run(root: str | os.PathLike) -> Run:
+    """The run folder ``root`` (run.json and map.vmap, checked); anything else is a RunError or
+    MapFormatError naming the file."""
     root = Path(root)
     if not root.is_dir():
         raise RunError(f"{root}: run folder does not exist")
-    try:
-        info = json.loads((root / "run.json").read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise RunError(f"{root / 'run.json'}: missing (is this a run folder made by `vista map`?)") from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise RunError(f"{root / 'run.json'}: unreadable: {exc}") from None
-    return Run(root, info, landmark_map.load(root / "map.vmap"))
+    where = root / "run.json"
+    if path_state(where) == "missing":
+        raise RunError(f"{where}: missing (is this a run folder made by `vista map`?)")
+    info = _check_info(read_json(where, MAX_JSON_BYTES, lambda msg: RunError(f"{where}: {msg}")), where)
+    lm = landmark_map.load(root / "map.vmap")
+    frames = info.get("frames")
+    if frames is not None and len(lm) and lm.last_frame.max() >= frames:
+        k = int(np.argmax(lm.last_frame))
+        raise RunError(f"{root / 'map.vmap'}: landmark {int(lm.ids[k])} is seen in frame {int(lm.last_frame[k])}, "
+                       f"run.json says the sequence has {frames} frames")
+    return Run(root, info, lm)
