@@ -239,7 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
-    return text if len(text) <= 2000 else text[:2000] + " ..."
+    text = text if len(text) <= 2000 else text[:2000] + " ..."
+    # a file name that is not valid UTF-8 must not make the report itself fail
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:
