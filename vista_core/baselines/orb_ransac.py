@@ -37,6 +37,7 @@ from typing import ClassVar
 import numpy as np
 
 from vista_core.errors import VistaError
+from vista_core.npz import Member
 from vista_core.params import EvaluationParams, ParamSection, param
 
 DESCRIPTOR_BYTES = 32
@@ -139,27 +140,32 @@ def save_keyframes(kf: Keyframes, path: str | os.PathLike) -> None:
     atomic_write_bytes(path, keyframes_bytes(kf))
 
 
+KEYFRAME_MEMBERS = {"frames": Member("iu", 1), "offsets": Member("iu", 1), "xy": Member("f", 2, (2,)),
+                    "descriptors": Member("u", 2, (DESCRIPTOR_BYTES,)), "meta": Member("U", 0)}
+# 500 features of 40 bytes per keyframe: thousands of keyframes stay far below this
+MAX_KEYFRAME_BYTES = 512 << 20
+
+
 def load_keyframes(path: str | os.PathLike) -> Keyframes:
+    """A keyframe file (read by ``vista_core.npz.read_npz``, then checked); else an OrbError naming it."""
+    from vista_core.io_utils import parse_json
+    from vista_core.npz import read_npz
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in ("frames", "offsets", "xy", "descriptors", "meta")}
-    except FileNotFoundError:
-        raise OrbError(f"{path}: file is missing") from None
-    except KeyError as exc:
-        raise OrbError(f"{path}: missing array {exc}") from None
-    except (OSError, ValueError, EOFError) as exc:  # zip and npy parsers
-        raise OrbError(f"{path}: not a readable keyframe file ({exc})") from None
+
+    def fail(msg: str) -> OrbError:
+        return OrbError(f"{path}: {msg}")
+
+    data = read_npz(path, KEYFRAME_MEMBERS, fail, MAX_KEYFRAME_BYTES, MAX_KEYFRAME_BYTES)
     off, n = data["offsets"], len(data["xy"])
-    if off.shape != (len(data["frames"]) + 1,) or off[0] != 0 or off[-1] != n or np.any(np.diff(off) < 0):
+    if len(off) != len(data["frames"]) + 1 or off[0] != 0 or off[-1] != n or np.any(off[1:] < off[:-1]):
         raise OrbError(f"{path}: offsets do not match the features")
-    if data["xy"].shape != (n, 2) or data["descriptors"].shape != (n, DESCRIPTOR_BYTES) \
-            or data["descriptors"].dtype != np.uint8:
+    if len(data["descriptors"]) != n or data["descriptors"].dtype != np.uint8:
         raise OrbError(f"{path}: keypoint and descriptor arrays disagree")
-    try:
-        meta = json.loads(str(data["meta"]))
-    except json.JSONDecodeError:
-        raise OrbError(f"{path}: meta is not JSON") from None
+    if np.any(data["frames"] < 0) or not np.all(np.isfinite(data["xy"])):
+        raise OrbError(f"{path}: negative frames or non-finite keypoints")
+    meta = parse_json(str(data["meta"]), lambda msg: fail(f"meta: {msg}"))
+    if not isinstance(meta, dict):
+        raise OrbError(f"{path}: meta is not a JSON object")
     return Keyframes(data["frames"].astype(np.int64), off.astype(np.int64), data["xy"].astype(np.float32),
                      data["descriptors"], meta)
 
