@@ -500,6 +500,8 @@ CASES: dict[str, Case] = {
         "has 40", "evaluate", ("evaluate",), SearchError),
     "match names a missing run": Case("nowhere", _json_edit(M + "match.json", lambda d: {**d, "run_a": str(
         Path(d["run_a"]).parent / "nowhere")}), "run folder does not exist", "evaluate", ("evaluate",), RunError),
+    "match names a file as a run": Case(M + "match.json", _json_edit(M + "match.json", lambda d: {**d, "run_b": str(
+        Path(d["run_a"]).parent / "match" / "match.json")}), "not a folder", "evaluate", ("evaluate",), RunError),
     "match folder is a file": Case("match", _replace("match", EMPTY), "not a folder", "match", ("evaluate",),
                                    SearchError),
 }

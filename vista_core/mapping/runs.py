@@ -208,7 +208,8 @@ def load_run(root: str | os.PathLike) -> Run:
     MapFormatError naming the file."""
     root = Path(root)
     if not root.is_dir():
-        raise RunError(f"{root}: run folder does not exist")
+        raise RunError(f"{root}: " + ("not a folder (a run folder is written by `vista map`)" if os.path.lexists(root)
+                                      else "run folder does not exist"))
     where = root / "run.json"
     if path_state(where) == "missing":
         raise RunError(f"{where}: missing (is this a run folder made by `vista map`?)")
