@@ -26,7 +26,7 @@ from vista_core import evaluation
 from vista_core.dataset import DatasetError, Sequence
 from vista_core.errors import VistaError
 from vista_core.mapping.runs import Run, load_run
-from vista_core.matching.match_files import load_match
+from vista_core.matching.match_files import check_against_maps, load_match
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
 from vista_core.matching.rematch import Cancelled, Progress, Rematcher
 from vista_core.matching.search import SearchResult
@@ -102,6 +102,8 @@ def load_data(run_a: str | Path, run_b: str | Path | None = None, match: str | P
     if run_b is not None:
         maps.append(open_map("b", Path(run_b)))
     saved = load_match(match) if match is not None else None
+    if saved is not None and len(maps) == 2:
+        check_against_maps(saved, len(maps[0].run.map), len(maps[1].run.map))
     match_params = from_dict(saved.info["params"]) if saved is not None and saved.info.get("params") else None
     if params is None:
         stored = maps[0].run.info.get("params")
