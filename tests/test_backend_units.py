@@ -31,7 +31,29 @@ def test_map_round_trip_is_compact(tmp_path):
     assert np.allclose(back.mu, m.mu, atol=1e-5) and np.allclose(back.cov, m.cov, atol=1e-7)
     assert np.array_equal(back.ids, m.ids) and np.array_equal(back.n_obs, m.n_obs)
     assert back.meta["sequence"] == "/x"
-    assert size <= 64 * len(m) + 200  # 56 bytes per landmark plus the header
+    assert size <= 64 * len(m) + 200  # 60 bytes per landmark plus the header
+    assert np.all(np.isnan(back.sizes))  # this map has no sizes: unknown for every landmark
+    sized = LM.LandmarkMap(m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame, m.meta,
+                           np.linspace(0.05, 2.0, len(m)))
+    LM.save(sized, tmp_path / "s.vmap")
+    assert np.allclose(LM.load(tmp_path / "s.vmap").sizes, sized.size, rtol=1e-6)
+
+
+def test_version_1_maps_still_load(tmp_path):
+    """Maps written before sizes were stored (56-byte records) load with every size unknown."""
+    import json as _json
+    import struct
+    import zlib
+    m = _random_map()
+    rec = np.zeros(len(m), LM.RECORD_V1)
+    rec["id"], rec["track"], rec["first_frame"], rec["last_frame"] = m.ids, m.track, m.first_frame, m.last_frame
+    rec["n_obs"], rec["mu"] = m.n_obs, m.mu
+    rec["cov"] = m.cov[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]]
+    header = _json.dumps({**m.meta, "count": len(m), "frame": "odometry"}).encode()
+    body = LM.MAGIC + struct.pack("<II", 1, len(header)) + header + rec.tobytes()
+    (tmp_path / "v1.vmap").write_bytes(body + struct.pack("<I", zlib.crc32(body)))
+    back = LM.load(tmp_path / "v1.vmap")
+    assert back.size is None and np.all(np.isnan(back.sizes)) and np.allclose(back.mu, m.mu, atol=1e-5)
 
 
 @pytest.mark.parametrize("damage, message", [

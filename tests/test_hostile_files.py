@@ -301,7 +301,7 @@ CASES: dict[str, Case] = {
                             "run_a", (), MapFormatError),
     "map header length past the file": Case("a/map.vmap", _header_length(0xFFFFFFF0), "truncated header", "run_a",
                                             RUN_CLI, MapFormatError),
-    "map version": Case("a/map.vmap", _bytes("a/map.vmap", lambda b: b[:8] + b"\x02" + b[9:]), "version 2",
+    "map version": Case("a/map.vmap", _bytes("a/map.vmap", lambda b: b[:8] + b"\x07" + b[9:]), "version 7",
                         "run_a", (), MapFormatError),
     "map truncated": Case("a/map.vmap", _bytes("a/map.vmap", lambda b: b[:-30]), "checksum", "run_a", (),
                           MapFormatError),

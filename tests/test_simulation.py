@@ -165,6 +165,27 @@ def test_odometry_frames_differ_between_sequences(make_sequence):
     assert np.linalg.norm(a.groundtruth_poses[:, :2, 3] - b.groundtruth_poses[:, :2, 3], axis=1).mean() > 0.5
 
 
+def test_takeoff_frames_are_a_few_degrees_apart(make_sequence):
+    """Flights from one pad share nearly one odometry frame; random frames are far apart; images do not change."""
+    from vista_core.geometry import roll_pitch_yaw
+    from vista_core.simulation.simulate import TAKEOFF_HEADING_SD_DEG
+    flights = [("nadir", "lawnmower", 0), ("oblique", "loop", 1), ("nadir", "lawnmower", 2)]
+    take = [load_sequence(make_sequence(scene="highbay-1", camera=c, trajectory=t, frames=3, seed=s,
+                                        odom_frame="takeoff")) for c, t, s in flights]
+    rand = [load_sequence(make_sequence(scene="highbay-1", camera=c, trajectory=t, frames=3, seed=s))
+            for c, t, s in flights]
+    yaw = lambda seq: np.degrees(roll_pitch_yaw(seq.groundtruth.T_world_odom[:3, :3])[2])
+    pos = lambda seq: seq.groundtruth.T_world_odom[:2, 3]
+    for a in take[1:]:
+        assert abs(yaw(a) - yaw(take[0])) < 5 * TAKEOFF_HEADING_SD_DEG
+        assert np.linalg.norm(pos(a) - pos(take[0])) < 0.5
+    assert max(abs((yaw(a) - yaw(rand[0]) + 180) % 360 - 180) for a in rand[1:]) > 20
+    # the same flight in both frames: the same images, the same true poses, other odometry
+    assert take[0].image_paths[0].read_bytes() == rand[0].image_paths[0].read_bytes()
+    assert np.allclose(take[0].groundtruth_poses, rand[0].groundtruth_poses)
+    assert not np.allclose(take[0].poses, rand[0].poses)
+
+
 def test_simulation_is_deterministic(make_sequence, tmp_path):
     path = make_sequence(scene="highbay-1", camera="nadir", frames=4)
     again = tmp_path / "again"

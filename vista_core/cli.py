@@ -35,7 +35,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                            height=args.height, fx=args.fx if args.fx else args.width * 500 / 640,
                            fy=args.fy if args.fy else (args.fx if args.fx else args.width * 500 / 640),
                            tilt=args.tilt, altitude=args.altitude, drift=args.drift, noise=args.noise,
-                           image_format=args.image_format, workers=args.workers,
+                           image_format=args.image_format, workers=args.workers, odom_frame=args.odom_frame,
                            distortion=tuple(args.distortion) if args.distortion else ())
     res = simulate(cfg, args.out, overwrite=args.overwrite, progress=not args.quiet)
     c = res.config
@@ -91,6 +91,21 @@ def cmd_match(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_localize(args: argparse.Namespace) -> int:
+    from vista_core.localization import run_localize
+    info = run_localize(args.run_a, args.run_b, args.out, load_params(args), args.match, args.overwrite, args.workers,
+                        progress=not args.quiet)
+    where = ""
+    if info["T_ab"] is not None:
+        T = info["T_ab"]
+        r, pch, y = info["roll_pitch_yaw_deg"]
+        where = f"; T_AB: yaw {y:.1f}°, roll {r:.1f}°, pitch {pch:.1f}°, t = ({T[0][3]:.2f}, {T[1][3]:.2f}, {T[2][3]:.2f}) m"
+    print(f"wrote {args.out / 'loc.json'}: {info['status']} (confidence {info['confidence']:.2f}, support "
+          f"{info['support']:.0f} from {len(info['supporting_pairs'])} submap pairs, the next answer "
+          f"{info['second_support']:.0f}){where}")
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from vista_core.experiments import run_experiment
     run_experiment(args.name, args.out, args.workers, args.quiet)
@@ -107,6 +122,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(f"recall at precision 100/90/80 %: {r['100']:.3f} / {r['90']:.3f} / {r['80']:.3f}")
     t = res["time_per_pair_ms"]
     print(f"time per pair {t['mean']:.1f} ± {t['std']:.1f} ms; map bytes A {res['map_bytes']['a']}, B {res['map_bytes']['b']}")
+    protos = res.get("protocols", {})
+    if protos:
+        print("relevant pairs and R@100/90/80 by protocol: " + "; ".join(
+            f"{name} {v['n_relevant']}: {v['recall_at_precision']['100']:.2f}/{v['recall_at_precision']['90']:.2f}/"
+            f"{v['recall_at_precision']['80']:.2f}" for name, v in protos.items()))
+    loc = res.get("localization")
+    if loc:
+        err = loc["error"]
+        tail = "" if err is None else (f": error {err['translation_m']:.3f} m, yaw {err['yaw_deg']:.2f}°, roll "
+                                       f"{err['roll_deg']:.2f}°, pitch {err['pitch_deg']:.2f}° -> "
+                                       f"{'success' if loc['success'] else 'failure'}")
+        print(f"localisation {loc['status']} (confidence {loc['confidence']:.2f}){tail}")
     for k in ("a", "b"):
         m = res["map_accuracy"][k]
         if m["rmse_xy_m"] is not None:
@@ -173,6 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tilt", type=float, default=None, help="deg off nadir (oblique default 45)")
     p.add_argument("--altitude", type=float, default=None, help="m above the ground")
     p.add_argument("--drift", type=float, default=1.0, help="odometry drift scale; 0 = none")
+    p.add_argument("--odom-frame", default="random", choices=("random", "takeoff"),
+                   help="random: each flight's odometry frame has its own yaw and offset (default); takeoff: "
+                        "flights start from one pad, frames a few degrees apart")
     p.add_argument("--noise", type=float, default=2.5, help="sensor noise std, grey levels")
     p.add_argument("--image-format", default="jpg", choices=("jpg", "png"))
     p.add_argument("--workers", type=int, default=0, help="render processes (0 = all cores)")
@@ -215,6 +245,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=Path, default=None, help="precision-recall curve, PNG")
     _add_params_args(p)
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("localize", help="where map B sits in map A: the submap pairs' transforms clustered and refined")
+    p.add_argument("run_a", type=Path)
+    p.add_argument("run_b", type=Path)
+    p.add_argument("--match", type=Path, default=None, help="a `vista match` folder of RUN_A x RUN_B (else it is searched)")
+    p.add_argument("--out", required=True, type=Path, help="folder for loc.json (and match/ when searched)")
+    _add_stage_args(p)
+    p.set_defaults(func=cmd_localize)
 
     from vista_core.experiments import EXPERIMENTS
     p = sub.add_parser("experiment", help="run a named experiment end to end (resumable): tables, curves, JSON")

@@ -50,7 +50,7 @@ def map_digest(path: Path) -> str:
     from vista_core.mapping.landmark_map import load
     m = load(path)
     h = hashlib.sha256()
-    for arr in (m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame):
+    for arr in (m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame, m.sizes):
         h.update(np.ascontiguousarray(arr).tobytes())
     return h.hexdigest()
 

@@ -125,15 +125,71 @@ def true_transform(seq_a, seq_b) -> np.ndarray:
     return np.linalg.inv(seq_a.groundtruth.T_world_odom) @ seq_b.groundtruth.T_world_odom
 
 
-def pair_relevance(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm: EvaluationParams
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Per submap pair of ``match``: footprint IoU, and relevant (IoU > θ_o). Needs no CLIPPER result."""
+RELEVANCE = ("hull_iou", "shared_objects", "center_distance")
+
+
+def object_of_landmarks(points_world: np.ndarray, objects: np.ndarray, ids: np.ndarray, radius: float) -> np.ndarray:
+    """Per landmark the id of the true object whose centre lies nearest within ``radius`` (0: none)."""
+    from scipy.spatial import cKDTree
+    if len(objects) == 0 or len(points_world) == 0:
+        return np.zeros(len(points_world), np.int64)
+    d, k = cKDTree(objects).query(points_world, distance_upper_bound=radius)
+    return np.where(np.isfinite(d), ids[np.minimum(k, len(ids) - 1)], 0).astype(np.int64)
+
+
+def _jaccard(members_a, members_b, obj_a: np.ndarray, obj_b: np.ndarray, sub_a: np.ndarray, sub_b: np.ndarray
+             ) -> np.ndarray:
+    """Per listed pair the Jaccard index of the two submaps' sets of true objects."""
+    import scipy.sparse as sp
+
+    def incidence(members, obj) -> sp.csr_matrix:
+        rows = np.repeat(np.arange(len(members)), [len(m) for m in members])
+        cols = obj[np.concatenate(members)] if members else np.zeros(0, np.int64)
+        ok = cols > 0
+        m = sp.csr_matrix((np.ones(int(ok.sum())), (rows[ok], cols[ok])), shape=(len(members), n_obj))
+        m.data[:] = 1.0  # a set: duplicates (two landmarks of one object) count once
+        m.sum_duplicates()
+        m.data[:] = 1.0
+        return m
+
+    n_obj = int(max(obj_a.max(initial=0), obj_b.max(initial=0))) + 1
+    ia, ib = incidence(members_a, obj_a), incidence(members_b, obj_b)
+    inter = (ia @ ib.T).toarray()[sub_a, sub_b]
+    na, nb = np.asarray(ia.sum(1)).ravel()[sub_a], np.asarray(ib.sum(1)).ravel()[sub_b]
+    union = na + nb - inter
+    return np.where(union > 0, inter / np.maximum(union, 1), 0.0)
+
+
+def pair_relevance(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm: EvaluationParams,
+                   protocol: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per submap pair of ``match``: its overlap measure and whether it is relevant, under ``protocol``
+    (default ``prm.relevance``). Needs no CLIPPER result.
+
+    ``hull_iou``: IoU of the submaps' convex hulls in the world, relevant above θ_o (the paper);
+    ``shared_objects``: Jaccard index of the true objects their landmarks stand for, relevant at θ_o or above;
+    ``center_distance``: distance of the submaps' true centres (m), relevant below ``max_center_distance``.
+    """
+    protocol = protocol or prm.relevance
+    if protocol not in RELEVANCE:
+        raise EvaluationError(f"unknown relevance protocol {protocol!r} (known: {', '.join(RELEVANCE)})")
     Twa, Twb = seq_a.groundtruth.T_world_odom, seq_b.groundtruth.T_world_odom
     pa, pb = world_points(mu_a, Twa), world_points(mu_b, Twb)
-    hulls_a = [_hull(pa[m, :2]) for m in match.submaps_a.members]
-    hulls_b = [_hull(pb[m, :2]) for m in match.submaps_b.members]
-    iou = footprint_iou(hulls_a, hulls_b, match.pairs.sub_a, match.pairs.sub_b)
-    return iou, iou > prm.overlap_threshold
+    sa, sb, pairs = match.submaps_a, match.submaps_b, match.pairs
+    if protocol == "hull_iou":
+        hulls_a = [_hull(pa[m, :2]) for m in sa.members]
+        hulls_b = [_hull(pb[m, :2]) for m in sb.members]
+        iou = footprint_iou(hulls_a, hulls_b, pairs.sub_a, pairs.sub_b)
+        return iou, iou > prm.overlap_threshold
+    if protocol == "shared_objects":
+        gt = seq_a.groundtruth
+        obj_a = object_of_landmarks(pa, gt.centers(), gt.ids(), prm.object_match_distance)
+        obj_b = object_of_landmarks(pb, seq_b.groundtruth.centers(), seq_b.groundtruth.ids(), prm.object_match_distance)
+        jac = _jaccard(sa.members, sb.members, obj_a, obj_b, pairs.sub_a, pairs.sub_b)
+        return jac, jac >= prm.overlap_threshold
+    ca = np.concatenate([sa.centers, np.zeros((len(sa.centers), 1))], 1) @ Twa[:3, :3].T + Twa[:3, 3]
+    cb = np.concatenate([sb.centers, np.zeros((len(sb.centers), 1))], 1) @ Twb[:3, :3].T + Twb[:3, 3]
+    dist = np.linalg.norm((ca[pairs.sub_a] - cb[pairs.sub_b])[:, :2], axis=1)
+    return dist, dist < prm.max_center_distance
 
 
 def transform_errors(t_est: np.ndarray, t_true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -180,8 +236,25 @@ def summarize(pairs: PairSet, correct: np.ndarray, relevant: np.ndarray, s_max: 
             "n_relevant": int(relevant.sum())}
 
 
-def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
-    """The evaluation JSON of a search result between two runs with ground truth."""
+def evaluate_localization(match, run_a, run_b, params: VistaParams, t_true: np.ndarray) -> dict:
+    """The map-level answer of a search result and its error against the truth (see ``vista_core.localization``)."""
+    from vista_core.localization import localization_error, localize, succeeded
+    loc = localize(match, run_a.map.mu, run_b.map.mu, run_a.map.cov, run_b.map.cov, params)
+    out = {"status": loc.status, "confidence": loc.confidence, "support": loc.support,
+           "second_support": loc.second_support, "supporting_pairs": int(len(loc.supporting_pairs)),
+           "associations": int(len(loc.associations)), "error": None, "success": False}
+    if loc.T_ab is not None:
+        err = localization_error(loc.T_ab, t_true, run_b.map.mu)
+        out.update(error=err, success=loc.status == "localized" and succeeded(err, params.evaluation))
+    return out
+
+
+def evaluate(match, run_a, run_b, prm: EvaluationParams, params: VistaParams | None = None) -> dict:
+    """The evaluation JSON of a search result between two runs with ground truth.
+
+    With ``params`` (the search's, with their localisation section) it also reports the map-level
+    answer (``localization``): status, support, and its error against the truth.
+    """
     from vista_core.matching.match_files import check_against_maps
     check_against_maps(match, len(run_a.map), len(run_b.map))  # before the sequences are read
     seq_a, seq_b = run_a.sequence(), run_b.sequence()
@@ -194,8 +267,17 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
     iou, relevant, correct = pair_labels(match, run_a.map.mu, run_b.map.mu, seq_a, seq_b, prm)
     p = match.pairs
     curve = pr_curve(p.size, p.pruned, correct, relevant)
+    protocols = {}
+    for protocol in RELEVANCE:
+        rel = relevant if protocol == prm.relevance else \
+            pair_relevance(match, run_a.map.mu, run_b.map.mu, seq_a, seq_b, prm, protocol)[1]
+        c = curve if protocol == prm.relevance else pr_curve(p.size, p.pruned, correct, rel)
+        protocols[protocol] = {"n_relevant": int(rel.sum()),
+                               "recall_at_precision": {str(int(100 * lv)): recall_at_precision(c, lv)
+                                                       for lv in (1.0, 0.9, 0.8)}}
     out = {
         "recall_at_precision": {str(int(100 * lv)): recall_at_precision(curve, lv) for lv in (1.0, 0.9, 0.8)},
+        "relevance": prm.relevance, "protocols": protocols,
         "pr_curve": curve,
         "n_pairs": int(len(iou)), "n_relevant": int(relevant.sum()),
         "n_correct": int(correct.sum()),
@@ -206,6 +288,9 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams) -> dict:
                          "b": map_accuracy(pb, seq_b.groundtruth.centers())},
         "submaps": {"a": len(match.submaps_a), "b": len(match.submaps_b)},
     }
+    if params is not None:
+        out["localization"] = evaluate_localization(match, run_a, run_b, params.replace(evaluation=prm.to_dict()),
+                                                    true_transform(seq_a, seq_b))
     return out
 
 
@@ -263,7 +348,7 @@ def run_evaluate(match_path: str | os.PathLike, json_path=None, plot_path=None,
     match = load_match(match_path)
     prm = params if params is not None else from_dict(match.info.get("params", {}))
     run_a, run_b = load_run(match.info["run_a"]), load_run(match.info["run_b"])
-    result = evaluate(match, run_a, run_b, prm.evaluation)
+    result = evaluate(match, run_a, run_b, prm.evaluation, prm)
     if json_path:
         atomic_write_text(json_path, json.dumps(result, indent=2) + "\n")
     if plot_path:

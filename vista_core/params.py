@@ -221,11 +221,45 @@ class EvaluationParams(ParamSection):
     max_translation_error: float = param(1.5, "T_max", "m", "largest translation error of a correct transform", 0.0, 1e6)
     max_roll_pitch_error: float = param(6.0, "θ_RP", "deg", "largest roll/pitch error of a correct transform", 0.0, 180.0)
     max_association_error: float = param(0.3, "", "m", "an association is correct when its landmarks lie this close under the true T_AB", 0.0, 1e6)
+    relevance: str = param("hull_iou", "", "", "which submap pairs count as relevant: the paper's hull IoU > θ_o; "
+                                               "shared_objects, their true objects' Jaccard >= θ_o; center_distance, "
+                                               "true centres closer than max_center_distance (ROMAN)",
+                           choices=("hull_iou", "shared_objects", "center_distance"))
+    max_center_distance: float = param(1.0, "", "m", "relevance center_distance: the largest distance of the two "
+                                                     "submaps' true centres", 0.0, 1e6)
+    object_match_distance: float = param(0.3, "", "m", "relevance shared_objects: a landmark stands for the true object "
+                                                       "whose centre lies this close", 0.0, 1e6)
+    max_localization_translation_error: float = param(0.3, "", "m", "a localisation succeeds when map B's landmarks "
+                                                                    "land this close to where the truth puts them "
+                                                                    "(at their centroid)", 0.0, 1e6)
+    max_localization_yaw_error: float = param(3.0, "", "deg", "and its yaw error is below this", 0.0, 180.0)
+    max_localization_roll_pitch_error: float = param(3.0, "", "deg", "and its roll and pitch errors are below this",
+                                                     0.0, 180.0)
+
+
+@dataclass(frozen=True)
+class LocalizationParams(ParamSection):
+    """The map-level answer: the hypotheses' transforms clustered, the strongest cluster refined (vista localize)."""
+
+    section: ClassVar[str] = "localization"
+    yaw_tolerance: float = param(5.0, "", "deg", "two hypotheses agree when their yaws differ by less than this", 0.0, 180.0)
+    translation_tolerance: float = param(0.5, "", "m", "... and they put map B's centroid this close to each other",
+                                         0.0, 1e6)
+    min_supporting_pairs: int = param(3, "", "pairs", "fewest agreeing submap pairs for an answer", 1, 10**6)
+    min_support: float = param(24.0, "", "associations", "smallest support (sum of |S| over the agreeing pairs) "
+                                                         "for an answer", 0.0, 1e9)
+    min_margin: float = param(1.5, "", "ratio", "the answer's support over the strongest different answer's; below "
+                                                "it the maps are ambiguous", 1.0, 1e9)
+    inlier_distance: float = param(0.3, "", "m", "refinement: associations whose landmarks lie farther apart under "
+                                                 "the cluster's transform are left out", 0.0, 1e6)
+    weighting: str = param("covariance", "", "", "refinement: Arun's method weighted by the landmarks' covariances, "
+                                                 "or not", choices=("covariance", "none"))
 
 
 # the stages' sections, in pipeline order
 STAGE_SECTIONS: dict[str, type[ParamSection]] = {
-    cls.section: cls for cls in (TrackingParams, MappingParams, SubmapParams, ClipperParams, SearchParams, EvaluationParams)
+    cls.section: cls for cls in (TrackingParams, MappingParams, SubmapParams, ClipperParams, SearchParams,
+                                 LocalizationParams, EvaluationParams)
 }
 
 # fields that moved; older parameter files, run.json and match.json still read
@@ -257,6 +291,7 @@ class VistaParams:
     submaps: SubmapParams = field(default_factory=SubmapParams)
     clipper: ClipperParams = field(default_factory=ClipperParams)
     search: SearchParams = field(default_factory=SearchParams)
+    localization: LocalizationParams = field(default_factory=LocalizationParams)
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
     backends: tuple[ParamSection, ...] = field(default_factory=_default_backends)
 
@@ -343,7 +378,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "submaps": {"inlier_percentile": 95.0, "inlier_percentile_oblique": 90.0,
                     "window_size": 40.0, "window_step": 20.0},
         "clipper": {"sigma": 0.75, "epsilon": 1.5, "min_pair_distance": 3.0},
-        "evaluation": {"max_translation_error": 20.0, "max_association_error": 4.0},
+        "localization": {"translation_tolerance": 8.0, "inlier_distance": 4.0},
+        "evaluation": {"max_translation_error": 20.0, "max_association_error": 4.0, "max_center_distance": 15.0,
+                       "object_match_distance": 4.0, "max_localization_translation_error": 3.0},
     },
 }
 
@@ -489,5 +526,5 @@ def live_thresholds() -> list[tuple[str, dataclasses.Field]]:
 
 
 __all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams", "SearchParams",
-           "EvaluationParams", "ParamSection", "ParameterError", "param", "check_field", "preset", "load", "save",
+           "LocalizationParams", "EvaluationParams", "ParamSection", "ParameterError", "param", "check_field", "preset", "load", "save",
            "dumps", "describe", "from_dict", "to_dict", "validate", "live_thresholds", "PRESETS", "STAGE_SECTIONS"]

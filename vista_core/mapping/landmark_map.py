@@ -3,14 +3,16 @@
 Binary file ``map.vmap`` (little-endian), loaded without pickle and checked on load::
 
     8 bytes   magic "VISTAMAP"
-    u32       format version (1)
+    u32       format version (2; version 1 files are still read)
     u32       header length H
     H bytes   header, UTF-8 JSON: {"count": N, "frame": "odometry", ...metadata}
-    N x 56    records: id u32, track u32, first_frame u32, last_frame u32, n_obs u16,
-              flags u16, mu 3 x f32 (m), cov 6 x f32 (m², xx xy xz yy yz zz)
+    N x 60    records: id u32, track u32, first_frame u32, last_frame u32, n_obs u16,
+              flags u16, mu 3 x f32 (m), cov 6 x f32 (m², xx xy xz yy yz zz),
+              size f32 (m: the object's size from its masks and depth; NaN when unknown)
     u32       CRC-32 of everything before it
 
-56 bytes per landmark plus a header of a few hundred bytes.
+60 bytes per landmark plus a header of a few hundred bytes. Version 1 records are the
+same without ``size`` (56 bytes); such maps load with every size unknown.
 
 Loading checks, in this order, and refuses the file (``MapFormatError`` naming it) unless:
 the file is a regular file of at most ``MAX_FILE_BYTES``; magic and version match; the
@@ -25,7 +27,8 @@ proves the file was not damaged, not that its writer was sane):
 * first_frame <= last_frame; n_obs >= 1; flags (reserved) are 0;
 * μ is finite with |μ| <= ``MAX_ABS_POSITION`` (1e6 m) per axis;
 * Σ is finite with every eigenvalue in [``MIN_COV_EIGENVALUE``, ``MAX_COV_EIGENVALUE``]
-  = [1e-12, 1e8] m² (a standard deviation of 1 µm to 10 km).
+  = [1e-12, 1e8] m² (a standard deviation of 1 µm to 10 km);
+* the size is NaN (unknown) or finite in (0, ``MAX_ABS_POSITION``] m.
 
 ``vista_core.mapping.runs.load_run`` adds that no landmark is seen after the run's last frame.
 """
@@ -47,7 +50,7 @@ from vista_core.errors import VistaError
 from vista_core.io_utils import MAX_JSON_DEPTH, parse_json, read_bytes, short
 
 MAGIC = b"VISTAMAP"
-VERSION = 1
+VERSION = 2
 # 256 MiB: over four million landmarks; the header holds metadata of a few hundred bytes
 MAX_FILE_BYTES = 256 << 20
 MAX_HEADER_BYTES = 1 << 20
@@ -55,8 +58,10 @@ MAX_HEADER_BYTES = 1 << 20
 MAX_ABS_POSITION = 1e6
 MIN_COV_EIGENVALUE = 1e-12
 MAX_COV_EIGENVALUE = 1e8
-RECORD = np.dtype([("id", "<u4"), ("track", "<u4"), ("first_frame", "<u4"), ("last_frame", "<u4"),
-                   ("n_obs", "<u2"), ("flags", "<u2"), ("mu", "<f4", (3,)), ("cov", "<f4", (6,))])
+RECORD_V1 = np.dtype([("id", "<u4"), ("track", "<u4"), ("first_frame", "<u4"), ("last_frame", "<u4"),
+                      ("n_obs", "<u2"), ("flags", "<u2"), ("mu", "<f4", (3,)), ("cov", "<f4", (6,))])
+RECORD = np.dtype(RECORD_V1.descr + [("size", "<f4")])
+RECORDS = {1: RECORD_V1, 2: RECORD}
 _TRI = (np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2]))
 
 
@@ -74,13 +79,20 @@ class LandmarkMap:
     first_frame: np.ndarray  # (N,)
     last_frame: np.ndarray   # (N,)
     meta: dict = field(default_factory=dict)
+    size: np.ndarray | None = None  # (N,) object size (m), NaN when unknown; None: no sizes at all
 
     def __len__(self) -> int:
         return len(self.ids)
 
+    @property
+    def sizes(self) -> np.ndarray:
+        """Per landmark its object size (m), NaN when unknown."""
+        return np.full(len(self), np.nan) if self.size is None else self.size
+
     def subset(self, keep: np.ndarray) -> "LandmarkMap":
         return LandmarkMap(self.ids[keep], self.mu[keep], self.cov[keep], self.n_obs[keep], self.track[keep],
-                           self.first_frame[keep], self.last_frame[keep], dict(self.meta))
+                           self.first_frame[keep], self.last_frame[keep], dict(self.meta),
+                           None if self.size is None else self.size[keep])
 
 
 def to_bytes(m: LandmarkMap) -> bytes:
@@ -90,6 +102,7 @@ def to_bytes(m: LandmarkMap) -> bytes:
     rec["n_obs"] = np.minimum(m.n_obs, 65535)
     rec["mu"] = m.mu
     rec["cov"] = m.cov[:, _TRI[0], _TRI[1]] if len(m) else np.zeros((0, 6))
+    rec["size"] = m.sizes
     header = json.dumps({**m.meta, "count": len(m), "frame": "odometry"}, sort_keys=True).encode()
     body = MAGIC + struct.pack("<II", VERSION, len(header)) + header + rec.tobytes()
     return body + struct.pack("<I", zlib.crc32(body))
@@ -141,6 +154,9 @@ def _check_records(rec: np.ndarray, mu: np.ndarray, cov: np.ndarray,
           "non-finite position or covariance")
     first(np.any(np.abs(mu) > MAX_ABS_POSITION, axis=1),
           f"position beyond {MAX_ABS_POSITION:g} m")
+    if "size" in rec.dtype.names:
+        size = rec["size"].astype(float)
+        first(~np.isnan(size) & ~((size > 0) & (size <= MAX_ABS_POSITION)), "size not in (0, 1e6] m nor unknown")
     eig = np.linalg.eigvalsh(cov) if len(cov) else np.zeros((0, 3))
     if np.any(eig[:, 0] <= 0):
         k = int(np.argmax(eig[:, 0] <= 0))
@@ -160,8 +176,9 @@ def from_bytes(data: bytes, path: str | os.PathLike = "<bytes>") -> LandmarkMap:
     if len(data) < len(MAGIC) + 12 or data[:len(MAGIC)] != MAGIC:
         raise fail("not a VISTA map file (bad magic)")
     version, hlen = struct.unpack_from("<II", data, len(MAGIC))
-    if version != VERSION:
-        raise fail(f"map format version {version} is not supported (expected {VERSION})")
+    if version not in RECORDS:
+        raise fail(f"map format version {version} is not supported (expected 1 or {VERSION})")
+    record = RECORDS[version]
     start = len(MAGIC) + 8
     if start + hlen + 4 > len(data):
         raise fail("truncated header")
@@ -173,9 +190,9 @@ def from_bytes(data: bytes, path: str | os.PathLike = "<bytes>") -> LandmarkMap:
     header = parse_json(data[start:start + hlen], lambda msg: fail(f"header: {msg}"), MAX_JSON_DEPTH)
     count = _check_header(header, fail)
     body = data[start + hlen:-4]
-    if len(body) != count * RECORD.itemsize:
-        raise fail(f"expected {count} records ({count * RECORD.itemsize} bytes), found {len(body)} bytes")
-    rec = np.frombuffer(body, RECORD)
+    if len(body) != count * record.itemsize:
+        raise fail(f"expected {count} records ({count * record.itemsize} bytes), found {len(body)} bytes")
+    rec = np.frombuffer(body, record)
     with np.errstate(invalid="ignore"):  # signalling NaNs warn when widened; they are refused below
         mu = rec["mu"].astype(float)
         cov = np.zeros((count, 3, 3))
@@ -183,9 +200,10 @@ def from_bytes(data: bytes, path: str | os.PathLike = "<bytes>") -> LandmarkMap:
         cov[:, _TRI[1], _TRI[0]] = rec["cov"]
     _check_records(rec, mu, cov, fail)
     meta = {k: v for k, v in header.items() if k not in ("count", "frame")}
+    size = rec["size"].astype(float) if "size" in rec.dtype.names else None
     return LandmarkMap(rec["id"].astype(np.uint32), mu, cov, rec["n_obs"].astype(np.int64),
                        rec["track"].astype(np.int64), rec["first_frame"].astype(np.int64),
-                       rec["last_frame"].astype(np.int64), meta)
+                       rec["last_frame"].astype(np.int64), meta, size)
 
 
 def save(m: LandmarkMap, path: str | os.PathLike) -> int:

@@ -34,6 +34,7 @@ from vista_core.frontend import tracks as tracks_mod
 from vista_core.dataset import DatasetError, Sequence, load_sequence
 from vista_core.io_utils import path_state, read_bytes, read_json, short
 from vista_core.params import ParameterError, VistaParams, from_dict, to_dict
+from vista_core.mapping.sizes import object_sizes
 from vista_core.mapping.triangulation import OK, triangulate_tracks
 from vista_core.errors import VistaError
 
@@ -129,13 +130,14 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
     keep = tri.status == OK
     idx = np.flatnonzero(keep)
     lengths = tracks.lengths
-    first = np.array([tracks.frame[tracks.offsets[t]] for t in idx], np.int64)
-    last = np.array([tracks.frame[tracks.offsets[t + 1] - 1] for t in idx], np.int64)
+    first = tracks.frame[tracks.offsets[idx]].astype(np.int64)
+    last = tracks.frame[tracks.offsets[idx + 1] - 1].astype(np.int64)
     tilt = camera_tilt_deg(seq.poses)
     meta = {"sequence": str(seq.root.resolve()), "camera_tilt_deg": round(tilt, 2)}
+    track_ids = tracks.track_id[idx].astype(np.int64)
+    sizes = object_sizes(tri.position[idx], track_ids, tracks, seq.poses, seq.camera) if len(idx) else np.zeros(0)
     lm = landmark_map.LandmarkMap(np.arange(1, len(idx) + 1, dtype=np.uint32), tri.position[idx],
-                                  tri.covariance[idx], lengths[idx], tracks.track_id[idx].astype(np.int64),
-                                  first, last, meta)
+                                  tri.covariance[idx], lengths[idx], track_ids, first, last, meta, sizes)
     stats = {"tracks": len(tracks), "landmarks": len(lm), "discarded": tri.counts(),
              "triangulation_s": round(tri.seconds, 3),
              "triangulation_ms_per_track": round(1000 * tri.seconds / max(1, len(tracks)), 3)}

@@ -26,8 +26,11 @@ def group_median(values: np.ndarray, group: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+MIN_DEPTH = 0.05  # m: detections of a landmark closer than this along the optical axis do not vote
+
+
 def object_sizes(mu: np.ndarray, track_ids: np.ndarray, tracks, poses: np.ndarray, camera,
-                 min_depth: float = 0.05) -> np.ndarray:
+                 min_depth: float = MIN_DEPTH) -> np.ndarray:
     """Per landmark (position ``mu``, source track ``track_ids``) its metric size (m), NaN when unknown.
 
     Detections whose landmark lies closer than ``min_depth`` along the optical axis (camera-to-odometry
@@ -46,11 +49,14 @@ def object_sizes(mu: np.ndarray, track_ids: np.ndarray, tracks, poses: np.ndarra
     T = np.asarray(poses, float)[tracks.frame[rows]]
     depth = np.einsum("ni,ni->n", mu[group] - T[:, :3, 3], T[:, :3, 2])  # along the optical axis (camera z)
     size = np.sqrt(tracks.area[rows].astype(float)) * depth / np.sqrt(camera.fx * camera.fy)
-    ok = depth > min_depth
-    return group_median(size[ok], group[ok], len(mu))
+    ok = (depth > min_depth) & (size > 0) & np.isfinite(size)
+    out = group_median(size[ok], group[ok], len(mu))
+    return np.where(out > 0, out, np.nan)
 
 
-def run_object_sizes(run, min_depth: float = 0.05) -> np.ndarray:
-    """``object_sizes`` of a run's landmarks, from its tracks and its sequence's odometry and camera."""
+def run_object_sizes(run, min_depth: float = MIN_DEPTH) -> np.ndarray:
+    """A run's landmark sizes: stored in its map (format 2), else computed from its tracks and sequence."""
+    if run.map.size is not None and min_depth == MIN_DEPTH:
+        return run.map.size
     seq = run.sequence()
     return object_sizes(run.map.mu, run.map.track, run.tracks(), seq.poses, seq.camera, min_depth)

@@ -230,7 +230,7 @@ def run_match(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.
                               f"{need} a submap needs")
     sa = submaps_mod.build(a.map.mu, params.submaps, a.camera_tilt_deg)
     sb = submaps_mod.build(b.map.mu, params.submaps, b.camera_tilt_deg)
-    res = search(a.map.mu, b.map.mu, sa, sb, params, workers, progress)
+    res = search(a.map.mu, b.map.mu, sa, sb, params, workers, progress, sizes=(a.map.sizes, b.map.sizes))
     extra = {"run_a": str(Path(run_a).resolve()), "run_b": str(Path(run_b).resolve()), "params": to_dict(params)}
     save_match(res, out, extra, overwrite)
     return {**extra, **res.info}

@@ -7,17 +7,24 @@ import numpy as np
 from vista_core.geometry import make_pose, roll_pitch_yaw
 
 
-def arun(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """The 4x4 rigid transform T minimising sum |T source_i - target_i|² (Arun et al. 1987).
+def arun(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """The 4x4 rigid transform T minimising sum w_i |T source_i - target_i|² (Arun et al. 1987).
 
     Needs at least 3 point pairs; a reflection in the SVD solution is flipped to a rotation.
+    Without ``weights`` every pair counts the same (and the arithmetic is the unweighted one).
     """
     source = np.asarray(source, float).reshape(-1, 3)
     target = np.asarray(target, float).reshape(-1, 3)
     if len(source) != len(target) or len(source) < 3:
         raise ValueError("arun needs at least 3 matched point pairs")
-    cs, ct = source.mean(0), target.mean(0)
-    h = (source - cs).T @ (target - ct)
+    if weights is None:
+        cs, ct = source.mean(0), target.mean(0)
+        h = (source - cs).T @ (target - ct)
+    else:
+        w = np.asarray(weights, float).reshape(-1)
+        w = w / w.sum()
+        cs, ct = w @ source, w @ target
+        h = (w[:, None] * (source - cs)).T @ (target - ct)
     u, _, vt = np.linalg.svd(h)
     fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T)) or 1.0])
     r = vt.T @ fix @ u.T

@@ -46,6 +46,7 @@ class SimulationConfig:
     tilt: float | None = None            # deg off nadir; oblique default 45
     altitude: float | None = None        # m above the ground
     drift: float = 1.0                   # multiplies the scene's odometry drift; 0 = perfect odometry
+    odom_frame: str = "random"           # random: a yaw and offset of its own per flight | takeoff: the shared pad's
     noise: float = 2.5                   # sensor read noise, grey levels (std)
     fps: float = 10.0
     image_format: str = "jpg"            # jpg | png
@@ -78,6 +79,8 @@ class SimulationConfig:
             raise SimulationError("image size must be at least 16 x 16")
         if self.drift < 0 or self.noise < 0:
             raise SimulationError("drift and noise must not be negative")
+        if self.odom_frame not in ODOM_FRAMES:
+            raise SimulationError(f"unknown odometry frame {self.odom_frame!r} (use {' or '.join(ODOM_FRAMES)})")
         return replace(self, season=season, trajectory=traj, tilt=float(tilt), altitude=float(alt), frames=int(frames))
 
     def camera_model(self) -> Camera:
@@ -96,6 +99,30 @@ class SimulationConfig:
 
 # odometry drift per scene: position random walk (m per sqrt(m) travelled), yaw random walk (deg per sqrt(m))
 DRIFT = {"highbay": (0.01, 0.1), "forest": (0.04, 0.02)}
+
+# where a flight's odometry frame lies: its own random yaw and offset near its start (the honest global
+# localisation case), or the shared take-off pad's, as VIO frames of flights from one spot are
+ODOM_FRAMES = ("random", "takeoff")
+TAKEOFF_HEADING_SD_DEG = 2.0     # heading spread of flights started from one pad
+TAKEOFF_POSITION_SD = 0.02       # position spread, times the scene's scale (altitude)
+
+
+def takeoff_pad(bounds: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """(x, y, heading) of a scene's take-off pad: the object area's south-west corner, facing +x."""
+    return float(bounds[0]), float(bounds[2]), 0.0
+
+
+def odometry_frame(kind: str, start: np.ndarray, bounds, scale: float, rng: np.random.Generator,
+                   sequence_seed: int) -> np.ndarray:
+    """T_world_odom of a flight starting at ``start``: its own random frame, or the take-off pad's."""
+    frame = make_pose(rot_z(rng.uniform(-np.pi, np.pi)),
+                      [start[0] + rng.normal(0, 0.1 * scale), start[1] + rng.normal(0, 0.1 * scale), 0.0])
+    if kind == "random":
+        return frame
+    pad = np.random.default_rng([sequence_seed, 7411])  # its own stream: the random frame's draws stay as they were
+    x, y, heading = takeoff_pad(bounds)
+    return make_pose(rot_z(heading + np.radians(pad.normal(0, TAKEOFF_HEADING_SD_DEG))),
+                     [x + pad.normal(0, TAKEOFF_POSITION_SD * scale), y + pad.normal(0, TAKEOFF_POSITION_SD * scale), 0.0])
 
 
 def odometry(poses_world: np.ndarray, rng: np.random.Generator, pos_walk: float, yaw_walk_deg: float) -> np.ndarray:
@@ -181,10 +208,8 @@ def simulate(config: SimulationConfig, out: str | os.PathLike, overwrite: bool =
     rng = np.random.default_rng(cfg.sequence_seed())
     pos_walk, yaw_walk = DRIFT["highbay" if layout.indoor else "forest"]
     est_world = odometry(poses_world, rng, pos_walk * cfg.drift, yaw_walk * cfg.drift)
-    # the odometry frame: a random yaw and an offset from where the flight starts
-    start = poses_world[0, :3, 3]
-    t_world_odom = make_pose(rot_z(rng.uniform(-np.pi, np.pi)),
-                             [start[0] + rng.normal(0, 0.1 * layout.scale), start[1] + rng.normal(0, 0.1 * layout.scale), 0.0])
+    t_world_odom = odometry_frame(cfg.odom_frame, poses_world[0, :3, 3], layout.bounds, layout.scale, rng,
+                                  cfg.sequence_seed())
     poses_odom = invert_pose(t_world_odom)[None] @ est_world
     stamps = np.arange(cfg.frames) / cfg.fps
 

@@ -1,0 +1,100 @@
+"""The map-level answer (vista localize) and the evaluation's new figures, on small simulated maps."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from vista_core.cli import main
+from vista_core.evaluation import pair_relevance, run_evaluate, true_transform
+from vista_core.localization import load_localization, localization_error, localize
+from vista_core.mapping.runs import load_run, run_map
+from vista_core.matching.match_files import load_match, run_match
+from vista_core.params import VistaParams
+
+
+@pytest.fixture(scope="module")
+def pair(viewer_runs):
+    ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
+    return ra, rb, load_match(viewer_runs["match"]), viewer_runs["params"]
+
+
+def test_localize_recovers_the_true_transform(pair):
+    ra, rb, m, params = pair
+    loc = localize(m, ra.map.mu, rb.map.mu, ra.map.cov, rb.map.cov, params)
+    assert loc.status == "localized" and 0 < loc.confidence <= 1
+    assert len(loc.supporting_pairs) >= params.localization.min_supporting_pairs
+    err = localization_error(loc.T_ab, true_transform(ra.sequence(), rb.sequence()), rb.map.mu)
+    assert err["translation_m"] < 0.1 and err["yaw_deg"] < 1.0 and max(err["roll_deg"], err["pitch_deg"]) < 1.0
+    # every association used lies close under the answer
+    la, lb = loc.associations[:, 0], loc.associations[:, 1]
+    placed = rb.map.mu[lb] @ loc.T_ab[:3, :3].T + loc.T_ab[:3, 3]
+    assert np.all(np.linalg.norm(ra.map.mu[la] - placed, axis=1) < params.localization.inlier_distance)
+
+
+def test_maps_that_do_not_overlap_are_not_localized(pair, make_sequence, tmp_path):
+    ra, _, _, params = pair
+    other = make_sequence(scene="highbay-1", camera="nadir", trajectory="lawnmower", frames=60, drift=0.0, world_seed=7)
+    run_map(other, tmp_path / "other", params, tracker="groundtruth", workers=1, progress=False)
+    run_match(ra.root, tmp_path / "other", tmp_path / "match", params, workers=2, progress=False)
+    rb = load_run(tmp_path / "other")
+    m = load_match(tmp_path / "match")
+    assert m.pairs.hypotheses(params.search.min_correspondences).sum() > 50  # plenty of (wrong) hypotheses
+    loc = localize(m, ra.map.mu, rb.map.mu, ra.map.cov, rb.map.cov, params)
+    assert loc.status == "not_localized" and loc.T_ab is None
+
+
+def test_cli_localize_writes_loc_json_and_refuses_bad_matches(viewer_runs, tmp_path, capsys):
+    out = tmp_path / "loc"
+    assert main(["localize", str(viewer_runs["nadir"]), str(viewer_runs["oblique"]), "--match",
+                 str(viewer_runs["match"]), "--out", str(out), "--quiet"]) == 0
+    data = json.loads((out / "loc.json").read_text())
+    for key in ("status", "T_ab", "confidence", "supporting_pairs", "associations"):
+        assert key in data, key
+    assert data["status"] == "localized" and np.asarray(data["T_ab"]).shape == (4, 4)
+    assert load_localization(out)["status"] == "localized"
+    capsys.readouterr()
+    # an empty match folder, and a match of other maps (A against itself), are refused in one line
+    (tmp_path / "empty").mkdir()
+    assert main(["localize", str(viewer_runs["nadir"]), str(viewer_runs["oblique"]), "--match",
+                 str(tmp_path / "empty"), "--out", str(tmp_path / "l2")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "match.json" in err
+    assert main(["localize", str(viewer_runs["oblique"]), str(viewer_runs["nadir"]), "--match",
+                 str(viewer_runs["match"]), "--out", str(tmp_path / "l3")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "landmarks" in err
+    assert not (tmp_path / "l2").exists() and not (tmp_path / "l3").exists()  # nothing half-written
+
+
+def test_relevance_protocols_on_a_map_against_itself(viewer_runs):
+    run = load_run(viewer_runs["nadir"])
+    seq = run.sequence()
+    params = viewer_runs["params"]
+    from vista_core.matching import submaps as SM
+    from vista_core.matching.search import SearchResult, search
+    sub = SM.build(run.map.mu, params.submaps, run.camera_tilt_deg)
+    n = len(sub)
+    pairs = np.array([(i, j) for i in range(n) for j in range(n) if i == j or abs(i - j) > 6])
+    res = search(run.map.mu, run.map.mu, sub, sub, params, workers=2, pairs=pairs)
+    diag = res.pairs.sub_a == res.pairs.sub_b
+    for protocol in ("hull_iou", "shared_objects", "center_distance"):
+        value, relevant = pair_relevance(res, run.map.mu, run.map.mu, seq, seq, params.evaluation, protocol)
+        assert relevant[diag].all(), protocol  # a submap and itself: full overlap, the same objects, one centre
+        assert relevant[~diag].mean() < 0.2, protocol
+    jac, _ = pair_relevance(res, run.map.mu, run.map.mu, seq, seq, params.evaluation, "shared_objects")
+    assert np.allclose(jac[diag], 1.0)
+    dist, _ = pair_relevance(res, run.map.mu, run.map.mu, seq, seq, params.evaluation, "center_distance")
+    assert np.allclose(dist[diag], 0.0)
+
+
+def test_evaluate_reports_the_localisation_and_every_protocol(viewer_runs):
+    res = run_evaluate(viewer_runs["match"])
+    assert set(res["protocols"]) == {"hull_iou", "shared_objects", "center_distance"}
+    assert res["protocols"][res["relevance"]]["n_relevant"] == res["n_relevant"]
+    loc = res["localization"]
+    assert loc["status"] == "localized" and loc["success"] and loc["error"]["translation_m"] < 0.1
+    # tighter limits than the answer meets turn the same answer into a failure
+    tight = viewer_runs["params"].replace(evaluation={"max_localization_translation_error": 1e-4})
+    assert not run_evaluate(viewer_runs["match"], params=tight)["localization"]["success"]
