@@ -283,6 +283,16 @@ def test_app_shows_maps_tracks_and_results(viewer_runs, app_factory):
     assert np.allclose(view.placement_transform(), m.pairs.T_ab[k])
     view.landmarks.all_windows.value = True
     assert view.maps[0].windows.visible and view.maps[1].windows.visible
+    # the map-level answer: its status and error in the results, B placed by it, its pairs' windows drawn
+    loc = app.snapshot.localization
+    assert loc is not None and loc.status == "localized"
+    assert "**localised**" in view.results.localization.content and "error against the truth" in \
+        view.results.localization.content
+    view.pairs.placement.value = "moved by the localisation"
+    assert np.allclose(view.placement_transform(), loc.T_ab)
+    assert view.maps[0].support.visible and view.maps[1].support.visible
+    view.pairs.support.value = False
+    assert not view.maps[0].support.visible
 
 
 def test_threshold_change_recomputes_like_the_search(viewer_runs, app_factory):
@@ -360,11 +370,11 @@ def test_demo_reuses_a_shipped_match_only_for_identical_inputs(viewer_runs, tmp_
     from vista_core.mapping import landmark_map as LM
     m = LM.load(map_a)
     LM.save(LM.LandmarkMap(m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame,
-                           {**m.meta, "sequence": "/elsewhere"}), map_a)
+                           {**m.meta, "sequence": "/elsewhere"}, m.size), map_a)
     assert demo.asset_match_usable(asset, map_a, map_b, params)
     mu = m.mu.copy()
     mu[0, 0] += 0.01
-    LM.save(LM.LandmarkMap(m.ids, mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame, m.meta), map_a)
+    LM.save(LM.LandmarkMap(m.ids, mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame, m.meta, m.size), map_a)
     assert not demo.asset_match_usable(asset, map_a, map_b, params)
     map_b.write_bytes(b"damaged")
     assert not demo.asset_match_usable(asset, map_a, map_b, params)

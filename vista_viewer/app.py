@@ -79,6 +79,7 @@ class View:
         if self.pairs is not None:
             self.pairs.pick.on_update(lambda _: self._on_pair())
             self.pairs.placement.on_update(lambda _: self._on_placement())
+            self.pairs.support.on_update(lambda _: self._draw_support())
 
     # ------------------------------------------------------------------ snapshots
     def show(self, snap: ST.Snapshot) -> None:
@@ -96,6 +97,7 @@ class View:
                     if len(self.maps) > 1:
                         self.maps[1].set_inliers(snap.result.submaps_b.inliers)
                 if self.results is not None:
+                    self.results.localization.content = ST.localization_text(self.data, snap)
                     self.results.text.content = ST.results_text(self.data, snap)
                     plot = ST.pr_plot_data(snap)
                     if plot is not None:
@@ -104,6 +106,7 @@ class View:
                     self._set_pair_options(ST.pair_options(snap))
                 self._draw_pair()
                 self._draw_windows()
+                self._draw_support()
 
     def _set_pair_options(self, options: tuple[str, ...]) -> None:
         pick = self.pairs.pick
@@ -177,19 +180,23 @@ class View:
         with self._lock:
             self._place_b()
             self._draw_pair()
+        if self.pairs.placement.value != P.BESIDE:
+            self.frame_on("both maps")
 
     def placement_transform(self) -> np.ndarray:
-        """Where map B is drawn: beside A, moved by the selected pair's T_AB, or by ground truth."""
+        """Where map B is drawn: beside A, moved by the localisation, by the selected pair's T_AB, or by ground truth."""
         data = self.data
         if not data.pair:
             return np.eye(4)
         choice = self.pairs.placement.value
         snap = self.snapshot
-        if choice == P.PLACEMENTS[1] and self.selected_pair is not None and snap.result is not None:
+        if choice == P.BY_LOCALIZATION and snap.localization is not None and snap.localization.T_ab is not None:
+            return snap.localization.T_ab
+        if choice == P.BY_PAIR and self.selected_pair is not None and snap.result is not None:
             k = snap.result.pairs.index(*self.selected_pair)
             if k is not None and snap.result.pairs.size[k] >= MIN_TRANSFORM_SIZE:
                 return snap.result.pairs.T_ab[k]
-        if choice == P.PLACEMENTS[2] and data.t_true is not None:
+        if choice == P.BY_TRUTH and data.t_true is not None:
             return data.t_true
         return S.beside_transform(data.maps[0].mu, data.maps[1].mu, gap=2.0 * data.unit)
 
@@ -244,6 +251,21 @@ class View:
         self.maps[0].set_selected_window(sa.centers[i] if i < len(sa) else None, sa.window_size)
         self.maps[1].set_selected_window(sb.centers[j] if j < len(sb) else None, sb.window_size)
         self.pairs.text.content = ST.pair_details(self.data, self.snapshot, self.selected_pair)
+
+    def _draw_support(self) -> None:
+        """The windows of the submap pairs behind the localisation (both maps), when asked for."""
+        if self.pairs is None:
+            return
+        snap = self.snapshot
+        loc = snap.localization
+        on = self.pairs.support.value and loc is not None and snap.result is not None and len(loc.supporting_pairs)
+        for k, m in enumerate(self.maps):
+            if not on:
+                m.set_support(None, 0.0)
+                continue
+            subs = snap.result.submaps_a if k == 0 else snap.result.submaps_b
+            idx = np.unique(loc.supporting_pairs[:, k])
+            m.set_support(subs.centers[idx[idx < len(subs)]], subs.window_size)
 
     def _draw_windows(self) -> None:
         lm = self.landmarks

@@ -9,6 +9,7 @@ One set of layers per view (each browser connection has its own). Names, one per
       current_camera               the frame shown in the Tracks panel, with its image
       windows                      submap windows (all, or only the selected pair's)
       matched, selected_window     the selected pair's landmarks and windows
+      support_windows              the windows of the pairs behind the localisation
       track/...                    the selected track: landmark, full ellipsoid, cameras, rays
     /matches/lines                 the selected pair's associations, A to B as B is placed
 """
@@ -86,6 +87,8 @@ class MapLayer:
         self.selected_window = scene.add_line_segments(f"{self.root}/selected_window", _segments(np.zeros((0, 2, 3))),
                                                        S.HIGHLIGHT, thickness=3.0, thickness_units="screen",
                                                        visible=False)
+        self.support = scene.add_line_segments(f"{self.root}/support_windows", _segments(np.zeros((0, 2, 3))),
+                                               S.SUPPORT, thickness=2.0, thickness_units="screen", visible=False)
         self.matched = scene.add_point_cloud(f"{self.root}/matched", np.zeros((1, 3), np.float32),
                                              np.zeros((1, 3), np.uint8), point_size=0.1 * unit,
                                              point_shape="diamond", visible=False)
@@ -127,6 +130,14 @@ class MapLayer:
             return
         self.windows.points = _segments(S.window_boxes(centers, size, self.z_range))
         self.windows.visible = True
+
+    def set_support(self, centers: np.ndarray | None, size: float) -> None:
+        """The windows of the pairs behind the localisation (None: hidden)."""
+        if centers is None or len(centers) == 0:
+            self.support.visible = False
+            return
+        self.support.points = _segments(S.window_boxes(centers, size, self.z_range))
+        self.support.visible = True
 
     def set_selected_window(self, center: np.ndarray | None, size: float) -> None:
         if center is None:

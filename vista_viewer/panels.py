@@ -15,7 +15,9 @@ import numpy as np
 from vista_core.params import VistaParams, gui_label, live_thresholds
 from vista_viewer import state as ST
 
-PLACEMENTS = ("beside A", "moved by the pair's T_AB", "ground truth")
+BESIDE, BY_LOCALIZATION, BY_PAIR, BY_TRUTH = ("beside A", "moved by the localisation", "moved by the pair's T_AB",
+                                              "ground truth")
+PLACEMENTS = (BESIDE, BY_LOCALIZATION, BY_PAIR, BY_TRUTH)
 NO_TRACK = "(none)"
 FRAMINGS = ("both maps", "map A", "map B", "selection")
 
@@ -104,16 +106,18 @@ def add_landmarks_panel(gui, data: ST.InspectorData) -> LandmarksPanel:
 class PairsPanel:
     pick: object
     placement: object
+    support: object
     text: object
 
 
 def add_pairs_panel(gui, data: ST.InspectorData) -> PairsPanel:
     with gui.add_folder("Correspondences"):
         pick = gui.add_dropdown("Submap pair", (ST.NO_PAIR,))
-        options = PLACEMENTS if data.t_true is not None else PLACEMENTS[:2]
-        placement = gui.add_dropdown("Map B", options, initial_value=PLACEMENTS[0])
+        options = PLACEMENTS if data.t_true is not None else PLACEMENTS[:3]
+        placement = gui.add_dropdown("Map B", options, initial_value=BESIDE)
+        support = gui.add_checkbox("Localisation's pairs", True, hint="the windows of the pairs behind the answer")
         text = gui.add_markdown("no pair selected")
-    return PairsPanel(pick, placement, text)
+    return PairsPanel(pick, placement, support, text)
 
 
 @dataclass
@@ -136,6 +140,7 @@ def add_thresholds_panel(gui, params: VistaParams, pair: bool, shared: bool) -> 
 
 @dataclass
 class ResultsPanel:
+    localization: object
     text: object
     plot: object
     definitions: object
@@ -143,6 +148,7 @@ class ResultsPanel:
 
 def add_results_panel(gui) -> ResultsPanel:
     with gui.add_folder("Results"):
+        localization = gui.add_markdown("")
         text = gui.add_markdown("computing…")
         plot = gui.add_uplot(
             (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan])),
@@ -154,4 +160,4 @@ def add_results_panel(gui) -> ResultsPanel:
             axes=({"label": "recall"}, {"label": "precision"}),
             scales={"x": {"time": False, "range": (0.0, 1.0)}, "y": {"range": (0.0, 1.02)}})
         definitions = gui.add_markdown(f"<small>{ST.PR_DEFINITIONS}</small>")
-    return ResultsPanel(text, plot, definitions)
+    return ResultsPanel(localization, text, plot, definitions)

@@ -13,6 +13,7 @@ CORRECT = (40, 200, 80)
 WRONG = (230, 40, 40)
 UNKNOWN = (250, 220, 40)
 HIGHLIGHT = (255, 0, 200)
+SUPPORT = (0, 190, 170)  # the windows of the pairs behind the localisation
 
 # the 12 edges of a box, as corner index pairs (corners: bit 0 = x, bit 1 = y, bit 2 = z)
 _BOX_EDGES = np.array([[0, 1], [2, 3], [4, 5], [6, 7], [0, 2], [1, 3], [4, 6], [5, 7], [0, 4], [1, 5], [2, 6], [3, 7]])

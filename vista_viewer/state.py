@@ -25,6 +25,7 @@ import numpy as np
 from vista_core import evaluation
 from vista_core.dataset import DatasetError, Sequence
 from vista_core.errors import VistaError
+from vista_core.localization import Localization, localization_error, localize, succeeded
 from vista_core.mapping.runs import Run, load_run
 from vista_core.matching.match_files import check_against_maps, load_match
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
@@ -143,6 +144,7 @@ class Snapshot:
     problem: str | None = None          # a bad state the panel reports (no submaps, failure)
     selected: tuple[int, int, PairResult] | None = None  # the selected pair, freshly re-matched
     timing: dict = field(default_factory=dict)
+    localization: Localization | None = None  # the map-level answer from the pairs so far
 
     @property
     def hypotheses(self) -> int | None:
@@ -267,6 +269,10 @@ class Recomputer:
             self._labels_cache = {key: hit}
         return hit[0], hit[1], evaluation.pair_correct(result.pairs, self.data.t_true, params.evaluation)
 
+    def _localize(self, result: SearchResult, params: VistaParams) -> Localization:
+        a, b = self.data.maps
+        return localize(result, a.mu, b.mu, a.run.map.cov, b.run.map.cov, params)
+
     def _recompute(self, params: VistaParams, selected: tuple[int, int] | None, gen: int) -> None:
         t0 = time.perf_counter()
         if self.rematcher is None:
@@ -308,7 +314,7 @@ class Recomputer:
                 return
             labels = self._labels(res, params)
             self._publish(Snapshot(params, gen, res, labels, summarize(self.data, res, labels, params), prog, True,
-                                   "matching submap pairs", None, first, dict(timing)))
+                                   "matching submap pairs", None, first, dict(timing), self._localize(res, params)))
 
         t1 = time.perf_counter()
         try:
@@ -322,10 +328,11 @@ class Recomputer:
             raise Cancelled()
         t1 = time.perf_counter()
         labels = self._labels(result, params)
+        loc = self._localize(result, params)
         timing["evaluation_s"] = time.perf_counter() - t1
         timing["total_s"] = time.perf_counter() - t0
         self._publish(Snapshot(params, gen, result, labels, summarize(self.data, result, labels, params), None, False,
-                               f"up to date ({timing['total_s']:.2f} s)", None, None, timing))
+                               f"up to date ({timing['total_s']:.2f} s)", None, None, timing, loc))
 
     def close(self) -> None:
         self.stop()
@@ -403,7 +410,31 @@ PR_DEFINITIONS = ("precision: correct transforms among the hypotheses · recall:
                   "with a correct transform, among all relevant pairs; a correct hypothesis need not be a relevant pair")
 
 LEGEND = ("**Colours** · orange: map A · blue: map B · grey: left out by Ω · magenta: selected · "
+          "teal: windows of the pairs behind the localisation · "
           "green / red: a correct / wrong association (within 0.3 m under the true T_AB) · yellow: not judged yet")
+
+
+def localization_text(data: InspectorData, snap: Snapshot) -> str:
+    """The map-level answer in a line or two: status, confidence, support, T_AB, and its error against the truth."""
+    loc = snap.localization
+    if loc is None:
+        return ""
+    mark = "partial: " if snap.partial else ""
+    names = {"localized": "localised", "ambiguous": "ambiguous", "not_localized": "not localised"}
+    head = (f"**{mark}{names[loc.status]}** (confidence {loc.confidence:.2f}): support {loc.support:.0f} from "
+            f"{len(loc.supporting_pairs)} submap pairs, the next answer {loc.second_support:.0f}")
+    if loc.T_ab is None:
+        return head
+    from vista_core.geometry import roll_pitch_yaw
+    r, p_, y = np.degrees(roll_pitch_yaw(loc.T_ab[:3, :3]))
+    t = loc.T_ab[:3, 3]
+    lines = [head, f"T_AB: yaw {y:.1f}°, roll {r:.1f}°, pitch {p_:.1f}°, t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) m"]
+    if data.t_true is not None:
+        err = localization_error(loc.T_ab, data.t_true, data.maps[1].mu)
+        ok = "within" if succeeded(err, snap.params.evaluation) else "outside"
+        lines.append(f"error against the truth: {err['translation_m']:.3f} m, yaw {err['yaw_deg']:.2f}° "
+                     f"({ok} the success limits)")
+    return "\n\n".join(lines)
 
 
 def pr_plot_data(snap: Snapshot) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
