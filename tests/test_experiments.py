@@ -5,6 +5,7 @@ import json
 import pytest
 
 from vista_core.cli import main
+from vista_core.experiments import wilson_interval
 
 pytestmark = pytest.mark.slow
 
@@ -18,29 +19,46 @@ def quick(tmp_path_factory):
 
 def test_quick_experiment_writes_every_table(quick):
     res = json.loads((quick / "results-quick.json").read_text())
-    row = res["comparisons"]["highbay-1 nadir/nadir"]["methods"]
-    assert set(row) == {"vista", "vista-point", "id-order", "sos-match", "orb"}
+    assert res["seeds"] == 2 and not res["pending"]
+    row = res["conditions"]["highbay-1 nadir/nadir"]["methods"]
+    assert set(row) == {"vista", "vista-size", "sos-match", "orb"}
     for method, r in row.items():
-        assert all(0.0 <= v <= 1.0 for v in r["recall"].values()), method
-        assert r["n_pairs"] > 0 and r["time_per_pair_ms"]["mean"] > 0
-        assert r["map_mb"][0] > 0
+        assert r["flight_pairs"] == 2 and len(r["per_pair"]) == 2, method
+        for protocol, pooled in r["pooled"].items():
+            assert all(0.0 <= v <= 1.0 for v in pooled["recall"].values()), (method, protocol)
+        # pooled relevant pairs are the flight pairs' together
+        assert r["pooled"]["hull_iou"]["n_relevant"] == sum(p["n_relevant"] for p in r["per_pair"]), method
+        assert r["n_pairs"] > 0 and r["time_per_pair_ms"] > 0 and r["map_mb"] > 0
+    assert set(row["vista"]["pooled"]) == {"hull_iou", "shared_objects", "center_distance"}
+    loc = row["vista"]["localization"]
+    assert loc["n"] == 2 and 0 <= loc["success"] <= 2 and loc["wilson95"][0] <= loc["success_rate"] <= loc["wilson95"][1]
+    far = res["conditions"]["highbay-1, maps that do not overlap"]
+    assert not far["overlapping"] and far["methods"]["vista"]["localization"]["n"] == 2
     # the orb map stores descriptors: far larger than an object map
-    assert row["orb"]["map_mb"][0] > 5 * row["vista"]["map_mb"][0]
+    assert row["orb"]["map_mb"] > 5 * row["vista"]["map_mb"]
     md = (quick / "results-quick.md").read_text()
-    top = row["vista"]["top"]
-    assert 0 <= top["correct"] <= top["k"] <= 10
-    for heading in ("Recall at precision", "Ablation", "Map size and search time", "top-10 hypotheses correct"):
-        assert heading in md
+    for heading in ("Map-level localisation", "Recall at precision, pooled", "Ablation", "Map size and search time",
+                    "false localisations"):
+        assert heading in md, heading
     assert (quick / "pr-quick-highbay-1_nadir-nadir.png").stat().st_size > 5000
 
 
 def test_quick_experiment_resumes_without_redoing_work(quick):
-    evaluation = next((quick / "matches").glob("*-vista")) / "evaluation.json"
-    stamp = evaluation.stat().st_mtime_ns
+    labels = next((quick / "matches").glob("*-vista")) / "labels.npz"
+    stamp = labels.stat().st_mtime_ns
     assert main(["experiment", "quick", "--out", str(quick), "--quiet"]) == 0
-    assert evaluation.stat().st_mtime_ns == stamp
+    assert labels.stat().st_mtime_ns == stamp
 
 
 def test_unknown_experiment_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["experiment", "nonsense", "--out", str(tmp_path)])
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(10, 10)
+    assert hi == 1.0 and 0.69 < lo < 0.70  # the textbook value for 10 of 10: 0.6915
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and 0.30 < hi < 0.31
+    lo, hi = wilson_interval(5, 10)
+    assert lo < 0.5 < hi and abs((0.5 - lo) - (hi - 0.5)) < 1e-12

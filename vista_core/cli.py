@@ -35,7 +35,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                            height=args.height, fx=args.fx if args.fx else args.width * 500 / 640,
                            fy=args.fy if args.fy else (args.fx if args.fx else args.width * 500 / 640),
                            tilt=args.tilt, altitude=args.altitude, drift=args.drift, noise=args.noise,
-                           image_format=args.image_format, workers=args.workers, odom_frame=args.odom_frame,
+                           image_format=args.image_format, workers=args.workers, odom_frame=args.odom_frame, coverage=args.coverage,
                            distortion=tuple(args.distortion) if args.distortion else ())
     res = simulate(cfg, args.out, overwrite=args.overwrite, progress=not args.quiet)
     c = res.config
@@ -108,7 +108,7 @@ def cmd_localize(args: argparse.Namespace) -> int:
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     from vista_core.experiments import run_experiment
-    run_experiment(args.name, args.out, args.workers, args.quiet)
+    run_experiment(args.name, args.out, args.workers, args.quiet, seeds=args.seeds)
     print(f"wrote {args.out / f'results-{args.name}.md'} and {args.out / f'results-{args.name}.json'}")
     return 0
 
@@ -200,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tilt", type=float, default=None, help="deg off nadir (oblique default 45)")
     p.add_argument("--altitude", type=float, default=None, help="m above the ground")
     p.add_argument("--drift", type=float, default=1.0, help="odometry drift scale; 0 = none")
+    p.add_argument("--coverage", type=float, default=1.0,
+                   help="share of the object area's width and length the flight covers, centred (default 1)")
     p.add_argument("--odom-frame", default="random", choices=("random", "takeoff"),
                    help="random: each flight's odometry frame has its own yaw and offset (default); takeoff: "
                         "flights start from one pad, frames a few degrees apart")
@@ -259,6 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", choices=tuple(EXPERIMENTS))
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--workers", type=int, default=0, help="processes (0 = all cores)")
+    p.add_argument("--seeds", type=int, default=None, help="flight pairs per condition (default: the experiment's, 10)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_experiment)
 

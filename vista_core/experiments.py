@@ -1,30 +1,45 @@
-"""``vista experiment NAME --out DIR``: the paper's tables on the simulated world, VISTA beside the baselines.
+"""``vista experiment NAME --out DIR``: the paper's tables on the simulated world, over many flight pairs.
 
-Each experiment is a list of comparisons (two sequences and a parameter preset) and the
-methods to run on them. Every step writes its own folder under DIR and is skipped when
-that folder exists, so an interrupted run resumes where it stopped::
+An experiment is a list of conditions (two flight templates and a parameter preset) run
+over ``seeds`` independent flight pairs each: pair k flies A with seed k and B with seed
+k + 1000 (another path noise, drift, sensor noise and, with ``random`` odometry frames,
+another frame). Non-overlapping conditions fly B over another world (world seed + k + 100):
+every answer there is a false localisation. Methods:
 
-    DIR/sequences/NAME/          simulated sequences (`vista simulate`)
-    DIR/runs/NAME-PROMPT/        maps (`vista map`, the default tracker with that prompt)
-    DIR/matches/CMP-METHOD/      searches (`vista match` or a baseline) + evaluation.json
-    DIR/orb/CMP/                 the ORB + RANSAC baseline
-    DIR/results-NAME.json, DIR/results-NAME.md, DIR/pr-NAME-CMP.png
+    vista        the paper's method (geometric windows, plain consistency)
+    vista-size   VISTA with the object-size term (sizes from the maps, ``clipper.size_weighting``)
+    vista-box, vista-point   the ablation's prompts
+    id-order     SOS-Match's id-ordered submaps with VISTA's plain consistency
+    sos-match    SOS-Match style: id-ordered submaps and the size term
+    orb          ORB + RANSAC keyframe matching (its own camera-footprint protocol)
 
-Experiments may share DIR: what one has made (e.g. highbay's maps and searches) is reused
-by the next (ablation, cost).
+Every step writes its own folder under DIR and is skipped when that folder exists, so an
+interrupted run resumes where it stopped; the result tables are written after every
+condition::
 
-Simulation and mapping run in parallel over sequences (one process each); the searches
-then use all cores in turn. A nadir/nadir pair is the same lawnmower flown twice (another
-odometry frame, drift and sensor noise: ``seed``): the camera-footprint relevance test of
-the ORB baseline needs similar headings (a footprint turned by 90° never reaches IoU 0.667).
+    DIR/sequences/NAME/              simulated flights (`vista simulate`)
+    DIR/runs/NAME-PROMPT/            maps (`vista map`, the default tracker with that prompt)
+    DIR/matches/COND-sK-METHOD/      searches + evaluation.json + labels.npz (per pair: |S|, pruned,
+                                     correct, relevant under every protocol), localisation inside
+    DIR/orb/COND-sK/                 the ORB + RANSAC baseline
+    DIR/results-NAME.json, .md, pr-NAME-COND.png
+
+Flights and maps are made in parallel (one process per flight); searches then use every
+core in turn. Figures per condition and method: R@100/90/80 pooled over all flight pairs
+(the pairs of every flight pair put together, one curve), with the total of relevant
+pairs, under each relevance protocol; map-level success (``vista localize``'s answer
+within the evaluation's localisation limits) with a Wilson 95 % interval; the median
+localisation error; false localisations where the maps do not overlap.
 """
 
 from __future__ import annotations
 
+import io
 import json
+import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,21 +47,20 @@ import numpy as np
 from vista_core.errors import VistaError
 from vista_core.params import VistaParams, preset
 
-METHODS = ("vista", "vista-box", "vista-point", "id-order", "sos-match", "orb")
-METHOD_LABELS = {"vista": "VISTA", "vista-box": "VISTA, box prompts", "vista-point": "VISTA, point prompts",
-                 "id-order": "VISTA, id-ordered submaps", "sos-match": "SOS-Match (style)", "orb": "ORB + RANSAC"}
+SEED_OFFSET_B = 1000
+WORLD_OFFSET = 100
+METHODS = ("vista", "vista-size", "vista-box", "vista-point", "id-order", "sos-match", "orb")
+METHOD_LABELS = {"vista": "VISTA", "vista-size": "VISTA + size term", "vista-box": "VISTA, box prompts",
+                 "vista-point": "VISTA, point prompts", "id-order": "VISTA, id-ordered submaps",
+                 "sos-match": "SOS-Match (style)", "orb": "ORB + RANSAC"}
+PROTOCOLS = ("hull_iou", "shared_objects", "center_distance")
 
-# The paper's published figures (recall at 100/90/80 % precision, %) for the baselines that
-# need model weights; listed for reference, never measured here.
+# The paper's published figures (recall at 100/90/80 % precision, %) for reference, never measured here.
 PAPER = {
     "highbay-1 nadir/oblique": {"SOS-Match": (None, 0.4, 0.8), "ORB + RANSAC": (None, 0.2, 4.0),
                                 "AnyLoc": (0.03, 1.0, 5.0), "SuperPoint + SuperGlue": (0.1, 11.0, 18.0),
                                 "LoFTR": (0.3, 3.0, 4.0), "VISTA": (33.3, 33.3, 40.1)},
-    "highbay-0 nadir/oblique": {"SOS-Match": (8.0, 8.0, 8.0), "ORB + RANSAC": (0.0, 4.0, 10.0),
-                                "AnyLoc": (0.0, 0.3, 0.5), "SuperPoint + SuperGlue": (1.0, 18.0, 25.0),
-                                "LoFTR": (0.03, 6.0, 7.0), "VISTA": (17.0, 36.0, 41.0)},
     "highbay-1 nadir/nadir": {"VISTA": (83.5, 88.6, 88.6)},
-    "highbay-0 nadir/nadir": {"VISTA": (85.0, 90.0, 90.0)},
     "summer-1 vs summer-2": {"SOS-Match": (25.6, 62.9, 62.9), "ORB + RANSAC": (46.9, 55.9, 57.3),
                              "AnyLoc": (0.0, 2.9, 11.7), "SuperPoint + SuperGlue": (52.8, 60.3, 61.3),
                              "LoFTR": (3.2, 4.1, 4.5), "VISTA": (68.6, 75.8, 77.2)},
@@ -65,41 +79,52 @@ PAPER_COST = {"SOS-Match": (0.62, 5.24, 1.37), "ORB + RANSAC": (101.4, 4663.3, 1
               "VISTA": (0.59, 1.08, 0.67)}  # map size (MB), runtime per comparison (s), std (s)
 
 
+class ExperimentError(VistaError):
+    """An experiment cannot run as asked; the message says why."""
+
+
 @dataclass(frozen=True)
-class Seq:
-    """A simulated sequence of the benchmark."""
+class Flight:
+    """A simulated flight of the benchmark."""
 
     scene: str
     camera: str = "nadir"
     trajectory: str = "lawnmower"
     season: str | None = None
     seed: int = 0
+    world_seed: int = 0
     frames: int | None = None
+    odom_frame: str = "random"
+    coverage: float = 1.0
 
     @property
     def name(self) -> str:
         parts = [self.scene, self.season, self.camera, self.trajectory, f"s{self.seed}",
-                 f"f{self.frames}" if self.frames else None]
+                 f"w{self.world_seed}" if self.world_seed else None, f"f{self.frames}" if self.frames else None,
+                 f"c{round(100 * self.coverage)}" if self.coverage < 1 else None,
+                 "takeoff" if self.odom_frame == "takeoff" else None]
         return "-".join(p for p in parts if p)
 
     def config(self, workers: int = 1):
         from vista_core.simulation.simulate import SimulationConfig
         return SimulationConfig(scene=self.scene, camera=self.camera, trajectory=self.trajectory, season=self.season,
-                                seed=self.seed, frames=self.frames, workers=workers)
+                                seed=self.seed, world_seed=self.world_seed, frames=self.frames,
+                                odom_frame=self.odom_frame, coverage=self.coverage, workers=workers)
 
 
 @dataclass(frozen=True)
-class Comparison:
-    name: str        # e.g. "highbay-1 nadir/oblique"
-    a: Seq
-    b: Seq
+class Condition:
+    name: str                 # e.g. "highbay-1 nadir/oblique"
+    a: Flight                 # templates: flight pair k gets seeds k and k + SEED_OFFSET_B
+    b: Flight
     preset: str = "exp1"
     methods: tuple[str, ...] = ("vista", "sos-match", "orb")
-    overrides: tuple = ()   # ((section, field, value), ...) over the preset
+    overlapping: bool = True  # False: B flies over another world; every answer is false
+    overrides: tuple = ()     # ((section, field, value), ...) over the preset
 
     @property
     def slug(self) -> str:
-        return self.name.replace(" ", "_").replace("/", "-")
+        return "".join(c if c.isalnum() or c in "-_." else "_" for c in self.name.replace("/", "-"))
 
     def params(self) -> VistaParams:
         changes: dict = {}
@@ -107,34 +132,77 @@ class Comparison:
             changes.setdefault(section, {})[key] = value
         return preset(self.preset).replace(**changes) if changes else preset(self.preset)
 
-
-def _highbay(scene: str, exp: str, methods=("vista", "sos-match", "orb"), frames=None) -> list[Comparison]:
-    n = Seq(scene, "nadir", "lawnmower", frames=frames)
-    return [Comparison(f"{scene} nadir/nadir", n, Seq(scene, "nadir", "lawnmower", seed=1, frames=frames), exp, methods),
-            Comparison(f"{scene} nadir/oblique", n, Seq(scene, "oblique", "loop", seed=1, frames=frames), exp, methods)]
-
-
-def _season(a: str, b: str) -> Comparison:
-    return Comparison(f"{a} vs {b}", Seq("forest", "nadir", "lawnmower", a), Seq("forest", "nadir", "lawnmower", b, seed=1),
-                      "forest")
+    def flights(self, k: int) -> tuple[Flight, Flight]:
+        a = replace(self.a, seed=self.a.seed + k)
+        b = replace(self.b, seed=self.b.seed + k + SEED_OFFSET_B)
+        if not self.overlapping:
+            b = replace(b, world_seed=self.b.world_seed + WORLD_OFFSET + k)
+        return a, b
 
 
-EXPERIMENTS: dict[str, list[Comparison]] = {
-    "highbay": _highbay("highbay-1", "exp1") + _highbay("highbay-0", "exp0"),
-    "seasons": [_season("summer-1", "summer-2"), _season("winter-1", "winter-2"),
-                _season("early-spring", "late-spring"), _season("late-spring", "summer-2")],
-    "ablation": [Comparison("highbay-1 nadir/oblique", Seq("highbay-1", "nadir", "lawnmower"),
-                            Seq("highbay-1", "oblique", "loop", seed=1), "exp1",
-                            ("vista", "vista-box", "vista-point", "id-order"))],
-    # small versions of every table, for the tests: 60 frames, small submaps
-    "quick": [Comparison("highbay-1 nadir/nadir", Seq("highbay-1", "nadir", "lawnmower", frames=60),
-                         Seq("highbay-1", "nadir", "lawnmower", seed=1, frames=60), "exp1",
-                         ("vista", "vista-point", "id-order", "sos-match", "orb"),
-                         (("submaps", "max_landmarks", 15),))],
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    conditions: tuple[Condition, ...]
+    seeds: int = 10
+    tables: tuple[str, ...] = ("localization", "recall", "cost")
+    note: str = ""
+
+
+# shorter flights over the middle of each world than the defaults, for the two-hour budget (docs/RESULTS.md)
+HIGHBAY_FRAMES = 150
+FOREST_FRAMES = 200
+COVERAGE = 0.6
+
+
+def _highbay_conditions(frames: int = HIGHBAY_FRAMES) -> tuple[Condition, ...]:
+    nadir = Flight("highbay-1", "nadir", "lawnmower", frames=frames, coverage=COVERAGE)
+    oblique = Flight("highbay-1", "oblique", "loop", frames=frames, coverage=COVERAGE)
+    take = lambda f: replace(f, odom_frame="takeoff")  # noqa: E731
+    return (Condition("highbay-1 nadir/nadir", nadir, nadir),
+            Condition("highbay-1 nadir/oblique", nadir, oblique),
+            Condition("highbay-1 nadir/oblique, takeoff frames", take(nadir), take(oblique)),
+            Condition("highbay-1, maps that do not overlap", nadir, nadir, methods=("vista", "sos-match"),
+                      overlapping=False))
+
+
+def _season(a: str, b: str, frames: int = FOREST_FRAMES) -> Condition:
+    return Condition(f"{a} vs {b}", Flight("forest", "nadir", "lawnmower", a, frames=frames, coverage=COVERAGE),
+                     Flight("forest", "nadir", "lawnmower", b, frames=frames, coverage=COVERAGE), "forest",
+                     ("vista", "vista-size", "id-order", "sos-match", "orb"))
+
+
+SEASON_PAIRS = (("summer-1", "summer-2"), ("winter-1", "winter-2"), ("early-spring", "late-spring"),
+                ("late-spring", "summer-2"))
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "highbay": Experiment("highbay", _highbay_conditions()),
+    "seasons": Experiment("seasons", tuple(_season(a, b) for a, b in SEASON_PAIRS)
+                          + (Condition("forest, maps that do not overlap",
+                                       Flight("forest", "nadir", "lawnmower", "summer-1", frames=FOREST_FRAMES,
+                                              coverage=COVERAGE),
+                                       Flight("forest", "nadir", "lawnmower", "summer-2", frames=FOREST_FRAMES,
+                                              coverage=COVERAGE),
+                                       "forest", ("vista", "sos-match"), overlapping=False),)),
+    "ablation": Experiment("ablation", (Condition("highbay-1 nadir/oblique",
+                                                  Flight("highbay-1", frames=HIGHBAY_FRAMES, coverage=COVERAGE),
+                                                  Flight("highbay-1", "oblique", "loop", frames=HIGHBAY_FRAMES,
+                                                         coverage=COVERAGE),
+                                                  methods=("vista", "vista-box", "vista-point", "id-order",
+                                                           "vista-size")),),
+                           seeds=3, tables=("ablation", "recall")),
+    # small versions of every table, for the tests: short flights over the hall's middle, small submaps, two pairs
+    "quick": Experiment("quick", (
+        Condition("highbay-1 nadir/nadir", Flight("highbay-1", frames=40, coverage=0.3),
+                  Flight("highbay-1", frames=40, coverage=0.3), methods=("vista", "vista-size", "sos-match", "orb"),
+                  overrides=(("submaps", "max_landmarks", 12),)),
+        Condition("highbay-1, maps that do not overlap", Flight("highbay-1", frames=40, coverage=0.3),
+                  Flight("highbay-1", frames=40, coverage=0.3), methods=("vista",), overlapping=False,
+                  overrides=(("submaps", "max_landmarks", 12),))),
+        seeds=2, tables=("localization", "recall", "ablation", "cost")),
 }
-EXPERIMENTS["cost"] = EXPERIMENTS["highbay"]
-TABLES = {"highbay": ("recall",), "seasons": ("recall",), "cost": ("cost",), "ablation": ("ablation", "recall"),
-          "quick": ("recall", "cost", "ablation")}
+EXPERIMENTS["cost"] = replace(EXPERIMENTS["highbay"], name="cost", tables=("cost",))
+EXPERIMENTS["all"] = Experiment("all", EXPERIMENTS["highbay"].conditions + EXPERIMENTS["seasons"].conditions)
 
 
 # ----------------------------------------------------------------------------- steps
@@ -143,24 +211,24 @@ def _prompt(method: str) -> str:
     return {"vista-box": "box", "vista-point": "point"}.get(method, "mask")
 
 
-def _run_dir(out: Path, seq: Seq, prompt: str) -> Path:
-    return out / "runs" / f"{seq.name}-{prompt}"
+def _run_dir(out: Path, flight: Flight, prompt: str) -> Path:
+    return out / "runs" / f"{flight.name}-{prompt}"
 
 
 def _simulate_and_map(_shared, job: tuple) -> str:
-    """One sequence: simulate (if missing), then map with each prompt (if missing)."""
-    out, seq, prompts, params_by_prompt = job
+    """One flight: simulate (if missing), then map with each prompt (if missing)."""
+    out, flight, prompts, params_by_prompt = job
     from vista_core.mapping.runs import run_map
     from vista_core.simulation.simulate import simulate
     out = Path(out)
-    root = out / "sequences" / seq.name
+    root = out / "sequences" / flight.name
     if not (root / "simulation.json").exists():
-        simulate(seq.config(workers=1), root, overwrite=True, progress=False)
+        simulate(flight.config(workers=1), root, overwrite=True, progress=False)
     for prompt in prompts:
-        run = _run_dir(out, seq, prompt)
+        run = _run_dir(out, flight, prompt)
         if not (run / "run.json").exists():
             run_map(root, run, params_by_prompt[prompt], overwrite=True, workers=1, progress=False)
-    return seq.name
+    return flight.name
 
 
 def _log(msg: str, quiet: bool) -> None:
@@ -168,121 +236,212 @@ def _log(msg: str, quiet: bool) -> None:
         print(f"[experiment] {msg}", flush=True)
 
 
-def _recall_table(curve: list[dict]) -> dict:
-    from vista_core.evaluation import recall_at_precision
-    return {str(lv): recall_at_precision(curve, lv / 100) for lv in (100, 90, 80, 50)}
+def _method_params(method: str, params: VistaParams) -> VistaParams:
+    if method == "vista-size":
+        return params.replace(clipper={"size_weighting": "geometric", "min_size_ratio": 0.5})
+    return params
 
 
-def _match_method(out: Path, cmp: Comparison, method: str, workers: int, quiet: bool) -> dict:
-    from vista_core.evaluation import evaluate
-    from vista_core.io_utils import atomic_write_text
+def _match(out: Path, cond: Condition, k: int, method: str, workers: int, quiet: bool) -> Path:
+    """Search + evaluation of one flight pair with one method (skipped when its folder is complete)."""
+    from vista_core.evaluation import evaluate, pair_correct, pair_relevance, true_transform
+    from vista_core.io_utils import atomic_write_bytes, atomic_write_text
     from vista_core.mapping.runs import load_run
     from vista_core.matching import submaps as submaps_mod
     from vista_core.matching.match_files import load_match, save_match
     from vista_core.matching.search import search
     from vista_core.params import to_dict
-    params = cmp.params()
+    fa, fb = cond.flights(k)
+    folder = out / "matches" / f"{cond.slug}-s{k}-{method}"
+    if (folder / "labels.npz").exists():
+        return folder
+    params = _method_params(method, cond.params())
     prompt = _prompt(method)
-    ra, rb = load_run(_run_dir(out, cmp.a, prompt)), load_run(_run_dir(out, cmp.b, prompt))
-    folder = out / "matches" / f"{cmp.slug}-{method}"
-    if not (folder / "evaluation.json").exists():
-        t0 = time.perf_counter()
-        if method == "sos-match":
-            from vista_core.baselines.sos_match import SosParams, sos_search
-            res = sos_search(ra, rb, params, SosParams(), workers, progress=not quiet)
+    ra, rb = load_run(_run_dir(out, fa, prompt)), load_run(_run_dir(out, fb, prompt))
+    t0 = time.perf_counter()
+    if method == "sos-match":
+        from vista_core.baselines.sos_match import SosParams, sos_search
+        sos = SosParams()
+        res = sos_search(ra, rb, params, sos, workers, progress=False)
+        params = sos.search_params(params)
+    else:
+        if method == "id-order":
+            from vista_core.baselines.sos_match import id_order_submaps
+            sa, sb = id_order_submaps(ra, params), id_order_submaps(rb, params)
         else:
-            if method == "id-order":  # SOS-Match's submaps (creation order), VISTA's plain consistency
-                from vista_core.baselines.sos_match import id_order_submaps
-                sa, sb = id_order_submaps(ra, params), id_order_submaps(rb, params)
-            else:
-                sa = submaps_mod.build(ra.map.mu, params.submaps, ra.camera_tilt_deg)
-                sb = submaps_mod.build(rb.map.mu, params.submaps, rb.camera_tilt_deg)
-            res = search(ra.map.mu, rb.map.mu, sa, sb, params, workers, progress=not quiet)
-        extra = {"run_a": str(ra.root.resolve()), "run_b": str(rb.root.resolve()), "params": to_dict(params),
-                 "method": method}
-        save_match(res, folder, extra, overwrite=True)
-        ev = evaluate(load_match(folder), ra, rb, params.evaluation)
-        ev["wall_s"] = round(time.perf_counter() - t0, 2)
-        atomic_write_text(folder / "evaluation.json", json.dumps(ev, indent=2) + "\n")
-        _log(f"{cmp.name}: {METHOD_LABELS[method]} done in {ev['wall_s']:.0f} s", quiet)
-    ev = json.loads((folder / "evaluation.json").read_text(encoding="utf-8"))
-    top = top_hypotheses(load_match(folder), ra, rb, params)
-    secs = ev["time_per_pair_ms"]
-    n_pairs = ev["n_pairs"]
-    return {"recall": _recall_table(ev["pr_curve"]), "pr_curve": ev["pr_curve"], "n_pairs": n_pairs,
-            "n_relevant": ev["n_relevant"], "time_per_pair_ms": secs,
-            "map_mb": [ev["map_bytes"]["a"] / 1e6, ev["map_bytes"]["b"] / 1e6],
-            "map_accuracy": ev.get("map_accuracy"), "wall_s": ev.get("wall_s"), "top": top}
+            sa = submaps_mod.build(ra.map.mu, params.submaps, ra.camera_tilt_deg)
+            sb = submaps_mod.build(rb.map.mu, params.submaps, rb.camera_tilt_deg)
+        res = search(ra.map.mu, rb.map.mu, sa, sb, params, workers, progress=False, sizes=(ra.map.sizes, rb.map.sizes))
+    extra = {"run_a": str(ra.root.resolve()), "run_b": str(rb.root.resolve()), "params": to_dict(params),
+             "method": method, "condition": cond.name, "flight_pair": k}
+    save_match(res, folder, extra, overwrite=True)
+    match = load_match(folder)
+    ev = evaluate(match, ra, rb, params.evaluation, params)
+    ev["wall_s"] = round(time.perf_counter() - t0, 2)
+    seq_a, seq_b = ra.sequence(), rb.sequence()
+    labels = {"size": match.pairs.size, "pruned": match.pairs.pruned,
+              "correct": pair_correct(match.pairs, true_transform(seq_a, seq_b), params.evaluation)}
+    for protocol in PROTOCOLS:
+        labels[f"relevant_{protocol}"] = pair_relevance(match, ra.map.mu, rb.map.mu, seq_a, seq_b,
+                                                        params.evaluation, protocol)[1]
+    top = match.pairs.ranked(10)
+    ev["top"] = {"k": int(len(top)), "correct": int(labels["correct"][top].sum()),
+                 "first_correct": bool(labels["correct"][top[0]]) if len(top) else False}
+    atomic_write_text(folder / "evaluation.json", json.dumps(ev, indent=2) + "\n")
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **labels)
+    atomic_write_bytes(folder / "labels.npz", buf.getvalue())  # last: its presence marks the step done
+    _log(f"{cond.name}, flight pair {k}: {METHOD_LABELS[method]} in {ev['wall_s']:.0f} s "
+         f"({ev['n_pairs']} pairs, localisation {ev['localization']['status']})", quiet)
+    return folder
 
 
-def top_hypotheses(match, run_a, run_b, params: VistaParams, k: int = 10) -> dict:
-    """How many of the k strongest hypotheses (largest |S|, then score; not pruned) carry a correct
-    T_AB: the question a user asks (where does B sit in A?), whatever the relevance test says."""
-    from vista_core.evaluation import pair_labels
-    _, _, correct = pair_labels(match, run_a.map.mu, run_b.map.mu, run_a.sequence(), run_b.sequence(),
-                                params.evaluation)
-    idx = match.pairs.ranked(k)
-    return {"k": int(len(idx)), "correct": int(correct[idx].sum()),
-            "first_correct": bool(correct[idx[0]]) if len(idx) else False}
-
-
-def _orb_method(out: Path, cmp: Comparison, workers: int, quiet: bool) -> dict:
+def _orb(out: Path, cond: Condition, k: int, workers: int, quiet: bool) -> Path:
     from vista_core.baselines.orb_ransac import OrbParams, run_orb
     from vista_core.io_utils import atomic_write_text
-    folder = out / "orb" / cmp.slug
+    fa, fb = cond.flights(k)
+    folder = out / "orb" / f"{cond.slug}-s{k}"
     if not (folder / "wall.json").exists():
         t0 = time.perf_counter()
-        run_orb(out / "sequences" / cmp.a.name, out / "sequences" / cmp.b.name, folder, OrbParams(),
-                cmp.params().evaluation, workers, progress=not quiet)
+        run_orb(out / "sequences" / fa.name, out / "sequences" / fb.name, folder, OrbParams(),
+                cond.params().evaluation, workers, progress=False, overwrite=True)
         wall = round(time.perf_counter() - t0, 2)
         atomic_write_text(folder / "wall.json", json.dumps({"wall_s": wall}) + "\n")
-        _log(f"{cmp.name}: ORB + RANSAC done in {wall:.0f} s", quiet)
-    res = json.loads((folder / "result.json").read_text(encoding="utf-8"))
-    res["wall_s"] = json.loads((folder / "wall.json").read_text(encoding="utf-8"))["wall_s"]
-    return {"recall": _recall_table(res["pr_curve"]), "pr_curve": res["pr_curve"], "n_pairs": res["n_pairs"],
-            "n_relevant": res["n_relevant"], "time_per_pair_ms": res["time_per_pair_ms"],
-            "map_mb": [res["map_bytes"]["a"] / 1e6, res["map_bytes"]["b"] / 1e6], "wall_s": res["wall_s"]}
+        _log(f"{cond.name}, flight pair {k}: ORB + RANSAC in {wall:.0f} s", quiet)
+    return folder
 
 
-def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: bool = False) -> dict:
+# ----------------------------------------------------------------------------- pooling
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of a proportion (95 % by default)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _recall(curve: list[dict]) -> dict:
+    from vista_core.evaluation import recall_at_precision
+    return {str(lv): recall_at_precision(curve, lv / 100) for lv in (100, 90, 80, 50)}
+
+
+def pool_method(folders: list[Path], orb: bool = False) -> dict:
+    """Figures of one method over the flight pairs' folders: pooled curves, localisation, cost."""
+    from vista_core.evaluation import pr_curve
+    per_pair = []
+    arrays: dict[str, list[np.ndarray]] = {}
+    for f in folders:
+        if orb:
+            res = json.loads((f / "result.json").read_text(encoding="utf-8"))
+            with np.load(f / "pairs.npz", allow_pickle=False) as z:
+                arrays.setdefault("size", []).append(z["score"])
+                arrays.setdefault("pruned", []).append(np.zeros(len(z["score"]), bool))
+                arrays.setdefault("correct", []).append(z["correct"])
+                arrays.setdefault("relevant_hull_iou", []).append(z["relevant"])
+            res["wall_s"] = json.loads((f / "wall.json").read_text(encoding="utf-8"))["wall_s"]
+            per_pair.append({"n_pairs": res["n_pairs"], "n_relevant": res["n_relevant"],
+                             "recall": _recall(res["pr_curve"]), "time_per_pair_ms": res["time_per_pair_ms"],
+                             "map_mb": [res["map_bytes"]["a"] / 1e6, res["map_bytes"]["b"] / 1e6],
+                             "wall_s": res["wall_s"]})
+            continue
+        ev = json.loads((f / "evaluation.json").read_text(encoding="utf-8"))
+        with np.load(f / "labels.npz", allow_pickle=False) as z:
+            for key in z.files:
+                arrays.setdefault(key, []).append(z[key])
+        per_pair.append({"n_pairs": ev["n_pairs"], "n_relevant": ev["n_relevant"], "recall": _recall(ev["pr_curve"]),
+                         "time_per_pair_ms": ev["time_per_pair_ms"],
+                         "map_mb": [ev["map_bytes"]["a"] / 1e6, ev["map_bytes"]["b"] / 1e6],
+                         "wall_s": ev.get("wall_s"), "localization": ev.get("localization"), "top": ev.get("top"),
+                         "protocols": ev.get("protocols")})
+    cat = {k: np.concatenate(v) for k, v in arrays.items()}
+    pooled = {}
+    curve = []
+    for protocol in (("hull_iou",) if orb else PROTOCOLS):
+        rel = cat[f"relevant_{protocol}"]
+        c = pr_curve(cat["size"], cat["pruned"], cat["correct"], rel)
+        pooled[protocol] = {"n_relevant": int(rel.sum()), "recall": _recall(c)}
+        if protocol == "hull_iou":
+            curve = c
+    out = {"flight_pairs": len(folders), "pooled": pooled, "pr_curve": curve, "per_pair": per_pair,
+           "n_pairs": int(sum(p["n_pairs"] for p in per_pair)),
+           "time_per_pair_ms": float(np.mean([p["time_per_pair_ms"]["mean"] for p in per_pair])) if per_pair else 0.0,
+           "map_mb": float(np.mean([np.mean(p["map_mb"]) for p in per_pair])) if per_pair else 0.0,
+           "search_wall_s": float(np.mean([p["wall_s"] or 0.0 for p in per_pair])) if per_pair else 0.0}
+    locs = [p["localization"] for p in per_pair if p.get("localization")]
+    if locs:
+        n = len(locs)
+        ok = sum(1 for loc in locs if loc["success"])
+        answered = [loc for loc in locs if loc["status"] == "localized"]
+        errors = [loc["error"] for loc in answered if loc["error"]]
+        lo, hi = wilson_interval(ok, n)
+        out["localization"] = {
+            "n": n, "success": ok, "success_rate": ok / n, "wilson95": [lo, hi],
+            "localized": len(answered), "ambiguous": sum(1 for loc in locs if loc["status"] == "ambiguous"),
+            "median_translation_error_m": float(np.median([e["translation_m"] for e in errors])) if errors else None,
+            "median_yaw_error_deg": float(np.median([e["yaw_deg"] for e in errors])) if errors else None}
+    tops = [p["top"] for p in per_pair if p.get("top")]
+    if tops:
+        out["top"] = {"k": int(sum(t["k"] for t in tops)), "correct": int(sum(t["correct"] for t in tops)),
+                      "first_correct": int(sum(t["first_correct"] for t in tops))}
+    return out
+
+
+# ----------------------------------------------------------------------------- the runner
+
+def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: bool = False,
+                   seeds: int | None = None) -> dict:
     """Run experiment ``name`` into ``out`` (resuming what is there); returns results.json's content."""
     from vista_core.io_utils import atomic_write_text
-    from vista_core.parallel import parallel_map
+    from vista_core.parallel import parallel_map, worker_count
     if name not in EXPERIMENTS:
-        raise VistaError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)})")
+        raise ExperimentError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)})")
+    exp = EXPERIMENTS[name]
+    n_seeds = exp.seeds if seeds is None else int(seeds)
+    if n_seeds < 1:
+        raise ExperimentError("an experiment needs at least one flight pair (--seeds)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    workers = workers or os.cpu_count() or 1
-    comparisons = EXPERIMENTS[name]
+    workers = worker_count(workers)
     t0 = time.perf_counter()
-    # sequences and the prompts each needs
-    needs: dict[Seq, set[str]] = {}
-    params_of: dict[Seq, VistaParams] = {}
-    for cmp in comparisons:
-        for seq in (cmp.a, cmp.b):
-            needs.setdefault(seq, set()).update(_prompt(m) for m in cmp.methods if m != "orb")
-            params_of[seq] = cmp.params()
-    jobs = [(str(out), seq, sorted(prompts),
-             {p: params_of[seq].replace(tracking={"prompt": p}) for p in prompts}) for seq, prompts in needs.items()]
-    _log(f"{name}: {len(jobs)} sequences to simulate and map, {sum(len(c.methods) for c in comparisons)} searches", quiet)
+    needs: dict[Flight, set[str]] = {}
+    params_of: dict[Flight, VistaParams] = {}
+    for cond in exp.conditions:
+        for k in range(n_seeds):
+            for flight in cond.flights(k):
+                needs.setdefault(flight, set()).update(_prompt(m) for m in cond.methods if m != "orb")
+                params_of[flight] = cond.params()
+    jobs = [(str(out), f, sorted(prompts), {p: params_of[f].replace(tracking={"prompt": p}) for p in prompts})
+            for f, prompts in needs.items()]
+    _log(f"{name}: {len(jobs)} flights to simulate and map, {len(exp.conditions)} conditions x {n_seeds} flight "
+         f"pairs", quiet)
     parallel_map(_simulate_and_map, jobs, None, workers, min_jobs=2, chunksize=1,
-                 progress=None if quiet else "simulating and mapping", unit="sequence")
-    results: dict = {"experiment": name, "comparisons": {}, "machine": {"cores": os.cpu_count()},
-                     "pending": [c.name for c in comparisons]}
+                 progress=None if quiet else "simulating and mapping", unit="flight")
+    results: dict = {"experiment": name, "seeds": n_seeds, "conditions": {}, "machine": {"cores": os.cpu_count()},
+                     "pending": [c.name for c in exp.conditions], "note": exp.note,
+                     "frames": {"highbay": HIGHBAY_FRAMES, "forest": FOREST_FRAMES}, "coverage": COVERAGE}
 
-    def write() -> None:  # after every comparison, so an interrupted run still shows what it has
+    def write() -> None:  # after every condition, so an interrupted run still shows what it has
         results["wall_s"] = round(time.perf_counter() - t0, 1)
         atomic_write_text(out / f"results-{name}.json", json.dumps(results, indent=2) + "\n")
-        atomic_write_text(out / f"results-{name}.md", markdown(results, TABLES[name]))
+        atomic_write_text(out / f"results-{name}.md", markdown(results, exp.tables))
 
-    for cmp in comparisons:
+    for cond in exp.conditions:
         row = {}
-        for method in cmp.methods:
-            row[method] = _orb_method(out, cmp, workers, quiet) if method == "orb" else \
-                _match_method(out, cmp, method, workers, quiet)
-        results["comparisons"][cmp.name] = {"a": cmp.a.name, "b": cmp.b.name, "preset": cmp.preset, "methods": row}
-        results["pending"].remove(cmp.name)
-        _plot(out / f"pr-{name}-{cmp.slug}.png", cmp.name, row)
+        for method in cond.methods:
+            if method == "orb":
+                folders = [_orb(out, cond, k, workers, quiet) for k in range(n_seeds)]
+                row[method] = pool_method(folders, orb=True)
+            else:
+                folders = [_match(out, cond, k, method, workers, quiet) for k in range(n_seeds)]
+                row[method] = pool_method(folders)
+        results["conditions"][cond.name] = {"a": cond.a.name, "b": cond.b.name, "preset": cond.preset,
+                                            "overlapping": cond.overlapping, "odom_frame": cond.a.odom_frame,
+                                            "methods": row}
+        results["pending"].remove(cond.name)
+        _plot(out / f"pr-{name}-{cond.slug}.png", cond.name, row)
         write()
     write()
     _log(f"{name}: results in {out / f'results-{name}.md'} ({results['wall_s']:.0f} s)", quiet)
@@ -293,7 +452,9 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
 
 def _plot(path: Path, title: str, row: dict) -> None:
     from vista_core.evaluation import plot_pr_curves
-    plot_pr_curves({METHOD_LABELS[m]: r["pr_curve"] for m, r in row.items()}, path, title)
+    curves = {METHOD_LABELS[m]: r["pr_curve"] for m, r in row.items() if r.get("pr_curve")}
+    if curves:
+        plot_pr_curves(curves, path, f"{title} (pooled)")
 
 
 def _pct(v) -> str:
@@ -302,44 +463,74 @@ def _pct(v) -> str:
 
 def markdown(results: dict, tables: tuple[str, ...]) -> str:
     """The results as Markdown tables (recall in %), with the paper's figures beside them."""
-    lines = [f"# Experiment `{results['experiment']}`", ""]
-    comps = results["comparisons"]
-    if "recall" in tables:
-        lines += ["## Recall at precision (%)", ""]
-        for name, c in comps.items():
-            lines += [f"### {name}", "", f"`{c['a']}` vs `{c['b']}` (preset {c['preset']})", "",
-                      "| method | R@100 | R@90 | R@80 | relevant / pairs | top-10 hypotheses correct | source |",
-                      "|---|---|---|---|---|---|---|"]
+    lines = [f"# Experiment `{results['experiment']}`", "",
+             f"{results['seeds']} flight pairs per condition; highbay flights {results['frames']['highbay']} frames, "
+             f"forest {results['frames']['forest']}, each over the middle {100 * results['coverage']:.0f} % of the "
+             f"world's width and length.", ""]
+    conds = results["conditions"]
+    if "localization" in tables:
+        lines += ["## Map-level localisation (`vista localize`)", "",
+                  "Success: the answer is `localized` and within the localisation limits (indoors 0.3 m and 3°, "
+                  "the forest 3 m and 3°). Where the maps do not overlap, every `localized` answer is false.", "",
+                  "| condition | method | success | Wilson 95 % | localised / ambiguous | median error (m, °) |",
+                  "|---|---|---|---|---|---|"]
+        for name, c in conds.items():
             for method, r in c["methods"].items():
-                rec = r["recall"]
+                loc = r.get("localization")
+                if not loc:
+                    continue
+                med = "–" if loc["median_translation_error_m"] is None else \
+                    f"{loc['median_translation_error_m']:.3f}, {loc['median_yaw_error_deg']:.2f}"
+                if c["overlapping"]:
+                    succ = f"{loc['success']}/{loc['n']} ({100 * loc['success_rate']:.0f} %)"
+                    ci = f"{100 * loc['wilson95'][0]:.0f}–{100 * loc['wilson95'][1]:.0f} %"
+                else:
+                    succ = f"false localisations: {loc['localized']}/{loc['n']}"
+                    ci = "–"
+                lines.append(f"| {name} | {METHOD_LABELS[method]} | {succ} | {ci} | {loc['localized']} / "
+                             f"{loc['ambiguous']} | {med} |")
+        lines.append("")
+    if "recall" in tables:
+        lines += ["## Recall at precision, pooled over the flight pairs (%)", "",
+                  "Hull IoU is the paper's relevance protocol; the other two do not depend on how the windows fall.", "",
+                  "| condition | method | R@100 | R@90 | R@80 | relevant (hull IoU) | R@90 shared objects (relevant) "
+                  "| R@90 centre distance (relevant) | top-10 correct |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for name, c in conds.items():
+            if not c["overlapping"]:
+                continue
+            for method, r in c["methods"].items():
+                pl = r["pooled"]
+                rec = pl["hull_iou"]["recall"]
+                others = [f"{_pct(pl[p]['recall']['90'])} ({pl[p]['n_relevant']})" if p in pl else "–"
+                          for p in ("shared_objects", "center_distance")]
                 top = r.get("top")
-                tops = "–" if not top else f"{top['correct']} / {top['k']}" + (" (1st ✓)" if top["first_correct"] else "")
-                lines.append(f"| {METHOD_LABELS[method]} | {_pct(rec['100'])} | {_pct(rec['90'])} | {_pct(rec['80'])} "
-                             f"| {r['n_relevant']} / {r['n_pairs']} | {tops} | measured |")
+                tops = "–" if not top else f"{top['correct']}/{top['k']}"
+                lines.append(f"| {name} | {METHOD_LABELS[method]} | {_pct(rec['100'])} | {_pct(rec['90'])} | "
+                             f"{_pct(rec['80'])} | {pl['hull_iou']['n_relevant']} | {others[0]} | {others[1]} | {tops} |")
             for method, vals in PAPER.get(name, {}).items():
                 cells = " | ".join("–" if v is None else f"{v:.1f}" for v in vals)
-                lines.append(f"| {method} | {cells} | | | paper (real data) |")
-            lines.append("")
+                lines.append(f"| {name} | {method} (paper, real data) | {cells} | | | | |")
+        lines.append("")
     if "ablation" in tables:
-        lines += ["## Ablation: prompts and submaps (recall %, at 100 / 90 / 50 % precision)", "",
-                  "| comparison | method | R@100 | R@90 | R@50 |", "|---|---|---|---|---|"]
-        for name, c in comps.items():
+        lines += ["## Ablation: prompts, submaps, size term (pooled R@100 / R@90 / R@50, %)", "",
+                  "| condition | method | R@100 | R@90 | R@50 |", "|---|---|---|---|---|"]
+        for name, c in conds.items():
             for method, r in c["methods"].items():
-                if method == "orb":
+                if method == "orb" or not c["overlapping"]:
                     continue
-                rec = r["recall"]
-                lines.append(f"| {name} | {METHOD_LABELS[method]} | {_pct(rec['100'])} | {_pct(rec['90'])} | {_pct(rec['50'])} |")
+                rec = r["pooled"]["hull_iou"]["recall"]
+                lines.append(f"| {name} | {METHOD_LABELS[method]} | {_pct(rec['100'])} | {_pct(rec['90'])} | "
+                             f"{_pct(rec['50'])} |")
         lines.append("")
     if "cost" in tables:
-        lines += ["## Map size and search time", "",
-                  "| comparison | method | map size (MB, A / B) | time per comparison (ms, mean ± std) | comparisons "
-                  "| whole search (s, 2 cores) |",
-                  "|---|---|---|---|---|---|"]
-        for name, c in comps.items():
+        lines += ["## Map size and search time (means over the flight pairs)", "",
+                  "| condition | method | map size (MB) | time per comparison (ms) | comparisons per flight pair "
+                  "| whole search (s, 2 cores) |", "|---|---|---|---|---|---|"]
+        for name, c in conds.items():
             for method, r in c["methods"].items():
-                t = r["time_per_pair_ms"]
-                lines.append(f"| {name} | {METHOD_LABELS[method]} | {r['map_mb'][0]:.3f} / {r['map_mb'][1]:.3f} "
-                             f"| {t['mean']:.1f} ± {t['std']:.1f} | {r['n_pairs']} | {r.get('wall_s') or 0:.0f} |")
+                lines.append(f"| {name} | {METHOD_LABELS[method]} | {r['map_mb']:.3f} | {r['time_per_pair_ms']:.1f} "
+                             f"| {r['n_pairs'] // max(1, r['flight_pairs'])} | {r['search_wall_s']:.0f} |")
         lines += ["", "A comparison is one submap pair (VISTA, SOS-Match) or one keyframe pair (ORB). "
                   "The paper's figures (real data; map size MB, runtime per comparison s ± std): " +
                   "; ".join(f"{k} {v[0]} MB, {v[1]} ± {v[2]} s" for k, v in PAPER_COST.items()), ""]

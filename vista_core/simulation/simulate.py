@@ -47,6 +47,7 @@ class SimulationConfig:
     altitude: float | None = None        # m above the ground
     drift: float = 1.0                   # multiplies the scene's odometry drift; 0 = perfect odometry
     odom_frame: str = "random"           # random: a yaw and offset of its own per flight | takeoff: the shared pad's
+    coverage: float = 1.0                # share of the object area's width and length the flight covers (centred)
     noise: float = 2.5                   # sensor read noise, grey levels (std)
     fps: float = 10.0
     image_format: str = "jpg"            # jpg | png
@@ -79,6 +80,8 @@ class SimulationConfig:
             raise SimulationError("image size must be at least 16 x 16")
         if self.drift < 0 or self.noise < 0:
             raise SimulationError("drift and noise must not be negative")
+        if not 0.05 <= self.coverage <= 1.0:
+            raise SimulationError(f"coverage must be in [0.05, 1] (a share of the area's sides), got {self.coverage}")
         if self.odom_frame not in ODOM_FRAMES:
             raise SimulationError(f"unknown odometry frame {self.odom_frame!r} (use {' or '.join(ODOM_FRAMES)})")
         return replace(self, season=season, trajectory=traj, tilt=float(tilt), altitude=float(alt), frames=int(frames))
@@ -105,6 +108,15 @@ DRIFT = {"highbay": (0.01, 0.1), "forest": (0.04, 0.02)}
 ODOM_FRAMES = ("random", "takeoff")
 TAKEOFF_HEADING_SD_DEG = 2.0     # heading spread of flights started from one pad
 TAKEOFF_POSITION_SD = 0.02       # position spread, times the scene's scale (altitude)
+
+
+def covered_bounds(bounds: tuple[float, float, float, float], coverage: float) -> tuple[float, float, float, float]:
+    """The part of the object area (xmin, xmax, ymin, ymax) a flight of this coverage flies over: centred."""
+    if coverage >= 1.0:
+        return bounds
+    x0, x1, y0, y1 = bounds
+    cx, cy, hx, hy = (x0 + x1) / 2, (y0 + y1) / 2, coverage * (x1 - x0) / 2, coverage * (y1 - y0) / 2
+    return cx - hx, cx + hx, cy - hy, cy + hy
 
 
 def takeoff_pad(bounds: tuple[float, float, float, float]) -> tuple[float, float, float]:
@@ -203,8 +215,8 @@ def simulate(config: SimulationConfig, out: str | os.PathLike, overwrite: bool =
     appearance = appearance_for(cfg.scene, cfg.world_seed, cfg.season)
     camera = cfg.camera_model()
     footprint = cfg.width * cfg.altitude / cfg.fx * (1 if cfg.tilt < 1 else 0.8)
-    poses_world = generate(cfg.trajectory, layout.bounds, cfg.frames, cfg.altitude, cfg.tilt, footprint,
-                           np.random.default_rng(cfg.path_seed()))
+    poses_world = generate(cfg.trajectory, covered_bounds(layout.bounds, cfg.coverage), cfg.frames, cfg.altitude,
+                           cfg.tilt, footprint, np.random.default_rng(cfg.path_seed()))
     rng = np.random.default_rng(cfg.sequence_seed())
     pos_walk, yaw_walk = DRIFT["highbay" if layout.indoor else "forest"]
     est_world = odometry(poses_world, rng, pos_walk * cfg.drift, yaw_walk * cfg.drift)
