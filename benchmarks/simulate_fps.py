@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from vista_core.simulation import render as R
-from vista_core.simulation.scenes import appearance_for, build_layout
+from vista_core.simulation.appearance import appearance_for
+from vista_core.simulation.layout import build_layout
 from vista_core.simulation.simulate import SimulationConfig, simulate
 from vista_core.simulation.trajectories import generate
 

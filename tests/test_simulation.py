@@ -7,7 +7,8 @@ import pytest
 from vista_core.cli import main
 from vista_core.dataset import check_sequence, load_sequence
 from vista_core.geometry import invert_pose, roll_pitch_yaw, wrap_angle
-from vista_core.simulation.scenes import SEASONS, build_layout
+from vista_core.simulation.appearance import SEASONS
+from vista_core.simulation.layout import build_layout
 from vista_core.simulation.simulate import SimulationConfig, odometry, simulate
 from vista_core.simulation.trajectories import generate
 

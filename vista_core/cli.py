@@ -150,7 +150,8 @@ def cmd_track_quality(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from vista_core.mapping.runs import TRACKERS
-    from vista_core.simulation.scenes import SCENES, SEASONS
+    from vista_core.simulation.appearance import SEASONS
+    from vista_core.simulation.layout import SCENES
     from vista_core.simulation.trajectories import TRAJECTORIES
 
     parser = argparse.ArgumentParser(prog="vista", description="VISTA: object-based global localisation between two camera maps")

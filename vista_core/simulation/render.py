@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from vista_core.dataset import Camera
-from vista_core.simulation.scenes import Appearance
+from vista_core.simulation.appearance import Appearance
 
 
 def pixel_rays(camera: Camera) -> np.ndarray:

@@ -19,7 +19,8 @@ from vista_core.io_utils import atomic_directory, atomic_write_text
 from vista_core.parallel import imap, worker_count
 from vista_core.progress import bar as progress_bar
 from vista_core.simulation import render as render_mod
-from vista_core.simulation.scenes import INDOOR_SEASON, SCENES, SEASONS, appearance_for, build_layout
+from vista_core.simulation.appearance import INDOOR_SEASON, SEASONS, appearance_for
+from vista_core.simulation.layout import SCENES, build_layout
 from vista_core.simulation.trajectories import TRAJECTORIES, generate
 
 
