@@ -11,6 +11,7 @@ import contextlib
 import errno
 import json
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -148,6 +149,9 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+_TEMPORARY = re.compile(r"([0-9]+)\.[^.]+\.tmp|old-([0-9]+)")
+
+
 def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
     """Delete temporaries of ``path`` left by processes that no longer run; returns what was removed."""
     path = Path(path)
@@ -161,9 +165,13 @@ def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
         name = p.name
         if not name.startswith(prefix):
             continue
-        rest = name[len(prefix):]
-        pid_text = rest.split(".", 1)[0] if rest.endswith(".tmp") else rest[4:] if rest.startswith("old-") else ""
-        if not pid_text.isdigit() or int(pid_text) == os.getpid() or _pid_alive(int(pid_text)):
+        # exactly the names the writers below make: ".NAME.PID.RANDOM.tmp" (mkstemp's random part has
+        # no dot) or ".NAME.old-PID"; so ".NAME.9.PID.RANDOM.tmp", output "NAME.9"'s, is not taken
+        found = _TEMPORARY.fullmatch(name[len(prefix):])
+        if found is None:
+            continue
+        pid = int(found[1] or found[2])
+        if pid == os.getpid() or _pid_alive(pid):
             continue
         if p.is_dir() and not p.is_symlink():
             shutil.rmtree(p, ignore_errors=True)
