@@ -1,8 +1,15 @@
 import dataclasses
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
 from vista_core import params as P
+from vista_core.cli import main
 
 
 def test_defaults_follow_the_paper_experiment_1_column():
@@ -81,3 +88,83 @@ def test_params_are_immutable_and_validated_on_construction():
         p.clipper.sigma = 1.0  # type: ignore[misc]
     with pytest.raises(P.ParameterError):
         P.VistaParams(clipper=P.ClipperParams(rounding="bogus"))
+
+
+# ----------------------------------------------------------------------------- hostile and hand-typed files
+
+ROOT = Path(__file__).resolve().parents[1]
+# a billion laughs: 9**8 (43 million) x's once expanded
+ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{n}: &{n} [{', '.join(['*' + p] * 9)}]\n" for p, n in zip("abcdefg", "bcdefgh"))
+
+
+def _refused_in_one_line(argv: list[str], capsys, command: str = "params") -> str:
+    """The CLI's refusal of ``argv``: exit 2, one line on stderr; returns that line."""
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"vista {command}: error: ") and "Traceback" not in err, err
+    return err
+
+
+@pytest.mark.parametrize("name, text, message", [
+    ("bomb.yaml", ALIAS_BOMB, r":2: YAML aliases \(\*name\) are not allowed in parameter files"),
+    ("deep.yaml", "clipper:\n  sigma: " + "[" * 100_000 + "]" * 100_000 + "\n", r":2: nested more than 16 levels deep"),
+    ("deepmap.yaml", "clipper:\n  sigma: " + "{a: " * 3000 + "1" + "}" * 3000 + "\n", r":2: nested more than 16 levels deep"),
+    ("deep.toml", "[clipper]\nsigma = " + "[" * 100_000 + "]" * 100_000 + "\n", r": nested too deeply"),
+], ids=["alias-bomb", "deep-lists", "deep-maps", "deep-toml"])
+def test_alias_bombs_and_deep_nesting_are_refused_quickly_and_briefly(tmp_path, capsys, name, text, message):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    t0 = time.perf_counter()
+    with pytest.raises(P.ParameterError, match=message) as info:
+        P.load(path)
+    assert time.perf_counter() - t0 < 10  # expanding the bomb would take minutes and gigabytes
+    msg = str(info.value)
+    assert msg.startswith(f"{path}:") and len(msg) < 200 and "x, x" not in msg and "[[[" not in msg, msg
+    err = _refused_in_one_line(["params", "--params", str(path)], capsys)
+    assert re.search(message, err) and len(err) < 250, err
+
+
+@pytest.mark.parametrize("suffix, typed, written", [
+    (".yaml", "clipper:\n  sigma: 1e-06\n  epsilon: 5e-2\n", ("sigma: 1.0e-06", "epsilon: 0.05")),
+    (".toml", "[clipper]\nsigma = 1e-06\nepsilon = 5e-2\n", ("sigma = 1.0e-06", "epsilon = 0.05")),
+], ids=["yaml", "toml"])
+def test_tiny_values_typed_by_hand_round_trip_through_the_cli(tmp_path, capsys, suffix, typed, written):
+    hand, saved = tmp_path / f"hand{suffix}", tmp_path / f"saved{suffix}"
+    hand.write_text(typed, encoding="utf-8")
+    assert main(["params", "--params", str(hand), "--save", str(saved)]) == 0
+    text = saved.read_text(encoding="utf-8")
+    for line in written:  # '1.0e-06': a number to YAML 1.1 readers as well ('1e-06' is a string there)
+        assert f"\n{'  ' if suffix == '.yaml' else ''}{line}  #" in text, line
+    capsys.readouterr()
+    assert main(["params", "--params", str(saved), "--format", "yaml"]) == 0
+    assert "  sigma: 1.0e-06  #" in capsys.readouterr().out
+    back = P.load(saved)
+    assert (back.clipper.sigma, back.clipper.epsilon) == (1e-06, 0.05)
+    assert back == P.load(hand) == P.VistaParams().replace(clipper={"sigma": 1e-06, "epsilon": 0.05})
+    if suffix == ".yaml":
+        import yaml
+        assert yaml.safe_load(text)["clipper"]["sigma"] == 1e-06  # PyYAML's own (YAML 1.1) reader agrees
+        assert isinstance(yaml.safe_load(typed)["clipper"]["sigma"], str)  # ... which is why ours reads 1.2
+
+
+def test_yaml_1_2_floats_are_numbers_and_strings_stay_strings(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("clipper:\n  sigma: 1E-2\n  epsilon: .5\n  min_pair_distance: +2e0\n", encoding="utf-8")
+    c = P.load(path).clipper
+    assert (c.sigma, c.epsilon, c.min_pair_distance) == (0.01, 0.5, 2.0)
+    path.write_text("clipper:\n  sigma: 1e-x\n", encoding="utf-8")
+    with pytest.raises(P.ParameterError, match="clipper.sigma must be a finite number, got '1e-x'"):
+        P.load(path)
+
+
+def test_a_fifo_as_parameter_file_is_refused_without_blocking(tmp_path):
+    fifo = tmp_path / "p.yaml"
+    os.mkfifo(fifo)
+    # a child process: were the FIFO opened for reading, it would block until the timeout
+    r = subprocess.run([sys.executable, "-m", "vista_core.cli", "params", "--params", str(fifo)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr == f"vista params: error: {fifo}: not a regular file (a FIFO, socket or device)\n"
