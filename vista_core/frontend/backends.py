@@ -13,7 +13,7 @@ Adding a backend: write a module with a class that follows ``Segmenter`` (or
 
 from __future__ import annotations
 
-from typing import ClassVar, Protocol, runtime_checkable
+from typing import ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 
@@ -23,30 +23,28 @@ from vista_core.params import ParamSection, ParameterError, VistaParams
 
 
 @runtime_checkable
-class Segmenter(Protocol):
-    """Segment-everything: masks of the distinct objects in a frame."""
+class Backend(Protocol):
+    """What every backend has: its registered name, its parameter section, and a way to be built."""
 
     name: ClassVar[str]
     Params: ClassVar[type[ParamSection]]
 
     @classmethod
-    def from_params(cls, params: VistaParams) -> "Segmenter":
+    def from_params(cls, params: VistaParams) -> Self:
         """The backend configured by ``params`` (its own section and ``params.tracking``)."""
+
+
+@runtime_checkable
+class Segmenter(Backend, Protocol):
+    """Segment-everything: masks of the distinct objects in a frame."""
 
     def segment(self, frame: Frame) -> Segmentation:
         """The frame's masks as one label image (0 = no mask)."""
 
 
 @runtime_checkable
-class Propagator(Protocol):
+class Propagator(Backend, Protocol):
     """Carries object masks from frame to frame, keeping their ids."""
-
-    name: ClassVar[str]
-    Params: ClassVar[type[ParamSection]]
-
-    @classmethod
-    def from_params(cls, params: VistaParams) -> "Propagator":
-        """The backend configured by ``params``."""
 
     def start(self, frame: Frame, labels: np.ndarray) -> None:
         """Begin a group of frames with the objects of ``labels`` (pixel = track id) in ``frame``."""
