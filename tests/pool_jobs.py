@@ -23,6 +23,11 @@ def die_on(target: int, job: int) -> int:
     return job
 
 
+def exit_at_start() -> None:
+    """A worker setup that ends its process, as a worker that cannot start does."""
+    os._exit(3)
+
+
 def fail_on(target: int, job: int) -> int:
     if job == target:
         raise KeyError(f"job {job}")

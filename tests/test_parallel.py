@@ -99,6 +99,12 @@ def test_a_dead_worker_is_reported_within_seconds():
     assert time.monotonic() - t0 < 15
 
 
+def test_a_worker_that_cannot_start_is_a_clear_error_not_a_hang():
+    with pytest.raises(WorkerDied, match=r"a worker process died \(exit status 3\) .*the worker's own error output"):
+        _within(60, lambda: parallel_map(pool_jobs.scaled, list(range(10)), 1, workers=2, min_jobs=1,
+                                         setup=pool_jobs.exit_at_start))
+
+
 def test_a_consumer_that_stops_early_leaves_no_worker_running(tmp_path):
     it = imap(pool_jobs.first_fast, list(range(8)), str(tmp_path), workers=2, min_jobs=1, chunksize=1)
     assert next(it) == 0

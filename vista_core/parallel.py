@@ -138,10 +138,11 @@ def _pooled(work: Callable[[Any, Any], Any], jobs: Sequence, shared: Any, worker
         finished = True
     except BrokenProcessPool:
         pool.shutdown(wait=True, cancel_futures=True)
-        raise WorkerDied(f"{_stage_name(work, stage)}: a worker process died "
-                         f"({_how_they_ended(list(processes.values()))}) while running the stage's jobs; "
-                         f"the stage was stopped (a crash in native code or the out-of-memory killer can do this)"
-                         ) from None
+        how = _how_they_ended(list(processes.values()))
+        why = ("a crash in native code or the out-of-memory killer ends a worker so" if "killed" in how
+               else "the worker's own error output says why")
+        raise WorkerDied(f"{_stage_name(work, stage)}: a worker process died ({how}) while running the "
+                         f"stage's jobs; the stage was stopped ({why})") from None
     finally:
         if not finished:
             # an error, Ctrl+C or a consumer that stopped early: do not wait for jobs nobody will read
