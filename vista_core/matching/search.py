@@ -16,6 +16,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -116,12 +117,37 @@ def pair_inputs(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.S
                       sub_a.members, sub_b.members, params, *(sizes if sizes is not None else (None, None)))
 
 
+class PairExecutor(Protocol):
+    """Where a search's pairs run (``vista_core.cluster``: threads here, or a Dask cluster)."""
+
+    def match_pairs(self, inputs: PairInputs, pairs: np.ndarray, run: np.ndarray,
+                    on_pairs: Callable[[int], None] | None = None) -> tuple[PairSet, dict]:
+        """``run_pairs``' answer for these pairs, and what to add to the search's info (``workers``, ...)."""
+        ...
+
+
+def run_pairs(inputs: PairInputs, pairs: np.ndarray, run: np.ndarray, threads: int,
+              on_pairs: Callable[[int], None] | None = None) -> PairSet:
+    """Pairs ``pairs[run]`` matched on ``threads`` threads of this process, the others FILTERED, in pair order.
+
+    ``on_pairs(1)`` as each pair finishes (from any thread).
+    """
+    eng = PairEngine(inputs, threads=threads)
+    tick = (lambda _k, _r: on_pairs(1)) if on_pairs is not None else None
+    matched = eng.match_batch(pairs[run], on_result=tick)
+    results = [FILTERED] * len(pairs)
+    for k, r in zip(np.flatnonzero(run), matched):
+        results[k] = r
+    return PairSet.from_results(pairs[:, 0], pairs[:, 1], results, inputs.members_a, inputs.members_b)
+
+
 def search(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submaps, sub_b: submaps_mod.Submaps,
            params: VistaParams, workers: int = 0, progress: bool | str = False, pairs: np.ndarray | None = None,
-           sizes: tuple[np.ndarray, np.ndarray] | None = None) -> SearchResult:
+           sizes: tuple[np.ndarray, np.ndarray] | None = None, cluster: PairExecutor | None = None) -> SearchResult:
     """Match every submap of A with every submap of B (or only ``pairs``, (P, 2) submap indices).
 
-    The pairs run on the compiled path (``engine``), ``workers`` threads (0: every core).
+    The pairs run on the compiled path (``engine``), ``workers`` threads (0: every core), or
+    on ``cluster`` when given (``vista_core.cluster.open_cluster``; ``workers`` then does not apply).
     ``sizes``: per-landmark object sizes of A and B for the size term (see module docstring).
     """
     if len(sub_a) == 0 or len(sub_b) == 0:
@@ -135,32 +161,32 @@ def search(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submap
     if params.search.prefilter_top_k > 0:
         mask = candidate_mask(points_a, points_b, sub_a, sub_b, params.search.prefilter_top_k)
         run = mask[pairs[:, 0], pairs[:, 1]]
-    workers = worker_count(workers or params.search.workers)
-    eng = PairEngine(pair_inputs(points_a, points_b, sub_a, sub_b, params, sizes), threads=workers)
+    inputs = pair_inputs(points_a, points_b, sub_a, sub_b, params, sizes)
     bar = None
     if progress:
         from vista_core.progress import bar as make_bar
         bar = make_bar(int(run.sum()), progress if isinstance(progress, str) else "matching submap pairs", "pair")
     lock = threading.Lock()
 
-    def tick(_k: int, _r: PairResult) -> None:
+    def tick(n: int) -> None:
         with lock:
-            bar.update()
+            bar.update(n)
 
     try:
-        matched = eng.match_batch(pairs[run], on_result=tick if bar is not None else None)
+        if cluster is None:
+            workers = worker_count(workers or params.search.workers)
+            found, extra = run_pairs(inputs, pairs, run, workers, tick if bar is not None else None), {}
+        else:
+            found, extra = cluster.match_pairs(inputs, pairs, run, tick if bar is not None else None)
+            workers = extra.pop("workers")
     finally:
         if bar is not None:
             bar.close()
-    results = [FILTERED] * len(pairs)
-    for k, r in zip(np.flatnonzero(run), matched):
-        results[k] = r
     wall = time.perf_counter() - t0
-    found = PairSet.from_results(pairs[:, 0], pairs[:, 1], results, sub_a.members, sub_b.members)
     info = {"n_pairs": len(found), "submaps_a": len(sub_a), "submaps_b": len(sub_b), "wall_s": round(wall, 3),
             "workers": workers, "time_per_pair_ms": time_stats(found.seconds),
             "pairs_bounded": int(found.bounded.sum()), "pairs_filtered": int(found.filtered.sum()),
-            "hypotheses_at_default_s_max": int(found.hypotheses(params.search.min_correspondences).sum())}
+            "hypotheses_at_default_s_max": int(found.hypotheses(params.search.min_correspondences).sum()), **extra}
     return SearchResult(found, sub_a, sub_b, info)
 
 
