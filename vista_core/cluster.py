@@ -1,0 +1,459 @@
+"""Where a stage's work runs: threads in this process (the default), or a Dask cluster.
+
+Two backends behind one small interface (``LocalExecutor``, ``DaskExecutor``), opened from a
+spec string by ``open_cluster`` (a context manager) and named on the command line by
+``add_cluster_argument``:
+
+- ``local`` (or no ``--cluster``): today's behaviour, the pairs on threads of this process;
+- ``local:N``: a ``distributed.LocalCluster`` of N worker processes on this machine, each
+  with ``threads_per_worker(N)`` threads so that N x threads does not exceed the cores;
+- ``tcp://HOST:PORT``: a running Dask scheduler (``dask scheduler``; ``dask worker tcp://...``).
+
+Both give ``map(work, shared, jobs)`` (``work(shared, job)`` per job, results in job order)
+and ``match_pairs`` (a search's submap pairs: the ``PairSet`` of ``search.run_pairs``). On
+Dask, ``shared`` (for a search the ``PairInputs``: points, submap members, sizes, parameters)
+is scattered to every worker once, not sent with each task; a task is a batch of jobs (for
+a search a few hundred submap pairs at most, so that every thread gets several batches) and
+returns plain arrays. Tasks are pure: a worker that dies costs only the batches it held,
+which Dask runs again elsewhere, and the result is the same.
+
+Each Dask thread runs one task at a time and each task one engine thread: a worker's
+``--nthreads`` is its share of the cores, as Dask means it. Library thread pools (numba,
+OpenMP, BLAS) are held to the worker's threads so that workers do not oversubscribe the
+machine. Before the first batch every worker is checked to run this very VISTA code (a
+digest of the search's sources), so that a result never depends on where it ran.
+``dask`` and ``distributed`` are imported only when a Dask backend is opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import uuid
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
+
+import numpy as np
+
+from vista_core.errors import VistaError
+
+if TYPE_CHECKING:  # type names only: this module imports without the search's modules
+    from vista_core.matching.engine import PairInputs
+    from vista_core.matching.pairs import PairSet
+    from vista_core.params import VistaParams
+
+# connecting to a scheduler that is not there fails after this long, not after Dask's 30 s
+CONNECT_TIMEOUT_S = 5.0
+# a scheduler without workers would queue the tasks forever; refuse after this long
+WORKER_WAIT_S = 20.0
+# batches per Dask thread, so that a slow batch or a lost worker leaves the others busy
+BATCHES_PER_THREAD = 4
+# pairs per batch at most: a lost batch costs little, and results stream back as they finish
+MAX_BATCH_PAIRS = 256
+MAX_LOCAL_WORKERS = 256
+SCHEMES = ("tcp://", "tls://")
+# no dashboard; the scheduler's HTTP routes (health, metrics) on a free port, not on 8787, which
+# another cluster or program on the machine may hold
+LOCAL_CLUSTER_QUIET = {"dashboard_address": None, "scheduler_kwargs": {"dashboard_address": ":0"}}
+
+
+class ClusterError(VistaError):
+    """The cluster cannot be used: unreachable, without workers, or workers without this VISTA."""
+
+
+# ----------------------------------------------------------------------------- specs
+
+@dataclass(frozen=True)
+class ClusterSpec:
+    """A parsed ``--cluster`` value: ``kind`` is "local", "local-dask" (N processes) or "scheduler"."""
+
+    kind: str
+    workers: int = 0
+    address: str = ""
+
+    def __str__(self) -> str:
+        return {"local": "local", "local-dask": f"local:{self.workers}"}.get(self.kind, self.address)
+
+
+def parse_cluster_spec(text: str | None) -> ClusterSpec:
+    """``local`` / None, ``local:N`` or ``tcp://HOST:PORT``; anything else is a ClusterError saying what is meant."""
+    if text is None or text.strip() in ("", "local"):
+        return ClusterSpec("local")
+    text = text.strip()
+    if text.startswith("local:"):
+        n = text[len("local:"):]
+        if not n.isdigit() or not 1 <= int(n) <= MAX_LOCAL_WORKERS:
+            raise ClusterError(f"cluster {text!r}: local:N needs a number of worker processes N in 1..{MAX_LOCAL_WORKERS}")
+        return ClusterSpec("local-dask", workers=int(n))
+    if text.startswith(SCHEMES):
+        host, _, port = text.split("://", 1)[1].rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise ClusterError(f"cluster {text!r}: a scheduler address is tcp://HOST:PORT (PORT in 1..65535)")
+        return ClusterSpec("scheduler", address=text)
+    raise ClusterError(f"cluster {text!r}: expected local, local:N (N worker processes here) "
+                       f"or tcp://HOST:PORT (a running Dask scheduler)")
+
+
+def add_cluster_argument(parser: argparse.ArgumentParser) -> None:
+    """``--cluster SPEC`` on a sub-command; ``args.cluster`` is then a ClusterSpec (local by default)."""
+    def spec(text: str) -> ClusterSpec:
+        try:
+            return parse_cluster_spec(text)
+        except ClusterError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parser.add_argument(
+        "--cluster", type=spec, default=ClusterSpec("local"), metavar="SPEC",
+        help="where the work runs: local (default: threads of this process, --workers of them); "
+             "local:N (a Dask cluster of N worker processes on this machine, the cores shared among them); "
+             "tcp://HOST:PORT (a running Dask scheduler, started with `dask scheduler`, its workers with "
+             "`dask worker tcp://HOST:PORT`; they must run this VISTA code). The inputs go to every worker "
+             "once; a lost worker's batches are rerun elsewhere and the results are the same")
+
+
+def cores() -> int:
+    """Cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def threads_per_worker(n_workers: int, n_cores: int | None = None) -> int:
+    """Threads per worker process so that ``n_workers`` x threads does not exceed the cores (at least 1)."""
+    return max(1, (n_cores or cores()) // max(1, n_workers))
+
+
+def worker_environment(threads: int) -> dict[str, str]:
+    """Library thread pools of a worker process: numba's held to its ``threads``, BLAS and OpenMP to 1
+    (the solves are tiny; their pools would only compete with the worker's threads)."""
+    return {"NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+            "OPENBLAS_NUM_THREADS": "1"}
+
+
+# ----------------------------------------------------------------------------- batches
+
+def batch_size(n_jobs: int, threads: int, max_batch: int = MAX_BATCH_PAIRS) -> int:
+    """Jobs per batch: ``BATCHES_PER_THREAD`` batches per thread at least, ``max_batch`` jobs at most."""
+    return max(1, min(max_batch, -(-n_jobs // max(1, BATCHES_PER_THREAD * threads))))
+
+
+def batch_bounds(run: np.ndarray, size: int) -> list[tuple[int, int]]:
+    """Contiguous ranges of the pairs holding ``size`` pairs to run each (the last fewer); pairs not run
+    (prefiltered) ride along with their neighbours, so the ranges cover every pair, in order."""
+    n = len(run)
+    if n == 0:
+        return []
+    edges = [0, *np.flatnonzero(run)[::size][1:].tolist(), n]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def _match_chunk(inputs: "PairInputs", job: tuple[np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
+    """One batch, on a worker: ``run_pairs`` on one thread; the batch's PairSet arrays but the pair indices."""
+    from vista_core.matching.search import run_pairs
+    pairs, run = job
+    arrays = run_pairs(inputs, pairs, run, threads=1).arrays()
+    del arrays["sub_a"], arrays["sub_b"]  # the client has them
+    return arrays
+
+
+def concat_pairs(pairs: np.ndarray, parts: Sequence[dict[str, np.ndarray]]) -> "PairSet":
+    """The PairSet of ``pairs`` from the arrays of its consecutive batches (``_match_chunk``), in pair order."""
+    from vista_core.matching.pairs import PairSet
+    names = [k for k in PairSet.__dataclass_fields__ if k not in ("sub_a", "sub_b", "assoc_offsets")]
+    out = {k: np.concatenate([p[k] for p in parts]) for k in names}
+    shift, offsets = 0, [np.zeros(1, np.int64)]
+    for p in parts:
+        offsets.append(p["assoc_offsets"][1:] + shift)
+        shift += int(p["assoc_offsets"][-1])
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    return PairSet(sub_a=pairs[:, 0].copy(), sub_b=pairs[:, 1].copy(),
+                   assoc_offsets=np.concatenate(offsets).astype(np.int64), **out)
+
+
+# ----------------------------------------------------------------------------- the local backend
+
+class LocalExecutor:
+    """Threads of this process: exactly the search's own path (``search.run_pairs``)."""
+
+    label = "local"
+
+    def __init__(self, threads: int = 0):
+        self.threads = threads  # 0: the parameters' search.workers, then every core
+
+    def thread_count(self, params: "VistaParams | None" = None) -> int:
+        """Threads a batch of pairs runs on."""
+        from vista_core.parallel import worker_count
+        return worker_count(self.threads or (params.search.workers if params is not None else 0))
+
+    def map(self, work: Callable[[Any, Any], Any], shared: Any, jobs: Sequence,
+            on_done: Callable[[int], None] | None = None) -> list:
+        """``[work(shared, job) for job in jobs]``, here; ``on_done(k)`` after job k."""
+        out = []
+        for k, job in enumerate(jobs):
+            out.append(work(shared, job))
+            if on_done is not None:
+                on_done(k)
+        return out
+
+    def match_pairs(self, inputs: "PairInputs", pairs: np.ndarray, run: np.ndarray,
+                    on_pairs: Callable[[int], None] | None = None) -> tuple["PairSet", dict]:
+        """``search.run_pairs`` on ``thread_count`` threads; the info adds nothing but ``workers``."""
+        from vista_core.matching.search import run_pairs
+        threads = self.thread_count(inputs.params)
+        return run_pairs(inputs, pairs, run, threads, on_pairs), {"workers": threads}
+
+    def close(self) -> None:
+        pass
+
+
+# ----------------------------------------------------------------------------- the Dask backend
+
+def code_digest() -> str:
+    """Digest of the code a batch runs (the search's import closure and this module), to compare machines."""
+    from vista_core.demo import search_code_digest
+    return hashlib.sha256(search_code_digest().encode() + Path(__file__).read_bytes()).hexdigest()
+
+
+def _probe() -> dict:
+    """On a worker: where its VISTA code comes from and its digest (quick: no numba)."""
+    import vista_core
+    return {"path": str(Path(vista_core.__file__).resolve().parent), "digest": code_digest(), "pid": os.getpid()}
+
+
+def _warm() -> int:
+    """On a worker, as a task: numba and the cached kernels loaded by one tiny pair, so that the
+    first batch does not pay for them."""
+    from vista_core.matching.engine import match_points
+    from vista_core.params import VistaParams
+    a = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.5, 0.0], [0.5, 0.5, 1.0], [2.0, 1.0, 0.5]])
+    match_points(a, a + 0.5, VistaParams())
+    return os.getpid()
+
+
+def _cluster_failure(exc: BaseException, label: str) -> ClusterError | None:
+    """A ClusterError for what the cluster did wrong; None for anything else (a task's own VistaError,
+    a bug), which the caller re-raises as it is."""
+    from concurrent.futures import CancelledError
+    from distributed import KilledWorker
+    if isinstance(exc, VistaError):
+        return None
+    if isinstance(exc, KilledWorker):
+        return ClusterError(f"cluster {label}: the workers running a batch died too often ({exc}); "
+                            f"are they running out of memory?")
+    if isinstance(exc, ImportError):
+        return ClusterError(f"cluster {label}: a worker cannot import the code of a batch ({exc}); "
+                            f"start the workers with this VISTA on their PYTHONPATH")
+    if isinstance(exc, CancelledError):
+        return ClusterError(f"cluster {label}: the scheduler dropped the work ({type(exc).__name__}: {exc}); "
+                            f"was it restarted, or did every worker holding the inputs die?")
+    if isinstance(exc, OSError):  # comm errors and timeouts: the scheduler went away
+        return ClusterError(f"cluster {label}: lost the scheduler ({type(exc).__name__}: {exc})")
+    return None
+
+
+class DaskExecutor:
+    """A ``distributed.Client``'s workers; ``close`` ends the client (and the cluster, when given)."""
+
+    def __init__(self, client: Any, label: str | None = None, cluster: Any = None,
+                 worker_wait_s: float = WORKER_WAIT_S, max_batch: int = MAX_BATCH_PAIRS):
+        self.client = client
+        self.label = label or str(client.scheduler.address)
+        self._cluster = cluster
+        self.worker_wait_s = worker_wait_s
+        self.max_batch = max_batch
+        self._digest = code_digest()
+        self._checked: set[str] = set()
+        self._scheduler_checked = False
+
+    # ------------------------------------------------------------------ workers
+    def check_workers(self) -> dict[str, int]:
+        """Worker address -> threads, once at least one worker is there; the scheduler and the workers not
+        seen before are checked to run this VISTA code, and those workers warmed up. A ClusterError otherwise."""
+        try:
+            self.client.wait_for_workers(1, timeout=self.worker_wait_s)
+        except TimeoutError:
+            raise ClusterError(f"cluster {self.label}: no Dask worker joined within {self.worker_wait_s:g} s; "
+                               f"start some with `dask worker {self.label}`") from None
+        if not self._scheduler_checked:
+            self._check_scheduler()
+        nthreads = dict(self.client.nthreads())
+        new = [w for w in nthreads if w not in self._checked]
+        if not new:
+            return nthreads
+        probed = self.client.run(_probe, workers=new, on_error="return")
+        bad = []
+        for w in new:
+            r = probed.get(w)
+            if isinstance(r, BaseException):
+                bad.append(f"worker {w} cannot import VISTA ({type(r).__name__}: {r})")
+            elif isinstance(r, dict) and r.get("digest") != self._digest:
+                bad.append(f"worker {w} runs other VISTA code (from {r.get('path')})")
+        if bad:
+            raise ClusterError(f"cluster {self.label}: " + "; ".join(bad) + "; start the workers with this "
+                               f"checkout ({Path(__file__).resolve().parent.parent}) on their PYTHONPATH")
+        # a task, not Client.run: loading the kernels takes a second, which must not block a worker's event loop
+        warm = [self.client.submit(_warm, workers=[w], allow_other_workers=False, pure=False) for w in new]
+        for w, fut in zip(new, warm):
+            try:
+                fut.result(timeout=self.worker_wait_s)
+            except Exception as exc:  # noqa: BLE001 - whatever it is, this worker cannot run a batch
+                raise ClusterError(f"cluster {self.label}: worker {w} cannot run the compiled search "
+                                   f"({type(exc).__name__}: {exc})") from None
+        self._checked.update(new)
+        return nthreads
+
+    def _check_scheduler(self) -> None:
+        """The scheduler unpickles the tasks, so it too must run this VISTA code."""
+        try:
+            r = self.client.run_on_scheduler(_probe)
+        except Exception as exc:  # noqa: BLE001 - the scheduler's own error, as it sent it
+            raise ClusterError(f"cluster {self.label}: the scheduler cannot import VISTA ({type(exc).__name__}: "
+                               f"{exc}); start it with this checkout ({Path(__file__).resolve().parent.parent}) "
+                               f"on its PYTHONPATH") from None
+        if r.get("digest") != self._digest:
+            raise ClusterError(f"cluster {self.label}: the scheduler runs other VISTA code (from {r.get('path')}); "
+                               f"start it with this checkout ({Path(__file__).resolve().parent.parent}) "
+                               f"on its PYTHONPATH")
+        self._scheduler_checked = True
+
+    def thread_count(self, params: "VistaParams | None" = None) -> int:
+        """Threads of all workers together."""
+        return sum(self.check_workers().values())
+
+    # ------------------------------------------------------------------ work
+    def map(self, work: Callable[[Any, Any], Any], shared: Any, jobs: Sequence,
+            on_done: Callable[[int], None] | None = None) -> list:
+        """``work(shared, job)`` per job, one task each, results in job order; ``on_done(k)`` as job k's
+        result arrives. ``shared`` goes to every worker once. ``work`` must be importable on the workers
+        and pure: a task whose worker dies is run again elsewhere."""
+        from distributed import as_completed
+        self.check_workers()
+        if not len(jobs):
+            return []
+        client = self.client
+        try:
+            # in a list, so that a shared list or dict is never split; hash=False: no pass over large arrays
+            ref = client.scatter([shared], broadcast=True, hash=False)[0]
+        except OSError as exc:
+            raise _cluster_failure(exc, self.label) from None
+        token = uuid.uuid4().hex[:12]
+        name = getattr(work, "__name__", "work").strip("_")
+        futures = [client.submit(work, ref, job, key=f"vista-{name}-{token}-{k}") for k, job in enumerate(jobs)]
+        index = {f.key: k for k, f in enumerate(futures)}
+        out: list = [None] * len(jobs)
+        try:
+            for fut, result in as_completed(futures, loop=client.loop, with_results=True):
+                k = index[fut.key]
+                out[k] = result
+                fut.release()  # the worker may drop the result now
+                if on_done is not None:
+                    on_done(k)
+        except Exception as exc:
+            failure = _cluster_failure(exc, self.label)
+            if failure is None:
+                raise
+            raise failure from None
+        finally:  # also on Ctrl+C: nothing of this call is left running on the cluster
+            client.cancel([f for f in futures if not f.done()] + [ref])
+        return out
+
+    def match_pairs(self, inputs: "PairInputs", pairs: np.ndarray, run: np.ndarray,
+                    on_pairs: Callable[[int], None] | None = None) -> tuple["PairSet", dict]:
+        """``search.run_pairs``' PairSet, the pairs in batches over the workers; ``on_pairs(n)`` per batch."""
+        pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+        run = np.asarray(run, bool)
+        nthreads = self.check_workers()
+        threads = sum(nthreads.values())
+        size = batch_size(int(run.sum()), threads, self.max_batch)
+        bounds = batch_bounds(run, size)
+        counts = [int(run[lo:hi].sum()) for lo, hi in bounds]
+        jobs = [(pairs[lo:hi], run[lo:hi]) for lo, hi in bounds]
+        parts = self.map(_match_chunk, inputs, jobs, (lambda k: on_pairs(counts[k])) if on_pairs is not None else None)
+        if parts:
+            found = concat_pairs(pairs, parts)
+        else:  # no pairs at all: the local path's empty set
+            from vista_core.matching.search import run_pairs
+            found = run_pairs(inputs, pairs, run, 1)
+        return found, {"workers": threads, "cluster": self.label, "cluster_workers": len(nthreads),
+                       "batches": len(bounds), "pairs_per_batch": size}
+
+    def close(self) -> None:
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+
+# ----------------------------------------------------------------------------- opening
+
+def connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S, worker_wait_s: float = WORKER_WAIT_S) -> DaskExecutor:
+    """A DaskExecutor on the scheduler at ``address``; a ClusterError within ``timeout_s`` when none is there."""
+    from distributed import Client
+    try:
+        client = Client(address, timeout=timeout_s, set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise ClusterError(f"cluster {address}: cannot reach a Dask scheduler there within {timeout_s:g} s "
+                           f"({type(exc).__name__}: {exc}); start one with `dask scheduler` and its workers "
+                           f"with `dask worker {address}`") from None
+    try:
+        ex = DaskExecutor(client, address, worker_wait_s=worker_wait_s)
+        ex.check_workers()
+    except BaseException:
+        client.close()
+        raise
+    return ex
+
+
+def start_local(n_workers: int, threads: int | None = None) -> DaskExecutor:
+    """A DaskExecutor on a new ``LocalCluster`` of ``n_workers`` processes of ``threads`` threads
+    (default ``threads_per_worker``); closing it ends the cluster."""
+    from distributed import Client, LocalCluster
+    threads = threads or threads_per_worker(n_workers)
+    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=threads, processes=True,
+                           **LOCAL_CLUSTER_QUIET, env=worker_environment(threads))
+    try:
+        client = Client(cluster, set_as_default=False)
+        try:
+            ex = DaskExecutor(client, f"local:{n_workers}", cluster)
+            ex.check_workers()
+        except BaseException:
+            client.close()
+            raise
+    except BaseException:
+        cluster.close()
+        raise
+    return ex
+
+
+@contextmanager
+def open_cluster(spec: "str | ClusterSpec | None", threads: int = 0) -> Iterator[LocalExecutor | DaskExecutor]:
+    """The executor ``spec`` names (see ``parse_cluster_spec``), closed on leaving; ``threads``: the local
+    backend's threads (0: the parameters' search.workers, then every core)."""
+    spec = spec if isinstance(spec, ClusterSpec) else parse_cluster_spec(spec)
+    if spec.kind == "local":
+        ex: LocalExecutor | DaskExecutor = LocalExecutor(threads)
+    elif spec.kind == "local-dask":
+        ex = start_local(spec.workers)
+    else:
+        ex = connect(spec.address)
+    try:
+        yield ex
+    finally:
+        ex.close()
+
+
+@contextmanager
+def executor_for(cluster: "str | ClusterSpec | LocalExecutor | DaskExecutor | None", threads: int = 0
+                 ) -> Iterator[LocalExecutor | DaskExecutor | None]:
+    """What a stage's ``cluster`` argument names: None stays None (the stage's own threads); a spec is
+    opened here and closed on leaving; an open executor is used as it is (its opener closes it)."""
+    if cluster is None:
+        yield None
+    elif isinstance(cluster, (str, ClusterSpec)):
+        with open_cluster(cluster, threads) as ex:
+            yield ex
+    else:
+        yield cluster
