@@ -83,7 +83,7 @@ def cmd_map(args: argparse.Namespace) -> int:
 def cmd_match(args: argparse.Namespace) -> int:
     from vista_core.matching.match_files import run_match
     info = run_match(args.run_a, args.run_b, args.out, load_params(args), args.overwrite, args.workers,
-                     progress=not args.quiet)
+                     progress=not args.quiet, cluster=args.cluster)
     t = info["time_per_pair_ms"]
     print(f"wrote {args.out}: {info['n_pairs']} submap pairs ({info['submaps_a']} x {info['submaps_b']}), "
           f"{info['hypotheses_at_default_s_max']} hypotheses at the default S_max; "
@@ -149,6 +149,7 @@ def cmd_track_quality(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from vista_core.cluster import add_cluster_argument
     from vista_core.mapping.runs import TRACKERS
     from vista_core.simulation.scenes import SCENES, SEASONS
     from vista_core.simulation.trajectories import TRAJECTORIES
@@ -207,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_b", type=Path)
     p.add_argument("--out", required=True, type=Path)
     _add_stage_args(p)
+    add_cluster_argument(p)
     p.set_defaults(func=cmd_match)
 
     p = sub.add_parser("evaluate", help="precision/recall and map accuracy of a match against ground truth")
