@@ -134,6 +134,19 @@ def test_a_local_cluster_gives_the_local_pairs_bit_for_bit(small, dask_client):
     found, _ = ex.match_pairs(inputs, pairs, np.array([1, 0, 1, 1, 1], bool), done.append)
     assert sum(done) == 4 and found.filtered.tolist() == [False, True, False, False, False]
     _assert_same(found, run_pairs(inputs, pairs, np.array([1, 0, 1, 1, 1], bool), threads=1))
+    # a batch's own refusal reaches the caller as it is, and the other batches are cancelled
+    from vista_core.matching.engine import PairTooLarge
+    with pytest.raises(PairTooLarge, match="max_pair_edges"):
+        search(a, b, sa, sb, params.replace(search={"max_pair_edges": 10}), cluster=ex)
+    deadline = time.monotonic() + 10  # cancelling is asynchronous; then neither batches nor inputs are left
+    while left := [k for k in dask_client.run_on_scheduler(_scheduler_keys) if k.startswith(("vista-", "PairInputs-"))]:
+        assert time.monotonic() < deadline, left
+        time.sleep(0.1)
+
+
+def _scheduler_keys(dask_scheduler) -> list[str]:
+    """On the scheduler: the keys of the tasks it holds."""
+    return [str(k) for k in dask_scheduler.tasks]
 
 
 @pytest.fixture(scope="module")
