@@ -134,6 +134,12 @@ def test_a_local_cluster_gives_the_local_pairs_bit_for_bit(small, dask_client):
     found, _ = ex.match_pairs(inputs, pairs, np.array([1, 0, 1, 1, 1], bool), done.append)
     assert sum(done) == 4 and found.filtered.tolist() == [False, True, False, False, False]
     _assert_same(found, run_pairs(inputs, pairs, np.array([1, 0, 1, 1, 1], bool), threads=1))
+    # the generic map: results in job order, a shared list sent whole (not split into pieces)
+    import operator
+    for executor in (ex, C.LocalExecutor()):
+        seen = []
+        assert executor.map(operator.getitem, [5, 6, 7], [2, 0, 1, 2], seen.append) == [7, 5, 6, 7]
+        assert sorted(seen) == [0, 1, 2, 3] and executor.map(operator.add, 1, []) == []
     # a batch's own refusal reaches the caller as it is, and the other batches are cancelled
     from vista_core.matching.engine import PairTooLarge
     with pytest.raises(PairTooLarge, match="max_pair_edges"):

@@ -330,8 +330,13 @@ class DaskExecutor:
         """``work(shared, job)`` per job, one task each, results in job order; ``on_done(k)`` as job k's
         result arrives. ``shared`` goes to every worker once. ``work`` must be importable on the workers
         and pure: a task whose worker dies is run again elsewhere."""
-        from distributed import as_completed
         self.check_workers()
+        return self._map(work, shared, jobs, on_done)
+
+    def _map(self, work: Callable[[Any, Any], Any], shared: Any, jobs: Sequence,
+             on_done: Callable[[int], None] | None = None) -> list:
+        """``map`` on workers already checked."""
+        from distributed import as_completed
         if not len(jobs):
             return []
         client = self.client
@@ -372,7 +377,7 @@ class DaskExecutor:
         bounds = batch_bounds(run, size)
         counts = [int(run[lo:hi].sum()) for lo, hi in bounds]
         jobs = [(pairs[lo:hi], run[lo:hi]) for lo, hi in bounds]
-        parts = self.map(_match_chunk, inputs, jobs, (lambda k: on_pairs(counts[k])) if on_pairs is not None else None)
+        parts = self._map(_match_chunk, inputs, jobs, (lambda k: on_pairs(counts[k])) if on_pairs is not None else None)
         if parts:
             found = concat_pairs(pairs, parts)
         else:  # no pairs at all: the local path's empty set
