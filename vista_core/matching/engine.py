@@ -165,6 +165,11 @@ class PairEngine:
         return out  # type: ignore[return-value]
 
 
+def _check(cancel: np.ndarray) -> None:
+    if cancel[0]:
+        raise Cancelled()
+
+
 def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams,
                  sizes_a: np.ndarray | None = None, sizes_b: np.ndarray | None = None,
                  cancel: np.ndarray | None = None, skip_bounded: bool = True,
@@ -194,10 +199,14 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
         raise PairTooLarge(f"{at} ({n1} × {n2} landmarks) would hold {total:,} consistent association pairs, "
                            f"more than search.max_pair_edges = {limit:,} (about {24 * total / 1e9:.1f} GB): "
                            f"lower n_max (submaps.max_landmarks), ε (clipper.epsilon) or w")
-    # the scores with numpy's exp, as the numpy path computes them
+    # the scores with numpy's exp, as the numpy path computes them (a huge graph's steps take a while: a
+    # cancellation is looked at between them)
     s = np.exp(-0.5 * cdiff * cdiff / (c.sigma * c.sigma))
+    _check(cancel)
     ok = (cdiff < c.epsilon) & (s > clipper.AFFINITY_EPS)
+    _check(cancel)
     p, q, s = p[ok], q[ok], s[ok]
+    _check(cancel)
     n = n1 * n2
     keep_assoc = None
     if sizes_a is not None and sizes_b is not None:
