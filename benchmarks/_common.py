@@ -144,6 +144,19 @@ def sample_jobs(n_a: int, n_b: int, k: int, seed: int = 0) -> np.ndarray:
     return jobs
 
 
+def relevant_jobs(demo: Demo) -> np.ndarray:
+    """The demo's relevant submap pairs (footprints overlapping by more than θ_o under ground truth): (R, 2)."""
+    m = demo.match
+    _, rel = evaluation.pair_relevance(m, demo.mu_a, demo.mu_b, demo.seq_a, demo.seq_b, demo.params.evaluation)
+    return np.stack([m.pairs.sub_a[rel], m.pairs.sub_b[rel]], 1).astype(np.int64)
+
+
+def with_jobs(jobs: np.ndarray, extra: np.ndarray, n_b: int) -> np.ndarray:
+    """``jobs`` and ``extra`` together, each pair once, A-major order."""
+    code = np.union1d(jobs[:, 0] * n_b + jobs[:, 1], extra[:, 0] * n_b + extra[:, 1])
+    return np.stack([code // n_b, code % n_b], 1).astype(np.int64)
+
+
 class Labels:
     """Relevance of the demo's submap pairs (depends on the submaps only, so computed once per set of pairs) and
     correctness and recall-at-precision of any search result on them."""
