@@ -57,8 +57,8 @@ def test_unknown_experiment_is_refused(tmp_path, capsys):
 
 def test_wilson_interval():
     lo, hi = wilson_interval(10, 10)
-    assert hi == pytest.approx(1.0) and 0.69 < lo < 0.70  # the textbook value for 10 of 10: 0.6915
+    assert hi == pytest.approx(1.0) and 0.722 < lo < 0.723  # Wilson's lower bound for 10 of 10: 0.7225
     lo, hi = wilson_interval(0, 10)
-    assert lo == 0.0 and 0.30 < hi < 0.31
+    assert lo == 0.0 and 0.277 < hi < 0.278
     lo, hi = wilson_interval(5, 10)
     assert lo < 0.5 < hi and abs((0.5 - lo) - (hi - 0.5)) < 1e-12
