@@ -28,7 +28,14 @@ def load_params(args: argparse.Namespace):
     return base
 
 
+def _announce(args: argparse.Namespace, text: str) -> None:
+    """The command's first line, at once (before the heavy imports), unless --quiet."""
+    if not getattr(args, "quiet", False):
+        print(f"[{args.command}] {text}", flush=True)
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
+    _announce(args, f"{args.scene}, {args.camera} camera -> {args.out}")
     from vista_core.simulation.simulate import SimulationConfig, simulate
     cfg = SimulationConfig(scene=args.scene, camera=args.camera, season=args.season, trajectory=args.trajectory,
                            frames=args.frames, seed=args.seed, world_seed=args.world_seed, width=args.width,
@@ -47,6 +54,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    _announce(args, f"{args.sequence}{' (headers only)' if args.quick else ''}")
     from vista_core.dataset import check_sequence, load_sequence, summary
     seq = load_sequence(args.sequence)
     if not args.quick:
@@ -70,6 +78,7 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 
 def cmd_map(args: argparse.Namespace) -> int:
+    _announce(args, f"{args.sequence} -> {args.out} ({args.tracker} tracker)")
     from vista_core.mapping.runs import run_map
     info = run_map(args.sequence, args.out, load_params(args), args.tracker, args.overwrite, args.workers,
                    progress=not args.quiet)
@@ -81,6 +90,7 @@ def cmd_map(args: argparse.Namespace) -> int:
 
 
 def cmd_match(args: argparse.Namespace) -> int:
+    _announce(args, f"{args.run_a} x {args.run_b} -> {args.out}")
     from vista_core.matching.match_files import run_match
     info = run_match(args.run_a, args.run_b, args.out, load_params(args), args.overwrite, args.workers,
                      progress=not args.quiet, cluster=args.cluster)
@@ -92,6 +102,7 @@ def cmd_match(args: argparse.Namespace) -> int:
 
 
 def cmd_localize(args: argparse.Namespace) -> int:
+    _announce(args, f"{args.run_b} in {args.run_a} -> {args.out}")
     from vista_core.localization import run_localize
     info = run_localize(args.run_a, args.run_b, args.out, load_params(args), args.match, args.overwrite, args.workers,
                         progress=not args.quiet)
@@ -107,6 +118,7 @@ def cmd_localize(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
+    _announce(args, f"{args.name} -> {args.out}")
     from vista_core.experiments import run_experiment
     run_experiment(args.name, args.out, args.workers, args.quiet, seeds=args.seeds)
     print(f"wrote {args.out / f'results-{args.name}.md'} and {args.out / f'results-{args.name}.json'}")
@@ -114,6 +126,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    print(f"[evaluate] {args.match}", flush=True)
     from vista_core.evaluation import run_evaluate
     params = load_params(args) if (args.preset or args.params) else None
     res = run_evaluate(args.match, args.json, args.plot, params)
@@ -281,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _one_line(exc: BaseException) -> str:
+def _one_line(exc: object) -> str:
     text = " ".join(str(exc).split())
     text = text if len(text) <= 2000 else text[:2000] + " ..."
     # a file name that is not valid UTF-8 must not make the report itself fail
@@ -300,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as exc:  # the disk or the system refused (permissions, full disk): not a bug of ours
         where = f"{exc.filename}: " if exc.filename else ""
-        print(f"vista {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"vista {args.command}: error: {_one_line(where + str(exc.strerror or exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"vista {args.command}: interrupted", file=sys.stderr)

@@ -420,8 +420,7 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
     parallel_map(_simulate_and_map, jobs, None, workers, min_jobs=2, chunksize=1,
                  progress=None if quiet else "simulating and mapping", unit="flight")
     results: dict = {"experiment": name, "seeds": n_seeds, "conditions": {}, "machine": {"cores": os.cpu_count()},
-                     "pending": [c.name for c in exp.conditions], "note": exp.note,
-                     "frames": {"highbay": HIGHBAY_FRAMES, "forest": FOREST_FRAMES}, "coverage": COVERAGE}
+                     "pending": [c.name for c in exp.conditions], "note": exp.note}
 
     def write() -> None:  # after every condition, so an interrupted run still shows what it has
         results["wall_s"] = round(time.perf_counter() - t0, 1)
@@ -437,7 +436,8 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
             else:
                 folders = [_match(out, cond, k, method, workers, quiet) for k in range(n_seeds)]
                 row[method] = pool_method(folders)
-        results["conditions"][cond.name] = {"a": cond.a.name, "b": cond.b.name, "preset": cond.preset,
+        fa, fb = cond.flights(0)
+        results["conditions"][cond.name] = {"a": fa.name, "b": fb.name, "preset": cond.preset,
                                             "overlapping": cond.overlapping, "odom_frame": cond.a.odom_frame,
                                             "methods": row}
         results["pending"].remove(cond.name)
@@ -463,11 +463,12 @@ def _pct(v) -> str:
 
 def markdown(results: dict, tables: tuple[str, ...]) -> str:
     """The results as Markdown tables (recall in %), with the paper's figures beside them."""
-    lines = [f"# Experiment `{results['experiment']}`", "",
-             f"{results['seeds']} flight pairs per condition; highbay flights {results['frames']['highbay']} frames, "
-             f"forest {results['frames']['forest']}, each over the middle {100 * results['coverage']:.0f} % of the "
-             f"world's width and length.", ""]
     conds = results["conditions"]
+    lines = [f"# Experiment `{results['experiment']}`", "",
+             f"{results['seeds']} flight pairs per condition. The flights of pair 0 (pair k adds k to the seeds; the "
+             f"name gives scene, season, camera, path, seed, world seed, frames, the share of the world flown over "
+             f"(c) and the odometry frame):", ""]
+    lines += [f"- {name}: `{c['a']}` and `{c['b']}`" for name, c in conds.items()] + [""]
     if "localization" in tables:
         lines += ["## Map-level localisation (`vista localize`)", "",
                   "Success: the answer is `localized` and within the localisation limits (indoors 0.3 m and 3°, "

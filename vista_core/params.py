@@ -363,6 +363,15 @@ def from_dict(data: Mapping[str, Any], base: VistaParams | None = None) -> Vista
                        backends=tuple(new[b.section] for b in base.backends))
 
 
+def check_recorded(record: Mapping, fail: Callable[[str], Exception]) -> None:
+    """Raise ``fail(message)`` unless the ``params`` a run.json or match.json recorded (if any) can be read."""
+    if "params" in record:
+        try:
+            from_dict(record["params"])
+        except ParameterError as exc:
+            raise fail(f"params: {exc}") from None
+
+
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # Experiment 1 of the paper's hyperparameter table (the defaults).
     "exp1": {},

@@ -33,7 +33,7 @@ from vista_core.mapping import landmark_map
 from vista_core.frontend import tracks as tracks_mod
 from vista_core.dataset import DatasetError, Sequence, load_sequence
 from vista_core.io_utils import path_state, read_bytes, read_json, short
-from vista_core.params import ParameterError, VistaParams, from_dict, to_dict
+from vista_core.params import VistaParams, check_recorded, to_dict
 from vista_core.mapping.sizes import object_sizes
 from vista_core.mapping.triangulation import OK, triangulate_tracks
 from vista_core.errors import VistaError
@@ -126,7 +126,8 @@ def make_tracks(seq: Sequence, tracker: str, params: VistaParams, masks_dir: Pat
 def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, workers: int = 0,
               progress: bool = False) -> tuple[landmark_map.LandmarkMap, dict]:
     """Triangulate the tracks; the map keeps those that pass every check."""
-    tri = triangulate_tracks(tracks, seq.poses, seq.camera, params.mapping, workers, progress)
+    tri = triangulate_tracks(tracks, seq.poses, seq.camera, params.mapping, workers,
+                             f"triangulating {seq.root.name}" if progress else False)
     keep = tri.status == OK
     idx = np.flatnonzero(keep)
     lengths = tracks.lengths
@@ -197,11 +198,7 @@ def _check_info(info: object, where: Path) -> dict:
             raise fail(f"{key} must be an integer >= {lo}, got {short(repr(v), 40)}")
     if not isinstance(info.get("tracker", ""), str):
         raise fail("tracker must be a string")
-    if "params" in info:
-        try:
-            from_dict(info["params"])
-        except ParameterError as exc:
-            raise fail(f"params: {exc}") from None
+    check_recorded(info, fail)
     return info
 
 

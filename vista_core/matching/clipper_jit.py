@@ -179,12 +179,14 @@ CANCELLED = 1  # solve_core's status when cancel[0] was set
 
 @njit(cache=True, nogil=True)
 def _support_cost(u, indptr):
-    """Entries a product with u touches (the columns where u is nonzero)."""
+    """(columns, entries) a product with u touches: the columns where u is nonzero."""
+    cols = 0
     c = 0
     for j in range(len(u)):
         if u[j] != 0.0:
+            cols += 1
             c += indptr[j + 1] - indptr[j]
-    return c
+    return cols, c
 
 
 @njit(cache=True, nogil=True)
@@ -231,7 +233,9 @@ def solve_core(indptr, indices, data, u0, eps, tol_u, tol_F, max_inner, max_oute
                         unew[t] = unew[t] / norm
                 _grad(unew, d, data, indptr, indices, tmp, gnew)
                 stats[0] += 1
-                stats[2] += _support_cost(unew, indptr)
+                cols, entries = _support_cost(unew, indptr)
+                stats[1] += cols
+                stats[2] += entries
                 Fnew = np.dot(unew, gnew)
                 deltaF = Fnew - F
                 if deltaF < -eps:

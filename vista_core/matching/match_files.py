@@ -37,7 +37,7 @@ from vista_core.matching import submaps as submaps_mod
 from vista_core.matching.pairs import PairSet
 from vista_core.matching.search import PairExecutor, SearchError, SearchResult, search
 from vista_core.npz import Member, read_npz
-from vista_core.params import ParameterError, VistaParams, from_dict, to_dict
+from vista_core.params import VistaParams, check_recorded, to_dict
 
 if TYPE_CHECKING:
     from vista_core.cluster import ClusterSpec
@@ -99,11 +99,7 @@ def _check_info(info: object, where: Path) -> dict:
         v = info.get(key)
         if not isinstance(v, str) or not v or "\0" in v:
             raise SearchError(f"{where}: {key} must be the path of a run folder, got {short(repr(v), 60)}")
-    if "params" in info:
-        try:
-            from_dict(info["params"])
-        except ParameterError as exc:
-            raise SearchError(f"{where}: params: {exc}") from None
+    check_recorded(info, lambda msg: SearchError(f"{where}: {msg}"))
     return info
 
 
@@ -242,7 +238,8 @@ def run_match(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.
     sa = submaps_mod.build(a.map.mu, params.submaps, a.camera_tilt_deg)
     sb = submaps_mod.build(b.map.mu, params.submaps, b.camera_tilt_deg)
     with executor_for(cluster, workers) as executor:
-        res = search(a.map.mu, b.map.mu, sa, sb, params, workers, progress, sizes=(a.map.sizes, b.map.sizes),
+        label = f"matching {a.root.name} x {b.root.name}" if progress else False
+        res = search(a.map.mu, b.map.mu, sa, sb, params, workers, label, sizes=(a.map.sizes, b.map.sizes),
                      cluster=executor)
     extra = {"run_a": str(Path(run_a).resolve()), "run_b": str(Path(run_b).resolve()), "params": to_dict(params)}
     save_match(res, out, extra, overwrite)

@@ -31,6 +31,7 @@ from vista_core.parallel import worker_count
 from vista_core.params import VistaParams
 
 MAX_CACHED_PAIRS = 500_000
+FIRST_PARTIAL_S = 0.5  # the first partial result comes this soon, the others at the asked pace
 # a pair not computed yet, as partial results show it: no associations, no transform
 PENDING = PairResult(0, 0.0, np.eye(4), np.full(3, np.nan), True, 0.0, np.zeros((0, 2), np.int64))
 
@@ -203,7 +204,9 @@ class Rematcher:
                         return
 
             def publish() -> None:  # partial results at a steady pace, off the pairs' threads
-                while not finished.wait(partial_every_s):
+                wait = min(partial_every_s, FIRST_PARTIAL_S)  # the first one early: the page shows work at once
+                while not finished.wait(wait):
+                    wait = partial_every_s
                     with lock:
                         prog, snapshot = progress(), list(results)
                     if prog.done < prog.total:
