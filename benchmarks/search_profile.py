@@ -44,7 +44,8 @@ import numpy as np
 from vista_core.matching import clipper
 from vista_core.matching import engine
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
-from vista_core.matching.search import match_submaps, pair_inputs, transform_of
+from vista_core.matching.registration import transform_of
+from vista_core.matching.search import match_submaps, pair_inputs
 
 COMPILED_PARTS = ("candidates", "exp_filter", "assembly", "bound", "solve", "rounding", "transform", "other")
 NUMPY_PARTS = ("affinity", "assembly", "solve", "rounding", "transform", "other")

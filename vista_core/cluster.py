@@ -214,7 +214,7 @@ class LocalExecutor:
 
 def code_digest() -> str:
     """Digest of the code a batch runs (the search's import closure and this module), to compare machines."""
-    from vista_core.demo import search_code_digest
+    from vista_core.provenance import search_code_digest
     return hashlib.sha256(search_code_digest().encode() + Path(__file__).read_bytes()).hexdigest()
 
 

@@ -7,16 +7,14 @@ it was made from byte-identical maps with the same parameters; otherwise the sea
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from vista_core.params import VistaParams, to_dict
+from vista_core.provenance import map_digest, search_code_digest
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets" / "demo"
 SEQUENCES = (("nadir", "lawnmower"), ("oblique", "loop"))
@@ -39,58 +37,6 @@ class DemoPaths:
     @property
     def evaluation(self) -> Path:
         return self.match / "evaluation.json"
-
-
-# the stage whose output the shipped result stands for; its digest covers every module it imports
-SEARCH_ENTRY = "vista_core.matching.search"
-
-
-def map_digest(path: Path) -> str:
-    """Digest of a map's landmarks (not its header, which names the source sequence's path)."""
-    from vista_core.mapping.landmark_map import load
-    m = load(path)
-    h = hashlib.sha256()
-    for arr in (m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame, m.sizes):
-        h.update(np.ascontiguousarray(arr).tobytes())
-    return h.hexdigest()
-
-
-def module_closure(entry: str) -> list[Path]:
-    """Source files of ``entry`` and of every ``vista_core`` module it imports, transitively.
-
-    Read from the sources' import statements (also those inside functions), so a module
-    the search starts to use is covered without anyone listing it.
-    """
-    import ast
-    root = Path(__file__).resolve().parent.parent
-    seen: dict[str, Path] = {}
-    todo = [entry]
-    while todo:
-        name = todo.pop()
-        if name in seen:
-            continue
-        base = root / Path(*name.split("."))
-        path = base / "__init__.py" if base.is_dir() else base.with_suffix(".py")
-        if not path.is_file():
-            continue
-        seen[name] = path
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                todo.append(node.module)
-                todo.extend(f"{node.module}.{a.name}" for a in node.names)
-            elif isinstance(node, ast.Import):
-                todo.extend(a.name for a in node.names)
-        todo = [t for t in todo if t.split(".")[0] == "vista_core"]
-    return sorted(seen.values())
-
-
-def search_code_digest() -> str:
-    """Digest of the modules a search result depends on: a changed search never reuses an old result."""
-    h = hashlib.sha256()
-    root = Path(__file__).resolve().parent.parent
-    for path in module_closure(SEARCH_ENTRY):
-        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
-    return h.hexdigest()
 
 
 def _log(msg: str, quiet: bool) -> None:

@@ -26,6 +26,7 @@ import numpy as np
 from vista_core.errors import VistaError
 from vista_core.matching import clipper
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
+from vista_core.matching.registration import transform_of
 from vista_core.params import VistaParams
 
 ROUNDING_CODES = {"dsd_heu": 0, "nonzero": 1, "dsd": 1}  # dsd refines the nonzero support in Python
@@ -165,6 +166,14 @@ class PairEngine:
         return out  # type: ignore[return-value]
 
 
+def size_similarity(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
+    """min / max of paired sizes, elementwise; 1 where either size is unknown (the geometry alone decides)."""
+    a, b = np.asarray(size_a, float), np.asarray(size_b, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.minimum(a, b) / np.maximum(a, b)
+    return np.where(np.isfinite(w), w, 1.0)
+
+
 def _check(cancel: np.ndarray) -> None:
     if cancel[0]:
         raise Cancelled()
@@ -181,7 +190,6 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
     ``warm`` (the pair's result under other CLIPPER parameters) is the start point when
     ``clipper.warm_start`` is on.
     """
-    from vista_core.matching.search import size_similarity, transform_of
     k = kernels()
     t0 = time.perf_counter()
     c, st = params.clipper, clipper.SolverSettings()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from vista_core.geometry import make_pose, roll_pitch_yaw
+from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, is_pruned
 
 
 def arun(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -35,3 +36,14 @@ def transform_error(t_est: np.ndarray, t_true: np.ndarray) -> tuple[np.ndarray, 
     """(|roll|, |pitch|, |yaw|) in degrees and translation (m) of inv(t_true) @ t_est."""
     err = np.linalg.inv(t_true) @ t_est
     return np.abs(np.degrees(roll_pitch_yaw(err[:3, :3]))), float(np.linalg.norm(err[:3, 3]))
+
+
+def transform_of(points_a: np.ndarray, points_b: np.ndarray, sel: np.ndarray, max_roll_pitch: float
+                 ) -> tuple[np.ndarray, np.ndarray, bool]:
+    """T_AB by Arun's method on the selected associations, its roll/pitch/yaw (deg), and whether
+    θ_RP prunes it (fewer than 3 associations: identity, NaN, pruned)."""
+    if len(sel) < MIN_TRANSFORM_SIZE:
+        return np.eye(4), np.full(3, np.nan), True
+    T = arun(points_b[sel[:, 1]], points_a[sel[:, 0]])
+    rpy = np.degrees(roll_pitch_yaw(T[:3, :3]))
+    return T, rpy, bool(is_pruned(rpy, max_roll_pitch)[0])

@@ -24,10 +24,10 @@ from vista_core.errors import VistaError
 from vista_core.geometry import roll_pitch_yaw
 from vista_core.matching import clipper
 from vista_core.matching import submaps as submaps_mod
-from vista_core.matching.engine import PairEngine, PairInputs
+from vista_core.matching.engine import PairEngine, PairInputs, size_similarity
 from vista_core.matching.pairs import FILTERED, MIN_TRANSFORM_SIZE, PairResult, PairSet, is_pruned, time_stats
 from vista_core.matching.prefilter import candidate_mask
-from vista_core.matching.registration import arun
+from vista_core.matching.registration import transform_of
 from vista_core.parallel import worker_count
 from vista_core.params import VistaParams
 
@@ -37,14 +37,6 @@ class SearchError(VistaError):
 
 
 # ----------------------------------------------------------------------------- the size term
-
-def size_similarity(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
-    """min / max of paired sizes, elementwise; 1 where either size is unknown (the geometry alone decides)."""
-    a, b = np.asarray(size_a, float), np.asarray(size_b, float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        w = np.minimum(a, b) / np.maximum(a, b)
-    return np.where(np.isfinite(w), w, 1.0)
-
 
 def _size_weighted(graph: clipper.ConsistencyGraph, w: np.ndarray) -> clipper.ConsistencyGraph:
     """Each pairwise score s_pq times sqrt(w_p w_q): the off-diagonal of D^1/2 S D^1/2, D = diag(w)."""
@@ -81,17 +73,6 @@ def match_submaps(points_a: np.ndarray, points_b: np.ndarray, params: VistaParam
     sel = assoc[res.selected] if len(assoc) else np.zeros((0, 2), np.int64)
     T, rpy, pruned = transform_of(points_a, points_b, sel, params.search.max_roll_pitch)
     return PairResult(len(sel), float(res.score), T, rpy, pruned, time.perf_counter() - t0, sel)
-
-
-def transform_of(points_a: np.ndarray, points_b: np.ndarray, sel: np.ndarray, max_roll_pitch: float
-                 ) -> tuple[np.ndarray, np.ndarray, bool]:
-    """T_AB by Arun's method on the selected associations, its roll/pitch/yaw (deg), and whether
-    θ_RP prunes it (fewer than 3 associations: identity, NaN, pruned)."""
-    if len(sel) < MIN_TRANSFORM_SIZE:
-        return np.eye(4), np.full(3, np.nan), True
-    T = arun(points_b[sel[:, 1]], points_a[sel[:, 0]])
-    rpy = np.degrees(roll_pitch_yaw(T[:3, :3]))
-    return T, rpy, bool(is_pruned(rpy, max_roll_pitch)[0])
 
 
 # ----------------------------------------------------------------------------- all pairs
