@@ -400,13 +400,17 @@ class _nullcontext:
 class ViewerApp:
     """A running inspector for RUN_A [RUN_B] [MATCH]: one recomputer, one view per browser connection."""
 
-    def __init__(self, run_a: str | Path, run_b: str | Path | None = None, match: str | Path | None = None,
+    def __init__(self, run_a: str | Path | None = None, run_b: str | Path | None = None, match: str | Path | None = None,
                  params: VistaParams | None = None, host: str = "127.0.0.1", port: int = 8080,
-                 workers: int = 0, verbose: bool = False, per_client: bool = True, partial_every_s: float = 1.0):
+                 workers: int = 0, verbose: bool = False, per_client: bool = True, partial_every_s: float = 1.0,
+                 data: ST.InspectorData | None = None, recomputer: ST.Recomputer | None = None):
+        """``data`` (already loaded) replaces the run paths; ``recomputer`` shares another app's results
+        (an export's client-less server shows what a running inspector computed, without computing it again)."""
         import viser
-        self.data = ST.load_data(run_a, run_b, match, params)
-        self.params = self.data.params
-        self.recomputer = ST.Recomputer(self.data, workers, partial_every_s=partial_every_s)
+        self.data = data if data is not None else ST.load_data(run_a, run_b, match, params)
+        self.params = recomputer.latest.params if recomputer is not None else self.data.params
+        self._own_recomputer = recomputer is None
+        self.recomputer = recomputer or ST.Recomputer(self.data, workers, partial_every_s=partial_every_s)
         self._single_submaps: dict = {}
         self.views: dict[int | str, View] = {}
         self._views_lock = threading.Lock()
@@ -479,7 +483,9 @@ class ViewerApp:
         return self.recomputer.latest
 
     def stop(self) -> None:
-        self.recomputer.stop()
+        self.recomputer.unsubscribe(self._fan_out)
+        if self._own_recomputer:
+            self.recomputer.stop()
         self.server.stop()
 
 
