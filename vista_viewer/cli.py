@@ -17,9 +17,26 @@ def cmd_view(args: argparse.Namespace) -> int:
     print(f"[view] loading {' and '.join(str(r) for r in (args.run_a, args.run_b) if r)}"
           + (f" with the match {args.match}" if args.match else ""), flush=True)
     from vista_core.cli import load_params
-    from vista_viewer.app import serve
     params = load_params(args) if (args.preset or args.params) else None
+    if args.export is not None:
+        return export(args, params)
+    from vista_viewer.app import serve
     serve(args.run_a, args.run_b, args.match, params, args.host, args.port, args.workers, verbose=args.verbose)
+    return 0
+
+
+def export(args: argparse.Namespace, params) -> int:
+    """``vista view ... --export DIR``: write the static demo, print how to serve it, exit."""
+    from vista_viewer import state as ST
+    from vista_viewer.export import export_demo
+    if args.export.exists() and not args.overwrite:  # refused before minutes of loading, not after
+        raise FileExistsError(f"{args.export} already exists (use --overwrite to replace it)")
+    data = ST.load_data(args.run_a, args.run_b, args.match, params)
+    done = export_demo(data, args.export, overwrite=args.overwrite, workers=args.workers)
+    shown = f"pair A{done.pair[0]} × B{done.pair[1]}" if done.pair else "no pair"
+    print(f"[view] exported {shown}, a {done.duration_s:.0f} s loop ({done.recording_bytes / 1e6:.1f} MB) to "
+          f"{args.export}", flush=True)
+    print(f"[view] serve it: {done.serve_command()}  then open {done.url()}", flush=True)
     return 0
 
 
@@ -42,6 +59,10 @@ def register_view(sub) -> None:
     p.add_argument("run_a", type=Path, metavar="RUN_A")
     p.add_argument("run_b", type=Path, nargs="?", default=None, metavar="RUN_B")
     p.add_argument("--match", type=Path, default=None, help="a `vista match` folder of RUN_A x RUN_B")
+    p.add_argument("--export", type=Path, default=None, metavar="DIR",
+                   help="write a self-contained demo (viser's client and a recording of the scene) to DIR, servable "
+                        "by any static file server, and exit")
+    p.add_argument("--overwrite", action="store_true", help="with --export: replace DIR if it exists")
     _add_params_args(p)
     _server_args(p)
     p.set_defaults(func=cmd_view)
