@@ -52,6 +52,9 @@ class View:
         self.thresholds = P.add_thresholds_panel(gui, app.params, data.pair, shared=True)
         self.results = P.add_results_panel(gui) if data.pair else None
         scene.set_up_direction("+z")
+        # Nothing here receives a shadow (no ground; the ellipsoids opt out), but casting lights still render
+        # shadow maps every frame: ~1.4x the frame time on software WebGL (benchmarks/viewer_browser.py).
+        scene.configure_default_lights(True, cast_shadow=False)
         self.maps = [L.MapLayer(scene, m, data.unit, k_sigma) for m in data.maps]
         self.pair_layer = L.PairLayer(scene) if data.pair else None
         self.track_layer = L.TrackLayer(scene)
