@@ -19,9 +19,14 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 ORANGE, BLUE = (255, 140, 30), (40, 150, 255)
 
 
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """Chromium's path; asked for before ``viewer_runs`` so that a machine without it skips at once."""
+    return require_chromium()
+
+
 @pytest.fixture(scope="module")
-def exported(viewer_runs, tmp_path_factory):
-    require_chromium()
+def exported(chromium, viewer_runs, tmp_path_factory):
     from vista_viewer import state as ST
     from vista_viewer.export import export_demo
     data = ST.load_data(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
@@ -89,7 +94,7 @@ def test_the_export_holds_the_client_and_a_recording_of_the_pair(exported, viewe
     assert np.linalg.norm(np.asarray(last_b[0]["position"]) - m.pairs.T_ab[k][:3, 3]) > 1.0  # it starts beside A
 
 
-def test_a_running_inspector_exports_what_it_computed_and_keeps_running(viewer_runs, tmp_path):
+def test_a_running_inspector_exports_what_it_computed_and_keeps_running(chromium, viewer_runs, tmp_path):
     from vista_viewer.app import ViewerApp
     from vista_viewer.export import export_demo, strongest_pair
     app = ViewerApp(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"], port=free_port(), workers=1,
@@ -100,6 +105,9 @@ def test_a_running_inspector_exports_what_it_computed_and_keeps_running(viewer_r
         assert done.duration_s == 0.0 and done.pair == strongest_pair(app.snapshot)
         rec = _decode((done.out / "scene.viser").read_bytes())
         assert rec["durationSeconds"] == 0.0  # a still scene: the player shows no timeline
+        k = app.snapshot.result.pairs.index(*done.pair)
+        b = [m for _, m in rec["messages"] if m.get("name") == "/map_b" and m["type"] == "SetPositionMessage"]
+        assert np.allclose(b[-1]["position"], app.snapshot.result.pairs.T_ab[k][:3, 3], atol=1e-6)  # B in place
         assert app.recomputer._worker.is_alive()  # the shared worker was not stopped with the recording server
         with pytest.raises(FileExistsError):
             export_demo(app, done.out)

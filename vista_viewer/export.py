@@ -27,7 +27,7 @@ import shlex
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterator
+from typing import TYPE_CHECKING, Callable, Iterator
 
 import numpy as np
 
@@ -141,7 +141,7 @@ def _steps(seconds: float) -> int:
 
 
 def _fly(rec: _Recorder, a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], seconds: float,
-         each=None) -> None:
+         each: Callable[[float], None] | None = None) -> None:
     """Camera from framing ``a`` to ``b`` (eased), calling ``each(s)`` at every step for scene changes."""
     n = _steps(seconds)
     for k in range(1, n + 1):
@@ -154,7 +154,8 @@ def _fly(rec: _Recorder, a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, 
 
 def record_tour(view: "View", server, tour: bool = True) -> tuple[bytes, float]:
     """The recording of ``view``'s scene (its pair already selected): B gliding onto its place, then the
-    camera flying to the pair and circling it. Returns (the .viser bytes, the loop's length in s)."""
+    camera flying to the pair and circling it; without ``tour``, the still scene with B in place.
+    Returns (the .viser bytes, the loop's length in s)."""
     data = view.data
     has_pair = view.pairs is not None and view.selected_pair is not None and view._pair_geometry() is not None
     T0 = T1 = None
@@ -162,7 +163,8 @@ def record_tour(view: "View", server, tour: bool = True) -> tuple[bytes, float]:
         T0 = view.placement_transform()                # beside A
         view.pairs.placement.value = P.PLACEMENTS[1]   # the pair's T_AB, as the dropdown sets it
         T1 = view.placement_transform()
-        view.pairs.placement.value = P.PLACEMENTS[0]   # back beside A: the tour starts there
+        if tour:
+            view.pairs.placement.value = P.PLACEMENTS[0]   # back beside A: the tour starts there
     start = L.framing(view.framed_points("both maps"))
     if start is None:
         raise VistaError("nothing to export: the maps have no landmarks")
