@@ -324,9 +324,7 @@ class View:
     def _on_k_sigma(self) -> None:
         for m in self.maps:
             m.set_ellipsoid_scale(float(self.landmarks.k_sigma.value))
-        t = self._selected_track()
-        if t is not None:
-            self.track_layer.show(self._current_map(), t, float(self.landmarks.k_sigma.value), self.data.unit)
+        self.track_layer.set_k_sigma(float(self.landmarks.k_sigma.value))
 
     # ------------------------------------------------------------------ camera
     def _world(self, m: ST.MapData, pts: np.ndarray) -> np.ndarray:

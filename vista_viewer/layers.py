@@ -177,11 +177,20 @@ class TrackLayer:
     def __init__(self, scene):
         self.scene = scene
         self.handles: list = []
+        self._ellipsoid = None   # (handle, covariance (1, 3, 3)) of the shown landmark
 
     def clear(self) -> None:
         for h in self.handles:
             h.remove()
         self.handles = []
+        self._ellipsoid = None
+
+    def set_k_sigma(self, k_sigma: float) -> None:
+        """Rescale the shown ellipsoid in place (only its scales are sent, not the track's nodes again)."""
+        if self._ellipsoid is not None:
+            handle, cov = self._ellipsoid
+            _, radii = ellipsoid_instances(cov, k_sigma)
+            handle.batched_scales = np.maximum(radii, 1e-4).astype(np.float32)
 
     def show(self, m: MapData, track: int, k_sigma: float, unit: float) -> None:
         self.clear()
@@ -200,6 +209,7 @@ class TrackLayer:
                 f"{root}/ellipsoid", v, f, batched_wxyzs=wxyz.astype(np.float32), batched_positions=p,
                 batched_scales=np.maximum(radii, 1e-4).astype(np.float32), batched_colors=S.HIGHLIGHT,
                 opacity=0.6, lod="off"))
+            self._ellipsoid = (self.handles[-1], m.run.map.cov[lm][None])
         if m.sequence is None:
             return
         cam = m.sequence.camera
