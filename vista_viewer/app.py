@@ -52,6 +52,9 @@ class View:
         self.thresholds = P.add_thresholds_panel(gui, app.params, data.pair, shared=True)
         self.results = P.add_results_panel(gui) if data.pair else None
         scene.set_up_direction("+z")
+        # Nothing here receives a shadow (no ground; the ellipsoids opt out), but casting lights still render
+        # shadow maps every frame: ~1.4x the frame time on software WebGL (benchmarks/viewer_browser.py).
+        scene.configure_default_lights(True, cast_shadow=False)
         self.maps = [L.MapLayer(scene, m, data.unit, k_sigma) for m in data.maps]
         self.pair_layer = L.PairLayer(scene) if data.pair else None
         self.track_layer = L.TrackLayer(scene)
@@ -343,9 +346,7 @@ class View:
     def _on_k_sigma(self) -> None:
         for m in self.maps:
             m.set_ellipsoid_scale(float(self.landmarks.k_sigma.value))
-        t = self._selected_track()
-        if t is not None:
-            self.track_layer.show(self._current_map(), t, float(self.landmarks.k_sigma.value), self.data.unit)
+        self.track_layer.set_k_sigma(float(self.landmarks.k_sigma.value))
 
     # ------------------------------------------------------------------ camera
     def _world(self, m: ST.MapData, pts: np.ndarray) -> np.ndarray:
@@ -422,13 +423,17 @@ class _nullcontext:
 class ViewerApp:
     """A running inspector for RUN_A [RUN_B] [MATCH]: one recomputer, one view per browser connection."""
 
-    def __init__(self, run_a: str | Path, run_b: str | Path | None = None, match: str | Path | None = None,
+    def __init__(self, run_a: str | Path | None = None, run_b: str | Path | None = None, match: str | Path | None = None,
                  params: VistaParams | None = None, host: str = "127.0.0.1", port: int = 8080,
-                 workers: int = 0, verbose: bool = False, per_client: bool = True, partial_every_s: float = 1.0):
+                 workers: int = 0, verbose: bool = False, per_client: bool = True, partial_every_s: float = 1.0,
+                 data: ST.InspectorData | None = None, recomputer: ST.Recomputer | None = None):
+        """``data`` (already loaded) replaces the run paths; ``recomputer`` shares another app's results
+        (an export's client-less server shows what a running inspector computed, without computing it again)."""
         import viser
-        self.data = ST.load_data(run_a, run_b, match, params)
-        self.params = self.data.params
-        self.recomputer = ST.Recomputer(self.data, workers, partial_every_s=partial_every_s)
+        self.data = data if data is not None else ST.load_data(run_a, run_b, match, params)
+        self.params = recomputer.latest.params if recomputer is not None else self.data.params
+        self._own_recomputer = recomputer is None
+        self.recomputer = recomputer or ST.Recomputer(self.data, workers, partial_every_s=partial_every_s)
         self._single_submaps: dict = {}
         self.views: dict[int | str, View] = {}
         self._views_lock = threading.Lock()
@@ -501,7 +506,9 @@ class ViewerApp:
         return self.recomputer.latest
 
     def stop(self) -> None:
-        self.recomputer.stop()
+        self.recomputer.unsubscribe(self._fan_out)
+        if self._own_recomputer:
+            self.recomputer.stop()
         self.server.stop()
 
 
