@@ -161,10 +161,10 @@ def record_tour(view: "View", server, tour: bool = True) -> tuple[bytes, float]:
     T0 = T1 = None
     if has_pair:
         T0 = view.placement_transform()                # beside A
-        view.pairs.placement.value = P.PLACEMENTS[1]   # the pair's T_AB, as the dropdown sets it
+        view.pairs.placement.value = P.BY_PAIR   # the pair's T_AB, as the dropdown sets it
         T1 = view.placement_transform()
         if tour:
-            view.pairs.placement.value = P.PLACEMENTS[0]   # back beside A: the tour starts there
+            view.pairs.placement.value = P.BESIDE   # back beside A: the tour starts there
     start = L.framing(view.framed_points("both maps"))
     if start is None:
         raise VistaError("nothing to export: the maps have no landmarks")
@@ -188,7 +188,7 @@ def record_tour(view: "View", server, tour: bool = True) -> tuple[bytes, float]:
             view.pair_layer.lines.points = S.correspondence_segments(a.mu[la], b.mu[lb], T).astype(np.float32)
 
         _fly(rec, start, landed, MOVE_B_S, move_b)
-        view.pairs.placement.value = P.PLACEMENTS[1]   # the inspector's own drawing of the landed state
+        view.pairs.placement.value = P.BY_PAIR   # the inspector's own drawing of the landed state
         rec.sleep(HOLD_S)
         focus = L.framing(view.framed_points("selection"))
         _fly(rec, landed, focus, FLY_S)
