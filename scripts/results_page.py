@@ -27,14 +27,14 @@ def main() -> int:
     images = ROOT / "docs" / "images" / "results"
     images.mkdir(parents=True, exist_ok=True)
     parts = []
-    for name in ("highbay", "seasons", "cost", "ablation"):
+    for name in ("highbay", "seasons", "ablation", "fleet"):
         md = args.root / f"results-{name}.md"
         if not md.exists():
             parts.append(f"## Experiment `{name}`\n\nNot run yet: `vista experiment {name} --out {args.root}`.\n")
             continue
         text = re.sub(r"^(#+) ", r"#\1 ", md.read_text(encoding="utf-8"), flags=re.M)  # one level down
         parts.append(text)
-        for png in sorted(args.root.glob(f"pr-{name}-*.png")) if name != "cost" else ():  # cost: highbay's curves
+        for png in sorted(args.root.glob(f"pr-{name}-*.png")):
             shutil.copyfile(png, images / png.name)
             parts.append(f"![{png.stem}](images/results/{png.name})\n")
     from vista_core.io_utils import atomic_write_text

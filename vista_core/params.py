@@ -520,11 +520,13 @@ def save(params: VistaParams, path: str | os.PathLike) -> None:
 def describe(params: VistaParams) -> str:
     """A printable table of every field: name, symbol, value, unit, meaning."""
     rows = []
-    for s, obj in params.sections().items():
+    sections = params.sections()
+    width = max(len(f.name) for obj in sections.values() for f in dataclasses.fields(obj))
+    for s, obj in sections.items():
         rows.append(f"{s}")
         for f in dataclasses.fields(obj):
             md = f.metadata
-            rows.append(f"  {f.name:<26} {md['symbol']:<6} {str(getattr(obj, f.name)):<10} "
+            rows.append(f"  {f.name:<{width}} {md['symbol']:<6} {str(getattr(obj, f.name)):<10} "
                         f"{md['unit']:<16} {md['doc']}")
     return "\n".join(rows)
 

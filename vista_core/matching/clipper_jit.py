@@ -426,7 +426,10 @@ def solve_pair(p, q, s, n, u0, eps, tol_u, tol_F, max_inner, max_outer, beta, ma
     indptr, indices, data = symmetric_graph(p, q, s, n, cancel)
     if cancel[0] != 0:
         return np.empty(0, np.int64), 0.0, 0, 0.0, CANCELLED, np.zeros(n)
-    if rounding == 0 and skip_below > 0 and spectral_bound(indptr, indices, data) < skip_below - 0.5:
+    # λ_max(M) is at least M's mean row sum, 1 + 2 sum(s) / n: when that already reaches the bound's
+    # limit, the bound cannot prove anything and is not worth its pass over the graph
+    hopeful = rounding == 0 and skip_below > 0 and n > 0 and 1.0 + 2.0 * np.sum(s) / n < skip_below - 0.5
+    if hopeful and spectral_bound(indptr, indices, data) < skip_below - 0.5:
         return np.empty(0, np.int64), 0.0, 0, 0.0, BOUNDED, np.zeros(n)
     if len(u0) != n:
         u0 = np.ones(n)
