@@ -54,7 +54,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    _announce(args, f"{args.sequence}{' (headers only)' if args.quick else ''}")
+    # no first line here: check is quick and scripts read its stdout ("ok" or nothing)
     from vista_core.dataset import check_sequence, load_sequence, summary
     seq = load_sequence(args.sequence)
     if not args.quick:
