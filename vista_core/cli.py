@@ -93,8 +93,10 @@ def cmd_match(args: argparse.Namespace) -> int:
 
 def cmd_localize(args: argparse.Namespace) -> int:
     from vista_core.localization import run_localize
+    if args.match is not None and args.cluster.kind != "local":
+        print("vista localize: --cluster has no effect with --match (nothing is searched)", file=sys.stderr)
     info = run_localize(args.run_a, args.run_b, args.out, load_params(args), args.match, args.overwrite, args.workers,
-                        progress=not args.quiet)
+                        progress=not args.quiet, cluster=args.cluster)
     where = ""
     if info["T_ab"] is not None:
         T = info["T_ab"]
@@ -106,9 +108,23 @@ def cmd_localize(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fleet(args: argparse.Namespace) -> int:
+    from vista_core.fleet import run_fleet
+    data = run_fleet(args.runs, args.out, load_params(args), args.cluster, args.workers, args.overwrite, args.quiet,
+                     progress=not args.quiet)
+    used = sum(p["used"] for p in data["pairs"])
+    rejected = sum(p["verdict"] == "rejected" for p in data["pairs"])
+    t = data["timings"]
+    print(f"wrote {args.out / 'fleet.json'}: {data['placed']} of {data['n_maps']} maps placed in map "
+          f"{data['reference']}'s frame; {len(data['pairs'])} pairs: {used} used, {rejected} rejected, "
+          f"{len(data['pairs']) - used - rejected} not localised; {t['pairs_computed']} pairs searched, "
+          f"{t['pairs_reused']} reused; {t['total_s']:.1f} s")
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from vista_core.experiments import run_experiment
-    run_experiment(args.name, args.out, args.workers, args.quiet, seeds=args.seeds)
+    run_experiment(args.name, args.out, args.workers, args.quiet, seeds=args.seeds, cluster=args.cluster)
     print(f"wrote {args.out / f'results-{args.name}.md'} and {args.out / f'results-{args.name}.json'}")
     return 0
 
@@ -257,7 +273,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--match", type=Path, default=None, help="a `vista match` folder of RUN_A x RUN_B (else it is searched)")
     p.add_argument("--out", required=True, type=Path, help="folder for loc.json (and match/ when searched)")
     _add_stage_args(p)
+    add_cluster_argument(p)
     p.set_defaults(func=cmd_localize)
+
+    p = sub.add_parser("fleet", help="localise every pair of maps and put them all in one frame (pose graph)")
+    p.add_argument("runs", type=Path, nargs="+", metavar="RUN", help="two or more `vista map` folders")
+    p.add_argument("--out", required=True, type=Path,
+                   help="fleet folder: fleet.json, pairs/I-J/, landmarks.ply/.glb (an existing one resumes)")
+    _add_params_args(p)
+    p.add_argument("--workers", type=int, default=0, help="threads per search here (0 = all cores)")
+    p.add_argument("--overwrite", action="store_true", help="search every pair again (also for another run list)")
+    p.add_argument("--quiet", action="store_true")
+    add_cluster_argument(p)
+    p.set_defaults(func=cmd_fleet)
 
     from vista_core.experiments import EXPERIMENTS
     p = sub.add_parser("experiment", help="run a named experiment end to end (resumable): tables, curves, JSON")
@@ -266,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=0, help="processes (0 = all cores)")
     p.add_argument("--seeds", type=int, default=None, help="flight pairs per condition (default: the experiment's, 10)")
     p.add_argument("--quiet", action="store_true")
+    add_cluster_argument(p)
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("track-quality", help="purity, id switches, fragmentation, coverage of a run's tracks")

@@ -160,8 +160,11 @@ def succeeded(error: dict, prm) -> bool:
 
 def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.PathLike, params: VistaParams,
                  match: str | os.PathLike | None = None, overwrite: bool = False, workers: int = 0,
-                 progress: bool = True) -> dict:
-    """``vista localize``: LOC/loc.json from RUN_A, RUN_B and their match (searched into LOC/match when not given)."""
+                 progress: bool = True, cluster=None) -> dict:
+    """``vista localize``: LOC/loc.json from RUN_A, RUN_B and their match (searched into LOC/match when not given).
+
+    ``cluster``: where that search's submap pairs run (see ``match_files.run_match``).
+    """
     from vista_core.io_utils import atomic_directory, atomic_write_text
     from vista_core.mapping.runs import load_run
     from vista_core.matching.match_files import check_against_maps, load_match, run_match
@@ -171,7 +174,8 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
     a, b = load_run(run_a), load_run(run_b)
     with atomic_directory(out, overwrite) as tmp:
         if match is None:
-            run_match(run_a, run_b, tmp / "match", params, overwrite=True, workers=workers, progress=progress)
+            run_match(run_a, run_b, tmp / "match", params, overwrite=True, workers=workers, progress=progress,
+                      cluster=cluster)
             found = load_match(tmp / "match")
             match_where = str((out / "match").resolve())
         else:

@@ -256,10 +256,35 @@ class LocalizationParams(ParamSection):
                                                  "or not", choices=("covariance", "none"))
 
 
+@dataclass(frozen=True)
+class FleetParams(ParamSection):
+    """Many maps in one frame: the pairwise answers as a pose graph (vista fleet)."""
+
+    section: ClassVar[str] = "fleet"
+    min_support: float = param(24.0, "", "associations", "a localised pair becomes an edge of the pose graph only with "
+                                                         "at least this support", 0.0, 1e9)
+    robust_kernel: str = param("huber", "", "", "M-estimator of the edges (on the whitened error): huber, cauchy, "
+                                                "or none (plain least squares)", choices=("huber", "cauchy", "none"))
+    kernel_scale: float = param(1.345, "k", "sigmas", "robust kernel's scale, in whitened (sigma) units", 1e-3, 1e6)
+    translation_sigma: float = param(0.05, "σ_t", "m", "translation noise of an edge with the reference support", 1e-6, 1e6)
+    rotation_sigma: float = param(1.0, "σ_r", "deg", "rotation noise of an edge with the reference support", 1e-6, 180.0)
+    reference_support: float = param(50.0, "", "associations", "support at which an edge has the sigmas above; an "
+                                                               "edge's sigmas scale with sqrt(reference / support)",
+                                     1e-6, 1e9)
+    cycle_translation: float = param(0.3, "", "m", "a triangle of edges is consistent when composing them moves the "
+                                                   "first map's landmark centroid less than this", 0.0, 1e6)
+    cycle_rotation: float = param(3.0, "", "deg", "... and rotates by less than this", 0.0, 180.0)
+    residual_translation: float = param(0.3, "", "m", "after optimisation an edge is dropped (and the graph solved "
+                                                      "again) when it places its second map's landmark centroid "
+                                                      "farther than this from the solution", 0.0, 1e6)
+    residual_rotation: float = param(3.0, "", "deg", "... or its rotation is farther than this", 0.0, 180.0)
+    max_iterations: int = param(100, "", "iterations", "Levenberg-Marquardt iteration limit", 1, 10**5)
+
+
 # the stages' sections, in pipeline order
 STAGE_SECTIONS: dict[str, type[ParamSection]] = {
     cls.section: cls for cls in (TrackingParams, MappingParams, SubmapParams, ClipperParams, SearchParams,
-                                 LocalizationParams, EvaluationParams)
+                                 LocalizationParams, EvaluationParams, FleetParams)
 }
 
 # fields that moved; older parameter files, run.json and match.json still read
@@ -293,6 +318,7 @@ class VistaParams:
     search: SearchParams = field(default_factory=SearchParams)
     localization: LocalizationParams = field(default_factory=LocalizationParams)
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
+    fleet: FleetParams = field(default_factory=FleetParams)
     backends: tuple[ParamSection, ...] = field(default_factory=_default_backends)
 
     def __post_init__(self) -> None:
@@ -379,6 +405,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                     "window_size": 40.0, "window_step": 20.0},
         "clipper": {"sigma": 0.75, "epsilon": 1.5, "min_pair_distance": 3.0},
         "localization": {"translation_tolerance": 8.0, "inlier_distance": 4.0},
+        "fleet": {"translation_sigma": 0.5, "cycle_translation": 3.0, "residual_translation": 3.0},
         "evaluation": {"max_translation_error": 20.0, "max_association_error": 4.0, "max_center_distance": 15.0,
                        "object_match_distance": 4.0, "max_localization_translation_error": 3.0},
     },
@@ -526,5 +553,5 @@ def live_thresholds() -> list[tuple[str, dataclasses.Field]]:
 
 
 __all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams", "SearchParams",
-           "LocalizationParams", "EvaluationParams", "ParamSection", "ParameterError", "param", "check_field", "preset", "load", "save",
+           "LocalizationParams", "EvaluationParams", "FleetParams", "ParamSection", "ParameterError", "param", "check_field", "preset", "load", "save",
            "dumps", "describe", "from_dict", "to_dict", "validate", "live_thresholds", "PRESETS", "STAGE_SECTIONS"]
