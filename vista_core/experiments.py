@@ -141,12 +141,39 @@ class Condition:
 
 
 @dataclass(frozen=True)
+class FleetCase:
+    """Many flights over one world, put in one frame by ``vista fleet`` (the ``fleet`` experiment)."""
+
+    name: str
+    flights: tuple[Flight, ...]
+    preset: str = "exp1"
+    overrides: tuple = ()     # ((section, field, value), ...) over the preset
+    tracker: str = "auto"     # or "groundtruth": tracks from the simulated masks (the back end alone)
+
+    @property
+    def slug(self) -> str:
+        return "".join(c if c.isalnum() or c in "-_." else "_" for c in self.name.replace("/", "-"))
+
+    @property
+    def prompt(self) -> str:
+        """The run folders' suffix: the tracker's prompt, or "gt" for the groundtruth tracker."""
+        return "gt" if self.tracker == "groundtruth" else "mask"
+
+    def params(self) -> VistaParams:
+        changes: dict = {}
+        for section, key, value in self.overrides:
+            changes.setdefault(section, {})[key] = value
+        return preset(self.preset).replace(**changes) if changes else preset(self.preset)
+
+
+@dataclass(frozen=True)
 class Experiment:
     name: str
     conditions: tuple[Condition, ...]
     seeds: int = 10
     tables: tuple[str, ...] = ("localization", "recall", "cost")
     note: str = ""
+    fleets: tuple[FleetCase, ...] = ()  # a fleet experiment: these instead of conditions
 
 
 # shorter flights over the middle of each world than the defaults, for the two-hour budget (docs/RESULTS.md)
@@ -201,6 +228,30 @@ EXPERIMENTS: dict[str, Experiment] = {
                   overrides=(("submaps", "max_landmarks", 12),))),
         seeds=2, tables=("localization", "recall", "ablation", "cost")),
 }
+
+
+def _fleet_cases(frames_h: int = HIGHBAY_FRAMES, frames_f: int = FOREST_FRAMES) -> tuple[FleetCase, ...]:
+    """highbay-1 seen by 3 nadir and 3 oblique flights; the forest in 6 seasons (summer, winter, spring)."""
+    h = lambda cam, traj, seed: Flight("highbay-1", cam, traj, seed=seed, frames=frames_h, coverage=COVERAGE)  # noqa: E731
+    highbay = FleetCase("highbay-1, 3 nadir + 3 oblique",
+                        (h("nadir", "lawnmower", 0), h("nadir", "lawnmower-cross", 1), h("nadir", "lawnmower", 2),
+                         h("oblique", "loop", 3), h("oblique", "random", 4), h("oblique", "loop", 5)))
+    forest = FleetCase("forest, 6 maps over 3 seasons",
+                       tuple(Flight("forest", "nadir", "lawnmower", season, seed=k, frames=frames_f, coverage=COVERAGE)
+                             for k, season in enumerate(("summer-1", "summer-2", "winter-1", "winter-2",
+                                                         "early-spring", "late-spring"))), "forest")
+    return highbay, forest
+
+
+EXPERIMENTS["fleet"] = Experiment("fleet", (), seeds=1, tables=("fleet",), fleets=_fleet_cases(),
+                                  note="Each world's flights are mapped and put in one frame by `vista fleet`.")
+# for the tests: three short groundtruth-tracked highbay flights over the hall's middle, small submaps
+EXPERIMENTS["fleet-quick"] = Experiment("fleet-quick", (), seeds=1, tables=("fleet",), fleets=(
+    FleetCase("highbay-1, 2 nadir + 1 oblique",
+              (Flight("highbay-1", "nadir", "lawnmower", seed=0, frames=40, coverage=0.4),
+               Flight("highbay-1", "nadir", "lawnmower-cross", seed=1, frames=40, coverage=0.4),
+               Flight("highbay-1", "oblique", "loop", seed=2, frames=40, coverage=0.4)),
+              overrides=(("submaps", "max_landmarks", 12),), tracker="groundtruth"),))
 EXPERIMENTS["cost"] = replace(EXPERIMENTS["highbay"], name="cost", tables=("cost",))
 EXPERIMENTS["all"] = Experiment("all", EXPERIMENTS["highbay"].conditions + EXPERIMENTS["seasons"].conditions)
 
@@ -215,20 +266,112 @@ def _run_dir(out: Path, flight: Flight, prompt: str) -> Path:
     return out / "runs" / f"{flight.name}-{prompt}"
 
 
+def _simulate_step(out: str | Path, flight: Flight) -> str:
+    """Simulate one flight into DIR/sequences/NAME (if missing); the folder."""
+    from vista_core.simulation.simulate import simulate
+    root = Path(out) / "sequences" / flight.name
+    if not (root / "simulation.json").exists():
+        simulate(flight.config(workers=1), root, overwrite=True, progress=False)
+    return str(root)
+
+
+def _map_step(out: str | Path, flight: Flight, prompt: str, params: VistaParams) -> str:
+    """Map one simulated flight with one prompt ("gt": the groundtruth tracker) into DIR/runs (if missing)."""
+    from vista_core.mapping.runs import run_map
+    run = _run_dir(Path(out), flight, prompt)
+    if not (run / "run.json").exists():
+        run_map(Path(out) / "sequences" / flight.name, run, params, "groundtruth" if prompt == "gt" else "auto",
+                overwrite=True, workers=1, progress=False)
+    return str(run)
+
+
 def _simulate_and_map(_shared, job: tuple) -> str:
     """One flight: simulate (if missing), then map with each prompt (if missing)."""
     out, flight, prompts, params_by_prompt = job
-    from vista_core.mapping.runs import run_map
-    from vista_core.simulation.simulate import simulate
-    out = Path(out)
-    root = out / "sequences" / flight.name
-    if not (root / "simulation.json").exists():
-        simulate(flight.config(workers=1), root, overwrite=True, progress=False)
+    _simulate_step(out, flight)
     for prompt in prompts:
-        run = _run_dir(out, flight, prompt)
-        if not (run / "run.json").exists():
-            run_map(root, run, params_by_prompt[prompt], overwrite=True, workers=1, progress=False)
+        _map_step(out, flight, prompt, params_by_prompt[prompt])
     return flight.name
+
+
+# ----------------------------------------------------------------------------- steps on a Dask cluster
+
+def _single_threaded() -> None:
+    """A step run as a Dask task keeps to one core: the worker's threads are its share of the machine
+    (BLAS and OpenMP pools are held to 1 by the worker's environment, see cluster.worker_environment)."""
+    import cv2
+    import numba
+    cv2.setNumThreads(1)
+    numba.set_num_threads(1)
+
+
+def _task_simulate(out: str, flight: Flight) -> str:
+    _single_threaded()
+    return _simulate_step(out, flight)
+
+
+def _task_map(out: str, flight: Flight, prompt: str, params: VistaParams, _simulated: str) -> str:
+    """``_simulated``: the simulate task's future, passed so that Dask runs this after it."""
+    _single_threaded()
+    return _map_step(out, flight, prompt, params)
+
+
+def _task_orb(out: str, cond: Condition, k: int, *_simulated: str) -> str:
+    _single_threaded()
+    return str(_orb(Path(out), cond, k, 1, True))
+
+
+def _task_evaluate(out: str, cond: Condition, k: int, method: str, search_s: float, *_mapped: str) -> dict:
+    """Localisation and evaluation of a search, after its maps' tasks (``_mapped``)."""
+    _single_threaded()
+    return _match_evaluate(out, cond, k, method, search_s)
+
+
+class DaskSteps:
+    """An experiment's steps as Dask tasks with their dependencies (simulate -> map per flight; a search's
+    localisation and evaluation after it), the futures passed as arguments. Every step is pure and skips
+    what is on disk, so a task Dask runs again after its worker died writes the same folder."""
+
+    def __init__(self, executor) -> None:
+        import uuid
+        executor.check_workers()
+        self.executor = executor
+        self.client = executor.client
+        self.token = uuid.uuid4().hex[:8]
+        self.futures: list = []
+        self.simulated: dict[Flight, object] = {}
+        self.mapped: dict[tuple[Flight, str], object] = {}
+
+    def submit(self, fn, *args, key: str):
+        fut = self.client.submit(fn, *args, key=f"vista-{key}-{self.token}", pure=False)
+        self.futures.append(fut)
+        return fut
+
+    def result(self, fut):
+        """A task's result; a lost cluster as a ClusterError, a step's own error as it was raised."""
+        from vista_core.cluster import _cluster_failure
+        try:
+            return fut.result()
+        except Exception as exc:
+            failure = _cluster_failure(exc, self.executor.label)
+            if failure is None:
+                raise
+            raise failure from None
+
+    def flights(self, jobs: list[tuple]) -> None:
+        """Simulate and map tasks for ``_simulate_and_map``'s jobs."""
+        for out, flight, prompts, params_by_prompt in jobs:
+            if flight not in self.simulated:
+                self.simulated[flight] = self.submit(_task_simulate, out, flight, key=f"simulate-{flight.name}")
+            for prompt in prompts:
+                if (flight, prompt) not in self.mapped:
+                    self.mapped[(flight, prompt)] = self.submit(_task_map, out, flight, prompt, params_by_prompt[prompt],
+                                                                self.simulated[flight],
+                                                                key=f"map-{flight.name}-{prompt}")
+
+    def close(self) -> None:
+        """Nothing of this experiment is left running on the cluster."""
+        self.client.cancel([f for f in self.futures if not f.done()])
 
 
 def _log(msg: str, quiet: bool) -> None:
@@ -242,19 +385,36 @@ def _method_params(method: str, params: VistaParams) -> VistaParams:
     return params
 
 
-def _match(out: Path, cond: Condition, k: int, method: str, workers: int, quiet: bool) -> Path:
+def _match_folder(out: Path, cond: Condition, k: int, method: str) -> Path:
+    return out / "matches" / f"{cond.slug}-s{k}-{method}"
+
+
+def _match(out: Path, cond: Condition, k: int, method: str, workers: int, quiet: bool, cluster=None) -> Path:
     """Search + evaluation of one flight pair with one method (skipped when its folder is complete)."""
-    from vista_core.evaluation import evaluate, pair_correct, pair_relevance, true_transform
-    from vista_core.io_utils import atomic_write_bytes, atomic_write_text
+    folder = _match_folder(out, cond, k, method)
+    if (folder / "labels.npz").exists():
+        return folder
+    search_s = _match_search(out, cond, k, method, workers, cluster)
+    ev = _match_evaluate(str(out), cond, k, method, search_s)
+    _log(f"{cond.name}, flight pair {k}: {METHOD_LABELS[method]} in {ev['wall_s']:.0f} s "
+         f"({ev['n_pairs']} pairs, localisation {ev['localization']['status']})", quiet)
+    return folder
+
+
+def _match_search(out: Path, cond: Condition, k: int, method: str, workers: int, cluster=None) -> float:
+    """The search of one flight pair with one method into its folder (kept when already there); its seconds.
+
+    ``cluster``: an open executor whose workers run the submap pairs (the SOS-Match search always
+    runs here, on ``workers`` threads)."""
     from vista_core.mapping.runs import load_run
     from vista_core.matching import submaps as submaps_mod
-    from vista_core.matching.match_files import load_match, save_match
+    from vista_core.matching.match_files import save_match
     from vista_core.matching.search import search
     from vista_core.params import to_dict
     fa, fb = cond.flights(k)
-    folder = out / "matches" / f"{cond.slug}-s{k}-{method}"
-    if (folder / "labels.npz").exists():
-        return folder
+    folder = _match_folder(out, cond, k, method)
+    if (folder / "match.json").exists():  # searched before the evaluation was interrupted
+        return float(json.loads((folder / "match.json").read_text(encoding="utf-8")).get("wall_s", 0.0))
     params = _method_params(method, cond.params())
     prompt = _prompt(method)
     ra, rb = load_run(_run_dir(out, fa, prompt)), load_run(_run_dir(out, fb, prompt))
@@ -271,13 +431,35 @@ def _match(out: Path, cond: Condition, k: int, method: str, workers: int, quiet:
         else:
             sa = submaps_mod.build(ra.map.mu, params.submaps, ra.camera_tilt_deg)
             sb = submaps_mod.build(rb.map.mu, params.submaps, rb.camera_tilt_deg)
-        res = search(ra.map.mu, rb.map.mu, sa, sb, params, workers, progress=False, sizes=(ra.map.sizes, rb.map.sizes))
+        res = search(ra.map.mu, rb.map.mu, sa, sb, params, workers, progress=False, sizes=(ra.map.sizes, rb.map.sizes),
+                     cluster=cluster)
     extra = {"run_a": str(ra.root.resolve()), "run_b": str(rb.root.resolve()), "params": to_dict(params),
              "method": method, "condition": cond.name, "flight_pair": k}
     save_match(res, folder, extra, overwrite=True)
+    return time.perf_counter() - t0
+
+
+def _match_evaluate(out: str, cond: Condition, k: int, method: str, search_s: float) -> dict:
+    """Evaluation (with the map-level localisation) and labels of a searched flight pair; evaluation.json's content.
+
+    Pure and single-threaded enough to run as a Dask task; labels.npz, written last, marks the step done."""
+    from vista_core.evaluation import evaluate, pair_correct, pair_relevance, true_transform
+    from vista_core.io_utils import atomic_write_bytes, atomic_write_text
+    from vista_core.mapping.runs import load_run
+    from vista_core.matching.match_files import load_match
+    out = Path(out)
+    fa, fb = cond.flights(k)
+    folder = _match_folder(out, cond, k, method)
+    params = _method_params(method, cond.params())
+    if method == "sos-match":
+        from vista_core.baselines.sos_match import SosParams
+        params = SosParams().search_params(params)
+    prompt = _prompt(method)
+    ra, rb = load_run(_run_dir(out, fa, prompt)), load_run(_run_dir(out, fb, prompt))
+    t0 = time.perf_counter()
     match = load_match(folder)
     ev = evaluate(match, ra, rb, params.evaluation, params)
-    ev["wall_s"] = round(time.perf_counter() - t0, 2)
+    ev["wall_s"] = round(search_s + time.perf_counter() - t0, 2)
     seq_a, seq_b = ra.sequence(), rb.sequence()
     labels = {"size": match.pairs.size, "pruned": match.pairs.pruned,
               "correct": pair_correct(match.pairs, true_transform(seq_a, seq_b), params.evaluation)}
@@ -291,9 +473,7 @@ def _match(out: Path, cond: Condition, k: int, method: str, workers: int, quiet:
     buf = io.BytesIO()
     np.savez_compressed(buf, **labels)
     atomic_write_bytes(folder / "labels.npz", buf.getvalue())  # last: its presence marks the step done
-    _log(f"{cond.name}, flight pair {k}: {METHOD_LABELS[method]} in {ev['wall_s']:.0f} s "
-         f"({ev['n_pairs']} pairs, localisation {ev['localization']['status']})", quiet)
-    return folder
+    return ev
 
 
 def _orb(out: Path, cond: Condition, k: int, workers: int, quiet: bool) -> Path:
@@ -392,10 +572,16 @@ def pool_method(folders: list[Path], orb: bool = False) -> dict:
 # ----------------------------------------------------------------------------- the runner
 
 def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: bool = False,
-                   seeds: int | None = None) -> dict:
-    """Run experiment ``name`` into ``out`` (resuming what is there); returns results.json's content."""
-    from vista_core.io_utils import atomic_write_text
-    from vista_core.parallel import parallel_map, worker_count
+                   seeds: int | None = None, cluster=None) -> dict:
+    """Run experiment ``name`` into ``out`` (resuming what is there); returns results.json's content.
+
+    ``cluster`` (a spec such as "local:2" or "tcp://HOST:PORT", or an open executor): the steps run
+    as Dask tasks there (simulate -> map per flight, localise and evaluate after each search) and
+    every search's submap pairs in batches over its workers; DIR must then be a folder every
+    worker can reach. None (or "local"): as before, processes and threads of this machine.
+    """
+    from vista_core.cluster import DaskExecutor, executor_for
+    from vista_core.parallel import worker_count
     if name not in EXPERIMENTS:
         raise ExperimentError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)})")
     exp = EXPERIMENTS[name]
@@ -405,6 +591,23 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     workers = worker_count(workers)
+    with executor_for(cluster, workers) as ex:
+        steps = DaskSteps(ex) if isinstance(ex, DaskExecutor) else None
+        try:
+            if exp.fleets:
+                return _run_fleets(exp, out, workers, quiet, steps)
+            return _run_conditions(exp, n_seeds, out, workers, quiet, steps)
+        finally:
+            if steps is not None:
+                steps.close()
+
+
+def _run_conditions(exp: Experiment, n_seeds: int, out: Path, workers: int, quiet: bool,
+                    steps: DaskSteps | None) -> dict:
+    """The conditions x flight pairs x methods of ``exp`` (on ``steps``' cluster when given)."""
+    from vista_core.io_utils import atomic_write_text
+    from vista_core.parallel import parallel_map
+    name = exp.name
     t0 = time.perf_counter()
     needs: dict[Flight, set[str]] = {}
     params_of: dict[Flight, VistaParams] = {}
@@ -416,12 +619,17 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
     jobs = [(str(out), f, sorted(prompts), {p: params_of[f].replace(tracking={"prompt": p}) for p in prompts})
             for f, prompts in needs.items()]
     _log(f"{name}: {len(jobs)} flights to simulate and map, {len(exp.conditions)} conditions x {n_seeds} flight "
-         f"pairs", quiet)
-    parallel_map(_simulate_and_map, jobs, None, workers, min_jobs=2, chunksize=1,
-                 progress=None if quiet else "simulating and mapping", unit="flight")
+         f"pairs" + (f", steps on the cluster {steps.executor.label}" if steps is not None else ""), quiet)
+    if steps is None:
+        parallel_map(_simulate_and_map, jobs, None, workers, min_jobs=2, chunksize=1,
+                     progress=None if quiet else "simulating and mapping", unit="flight")
+    else:
+        steps.flights(jobs)
     results: dict = {"experiment": name, "seeds": n_seeds, "conditions": {}, "machine": {"cores": os.cpu_count()},
                      "pending": [c.name for c in exp.conditions], "note": exp.note,
                      "frames": {"highbay": HIGHBAY_FRAMES, "forest": FOREST_FRAMES}, "coverage": COVERAGE}
+    if steps is not None:
+        results["cluster"] = steps.executor.label
 
     def write() -> None:  # after every condition, so an interrupted run still shows what it has
         results["wall_s"] = round(time.perf_counter() - t0, 1)
@@ -430,6 +638,8 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
 
     for cond in exp.conditions:
         row = {}
+        if steps is not None:
+            _condition_on_cluster(out, cond, n_seeds, workers, quiet, steps)
         for method in cond.methods:
             if method == "orb":
                 folders = [_orb(out, cond, k, workers, quiet) for k in range(n_seeds)]
@@ -446,6 +656,144 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
     write()
     _log(f"{name}: results in {out / f'results-{name}.md'} ({results['wall_s']:.0f} s)", quiet)
     return results
+
+
+def _condition_on_cluster(out: Path, cond: Condition, n_seeds: int, workers: int, quiet: bool,
+                          steps: DaskSteps) -> None:
+    """One condition's steps on the cluster: ORB as tasks after their flights' simulations; each search,
+    once its maps' tasks are done, in batches of submap pairs over the workers, then its localisation
+    and evaluation as a task. Leaves every folder complete, so the local loop after it only reads them."""
+    pending = []
+    for k in range(n_seeds):
+        fa, fb = cond.flights(k)
+        if "orb" in cond.methods and not (out / "orb" / f"{cond.slug}-s{k}" / "wall.json").exists():
+            pending.append((f"ORB + RANSAC, flight pair {k}", steps.submit(
+                _task_orb, str(out), cond, k, steps.simulated[fa], steps.simulated[fb],
+                key=f"orb-{cond.slug}-s{k}")))
+    for method in cond.methods:
+        if method == "orb":
+            continue
+        for k in range(n_seeds):
+            if (_match_folder(out, cond, k, method) / "labels.npz").exists():
+                continue
+            fa, fb = cond.flights(k)
+            maps = [steps.mapped[(f, _prompt(method))] for f in (fa, fb)]
+            for fut in maps:
+                steps.result(fut)
+            search_s = _match_search(out, cond, k, method, workers, steps.executor)
+            pending.append((f"{METHOD_LABELS[method]}, flight pair {k}", steps.submit(
+                _task_evaluate, str(out), cond, k, method, search_s, *maps, key=f"evaluate-{cond.slug}-s{k}-{method}")))
+    for label, fut in pending:
+        res = steps.result(fut)
+        _log(f"{cond.name}, {label}: done on the cluster"
+             + (f" (localisation {res['localization']['status']})" if isinstance(res, dict) else ""), quiet)
+
+
+def _run_fleets(exp: Experiment, out: Path, workers: int, quiet: bool, steps: DaskSteps | None) -> dict:
+    """A fleet experiment: each case's flights simulated and mapped, put in one frame by ``vista fleet``
+    (DIR/fleets/CASE), and every map's placement compared with the truth."""
+    from vista_core.fleet import run_fleet
+    from vista_core.io_utils import atomic_write_text
+    from vista_core.parallel import parallel_map
+    name = exp.name
+    t0 = time.perf_counter()
+    jobs = [(str(out), f, [case.prompt], {case.prompt: case.params()}) for case in exp.fleets for f in case.flights]
+    _log(f"{name}: {len(jobs)} flights to simulate and map, {len(exp.fleets)} fleets"
+         + (f", steps on the cluster {steps.executor.label}" if steps is not None else ""), quiet)
+    if steps is None:
+        parallel_map(_simulate_and_map, jobs, None, workers, min_jobs=2, chunksize=1,
+                     progress=None if quiet else "simulating and mapping", unit="flight")
+    else:
+        steps.flights(jobs)
+    results: dict = {"experiment": name, "fleets": {}, "machine": {"cores": os.cpu_count()},
+                     "pending": [c.name for c in exp.fleets], "note": exp.note,
+                     "cluster": steps.executor.label if steps is not None else "local"}
+
+    def write() -> None:
+        results["wall_s"] = round(time.perf_counter() - t0, 1)
+        atomic_write_text(out / f"results-{name}.json", json.dumps(results, indent=2) + "\n")
+        atomic_write_text(out / f"results-{name}.md", fleet_markdown(results))
+
+    for case in exp.fleets:
+        if steps is not None:
+            for f in case.flights:
+                steps.result(steps.mapped[(f, case.prompt)])
+        runs = [_run_dir(out, f, case.prompt) for f in case.flights]
+        t_case = time.perf_counter()
+        fleet = run_fleet(runs, out / "fleets" / case.slug, case.params(), cluster=steps.executor if steps else None,
+                          workers=workers, quiet=quiet)
+        results["fleets"][case.name] = evaluate_fleet(fleet, out / "fleets" / case.slug, case)
+        results["fleets"][case.name]["wall_s"] = round(time.perf_counter() - t_case, 1)
+        results["pending"].remove(case.name)
+        _log(f"{case.name}: {fleet['placed']} of {fleet['n_maps']} maps placed", quiet)
+        write()
+    write()
+    _log(f"{name}: results in {out / f'results-{name}.md'} ({results['wall_s']:.0f} s)", quiet)
+    return results
+
+
+def evaluate_fleet(fleet: dict, folder: Path, case: FleetCase | None = None) -> dict:
+    """A fleet's maps against the truth (placement errors, see ``fleet.placement_errors``) and its costs:
+    per map pair the search's submap pairs and seconds, per map its mapping time."""
+    from vista_core.fleet import placement_errors
+    from vista_core.mapping.runs import load_run
+    runs = [load_run(m["run"]) for m in fleet["maps"]]
+    truth = [r.sequence().groundtruth.T_world_odom for r in runs]
+    centroids = np.array([r.map.mu.mean(0) for r in runs])
+    errors = placement_errors(fleet, truth, centroids)
+    maps = []
+    for k, (m, r, e) in enumerate(zip(fleet["maps"], runs, errors)):
+        flight = case.flights[k] if case is not None else None
+        maps.append({"map": k, "flight": flight.name if flight else Path(m["run"]).name,
+                     "camera": flight.camera if flight else None, "trajectory": flight.trajectory if flight else None,
+                     "season": flight.season if flight else None, "landmarks": len(r.map), "placed": m["placed"],
+                     "error": e, "map_s": r.info.get("total_s")})
+    pairs = []
+    for p in fleet["pairs"]:
+        mj = folder / p["folder"] / "match" / "match.json"
+        info = json.loads(mj.read_text(encoding="utf-8")) if mj.exists() else {}
+        pairs.append({"i": p["i"], "j": p["j"], "status": p["status"], "verdict": p["verdict"], "reason": p["reason"],
+                      "support": p["support"], "seconds": p["seconds"], "reused": p["reused"],
+                      "submap_pairs": info.get("n_pairs"), "search_s": info.get("wall_s"),
+                      "time_per_submap_pair_ms": (info.get("time_per_pair_ms") or {}).get("mean"),
+                      "workers": info.get("workers")})
+    placed = [m for m in maps if m["error"] is not None]
+    worst = {"translation_m": max((m["error"]["translation_m"] for m in placed), default=None),
+             "rotation_deg": max((m["error"]["rotation_deg"] for m in placed), default=None)}
+    return {"placed": fleet["placed"], "n_maps": fleet["n_maps"], "reference": fleet["reference"], "maps": maps,
+            "pairs": pairs, "worst_error": worst, "fleet_timings": fleet["timings"], "cluster": fleet["cluster"],
+            "used": sum(p["verdict"] == "used" for p in pairs),
+            "rejected": sum(p["verdict"] == "rejected" for p in pairs)}
+
+
+def fleet_markdown(results: dict) -> str:
+    """A fleet experiment's tables: maps placed, each map's placement error, the pairs and their costs."""
+    lines = [f"# Experiment `{results['experiment']}`", "", results.get("note", ""), ""]
+    for name, r in results["fleets"].items():
+        w = r["worst_error"]
+        worst = "–" if w["translation_m"] is None else f"{w['translation_m']:.3f} m, {w['rotation_deg']:.2f}°"
+        lines += [f"## {name}", "",
+                  f"{r['placed']} of {r['n_maps']} maps placed in map {r['reference']}'s frame; pairs used "
+                  f"{r['used']}, rejected {r['rejected']}, not localised {len(r['pairs']) - r['used'] - r['rejected']}; "
+                  f"worst placement error {worst}; {r['wall_s']:.0f} s.", "",
+                  "| map | flight | landmarks | placed | translation error (m) | rotation error (°) |",
+                  "|---|---|---|---|---|---|"]
+        for m in r["maps"]:
+            e = m["error"]
+            lines.append(f"| {m['map']} | {m['flight']} | {m['landmarks']} | {'yes' if m['placed'] else 'no'} | "
+                         + ("– | – |" if e is None else f"{e['translation_m']:.3f} | {e['rotation_deg']:.2f} |"))
+        lines += ["", "| pair | status | verdict | support | submap pairs | ms per submap pair | seconds | why |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for p in r["pairs"]:
+            tp = p["time_per_submap_pair_ms"]
+            lines.append(f"| {p['i']}-{p['j']} | {p['status']} | {p['verdict']} | {p['support']:.0f} | "
+                         f"{p['submap_pairs'] or '–'} | {'–' if tp is None else f'{tp:.1f}'} | {p['seconds']:.1f}"
+                         f"{' (reused)' if p['reused'] else ''} | {p['reason'] or ''} |")
+        lines.append("")
+    if results.get("pending"):
+        lines += [f"Not run yet (the command resumes): {', '.join(results['pending'])}.", ""]
+    lines.append(f"Wall time {results['wall_s']:.0f} s on {results['machine']['cores']} cores ({results['cluster']}).")
+    return "\n".join(lines) + "\n"
 
 
 # ----------------------------------------------------------------------------- reporting
