@@ -14,6 +14,9 @@ def _server_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    if args.run_b is None and args.match is None and (args.run_a / "fleet.json").is_file():  # a FLEET folder
+        from vista_viewer.fleet_view import serve_fleet
+        return serve_fleet(args.run_a, args.host, args.port, verbose=args.verbose) or 0
     print(f"[view] loading {' and '.join(str(r) for r in (args.run_a, args.run_b) if r)}"
           + (f" with the match {args.match}" if args.match else ""), flush=True)
     from vista_core.cli import load_params
