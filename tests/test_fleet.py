@@ -100,6 +100,61 @@ def test_fleet_on_a_local_dask_cluster_gives_the_same_frames(fleet_runs, local_f
         [(p["verdict"], p["T_ab"], p["support"]) for p in want["pairs"]]
 
 
+def test_a_worker_killed_mid_fleet_costs_only_its_tasks(fleet_runs, local_fleet):
+    import os
+    import signal
+    import threading
+    from distributed import Client, LocalCluster
+    from vista_core import cluster as C
+    from vista_core.params import load
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, **C.LOCAL_CLUSTER_QUIET,
+                           env=C.worker_environment(1))
+    client = Client(cluster, set_as_default=False)
+    stop, killed = threading.Event(), {}
+
+    def kill_once() -> None:  # the first worker seen busy, once the first map pair is done
+        while not stop.is_set() and not killed:
+            if (out / "pairs" / "0-1" / "loc.json").exists():
+                busy = [w for w, keys in client.processing().items() if keys]
+                if busy:
+                    killed.update(worker=busy[0], pid=pids[busy[0]])
+                    os.kill(pids[busy[0]], signal.SIGKILL)
+            stop.wait(0.05)
+
+    try:
+        client.wait_for_workers(2, timeout=60)
+        pids = client.run(os.getpid)
+        ex = C.DaskExecutor(client, "test-cluster")
+        out = fleet_runs["root"] / "fleet-killed"
+        killer = threading.Thread(target=kill_once, daemon=True)
+        killer.start()
+        data = F.run_fleet(fleet_runs["runs"], out, load(fleet_runs["params"]), cluster=ex, quiet=True)
+        stop.set()
+        killer.join(5)
+        assert killed, "no worker was busy to be killed"
+        assert _frames(data) == _frames(F.load_fleet(local_fleet))
+        assert [p["verdict"] for p in data["pairs"]] == [p["verdict"] for p in F.load_fleet(local_fleet)["pairs"]]
+        client.wait_for_workers(2, timeout=60)  # the nanny brought the worker back
+        assert killed["pid"] not in client.run(os.getpid).values()
+    finally:
+        stop.set()
+        client.close()
+        cluster.close()
+
+
+def test_fleet_experiment_on_a_cluster(tmp_path):
+    assert main(["experiment", "fleet-quick", "--out", str(tmp_path), "--quiet", "--cluster", "local:2"]) == 0
+    res = json.loads((tmp_path / "results-fleet-quick.json").read_text())
+    (case,) = res["fleets"].values()
+    assert res["cluster"] == "local:2" and not res["pending"] and case["placed"] == case["n_maps"] == 3
+    # drifting odometry (the experiment's flights): the maps themselves are a little bent
+    assert case["worst_error"]["translation_m"] < 0.2 and case["worst_error"]["rotation_deg"] < 2.0
+    assert all(p["submap_pairs"] > 0 and p["time_per_submap_pair_ms"] > 0 for p in case["pairs"])
+    md = (tmp_path / "results-fleet-quick.md").read_text()
+    assert "| map | flight | landmarks | placed | translation error (m) | rotation error (°) |" in md
+    assert (tmp_path / "fleets" / "highbay-1__2_nadir___1_oblique" / "fleet.json").is_file()
+
+
 def test_interrupted_fleet_resumes_only_what_is_missing(fleet_runs, local_fleet):
     out = fleet_runs["root"] / "fleet-resume"
     shutil.copytree(local_fleet, out)
