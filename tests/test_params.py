@@ -82,6 +82,16 @@ def test_every_field_is_documented_and_printable():
         assert f" {symbol} " in text, symbol
 
 
+def test_the_readme_parameter_table_is_the_markdown_description():
+    """README's table is ``vista params --format markdown``: a field added or renamed shows up as a failure here."""
+    table = P.describe_markdown(P.VistaParams())
+    rows = table.splitlines()[2:]
+    assert len(rows) == sum(len(dataclasses.fields(s)) for s in P.VistaParams().sections().values())
+    assert all(row.count(" | ") >= 5 for row in rows)  # a "|" in a meaning is escaped, not a new column
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    assert table in readme, "README's parameter table is stale: paste `vista params --format markdown`"
+
+
 def test_params_are_immutable_and_validated_on_construction():
     p = P.VistaParams()
     with pytest.raises(dataclasses.FrozenInstanceError):

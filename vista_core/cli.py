@@ -72,6 +72,8 @@ def cmd_params(args: argparse.Namespace) -> int:
         print(f"wrote {args.save}")
     elif args.format == "table":
         print(P.describe(prm))
+    elif args.format == "markdown":
+        print(P.describe_markdown(prm))
     else:
         print(P.dumps(prm, args.format), end="")
     return 0
@@ -252,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("params", help="print, check or save the parameters")
     _add_params_args(p)
-    p.add_argument("--format", default="table", choices=("table", "yaml", "toml"))
+    p.add_argument("--format", default="table", choices=("table", "markdown", "yaml", "toml"))
     p.add_argument("--save", type=Path, default=None, help="write to a .yaml/.yml/.toml file")
     p.set_defaults(func=cmd_params)
 

@@ -558,6 +558,19 @@ def describe(params: VistaParams) -> str:
     return "\n".join(rows)
 
 
+def describe_markdown(params: VistaParams) -> str:
+    """The same table in Markdown (the README's parameter table): section, field, symbol, value, unit, meaning."""
+    esc = lambda text: str(text).replace("|", "\\|")  # noqa: E731
+    rows = ["| section | field | symbol | value | unit | meaning |", "|---|---|---|---|---|---|"]
+    for s, obj in params.sections().items():
+        for f in dataclasses.fields(obj):
+            md = f.metadata
+            value = getattr(obj, f.name)
+            rows.append(f"| {s} | `{f.name}` | {esc(md['symbol'])} | {esc(value) if value != '' else ''} | "
+                        f"{esc(md['unit'])} | {esc(md['doc'])} |")
+    return "\n".join(rows)
+
+
 def live_thresholds() -> list[tuple[str, dataclasses.Field]]:
     """(section, field) of every threshold the inspector tunes live: those with a slider range."""
     return [(s, f) for s, cls in STAGE_SECTIONS.items() for f in dataclasses.fields(cls) if f.metadata.get("ui")]
@@ -565,4 +578,4 @@ def live_thresholds() -> list[tuple[str, dataclasses.Field]]:
 
 __all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams", "SearchParams",
            "LocalizationParams", "EvaluationParams", "FleetParams", "ParamSection", "ParameterError", "param", "check_field", "preset", "load", "save",
-           "dumps", "describe", "from_dict", "to_dict", "validate", "live_thresholds", "PRESETS", "STAGE_SECTIONS"]
+           "dumps", "describe", "describe_markdown", "from_dict", "to_dict", "validate", "live_thresholds", "PRESETS", "STAGE_SECTIONS"]
