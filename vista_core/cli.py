@@ -93,9 +93,15 @@ def cmd_map(args: argparse.Namespace) -> int:
 
 def cmd_match(args: argparse.Namespace) -> int:
     _announce(args, f"{args.run_a} x {args.run_b} -> {args.out}")
+    from vista_core.cluster import executor_for
+    from vista_core.mapping.runs import load_run
     from vista_core.matching.match_files import run_match
-    info = run_match(args.run_a, args.run_b, args.out, load_params(args), args.overwrite, args.workers,
-                     progress=not args.quiet, cluster=args.cluster)
+    params = load_params(args)
+    if args.cluster.kind != "local":  # a bad run is named before any cluster is reached
+        load_run(args.run_a), load_run(args.run_b)
+    with executor_for(args.cluster, args.workers) as executor:
+        info = run_match(args.run_a, args.run_b, args.out, params, args.overwrite, args.workers,
+                         progress=not args.quiet, cluster=executor)
     t = info["time_per_pair_ms"]
     print(f"wrote {args.out}: {info['n_pairs']} submap pairs ({info['submaps_a']} x {info['submaps_b']}), "
           f"{info['hypotheses_at_default_s_max']} hypotheses at the default S_max; "

@@ -163,8 +163,11 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
                  progress: bool = True, cluster=None) -> dict:
     """``vista localize``: LOC/loc.json from RUN_A, RUN_B and their match (searched into LOC/match when not given).
 
-    ``cluster``: where that search's submap pairs run (see ``match_files.run_match``).
+    ``cluster``: where that search's submap pairs run: None (``workers`` threads here), a spec such
+    as "local:2" or "tcp://HOST:PORT" (opened once the runs are loaded, closed after the search),
+    or an open executor (``vista_core.cluster.open_cluster``).
     """
+    from vista_core.cluster import executor_for
     from vista_core.io_utils import atomic_directory, atomic_write_text
     from vista_core.mapping.runs import load_run
     from vista_core.matching.match_files import check_against_maps, load_match, run_match
@@ -174,8 +177,9 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
     a, b = load_run(run_a), load_run(run_b)
     with atomic_directory(out, overwrite) as tmp:
         if match is None:
-            run_match(run_a, run_b, tmp / "match", params, overwrite=True, workers=workers, progress=progress,
-                      cluster=cluster)
+            with executor_for(cluster, workers) as executor:
+                run_match(run_a, run_b, tmp / "match", params, overwrite=True, workers=workers, progress=progress,
+                          cluster=executor)
             found = load_match(tmp / "match")
             match_where = str((out / "match").resolve())
         else:

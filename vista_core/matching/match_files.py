@@ -28,7 +28,6 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,9 +37,6 @@ from vista_core.matching.pairs import PairSet
 from vista_core.matching.search import PairExecutor, SearchError, SearchResult, search
 from vista_core.npz import Member, read_npz
 from vista_core.params import VistaParams, check_recorded, to_dict
-
-if TYPE_CHECKING:
-    from vista_core.cluster import ClusterSpec
 
 PAIR_KEYS = tuple(PairSet.__dataclass_fields__)
 # written by older versions without these arrays; read as all-false
@@ -218,14 +214,12 @@ def check_against_maps(match: SearchResult, n_landmarks_a: int, n_landmarks_b: i
 
 def run_match(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.PathLike, params: VistaParams,
               overwrite: bool = False, workers: int = 0, progress: bool = True,
-              cluster: str | ClusterSpec | PairExecutor | None = None) -> dict:
+              cluster: PairExecutor | None = None) -> dict:
     """``vista match``: search RUN_A x RUN_B, write MATCH; returns match.json's content.
 
-    ``cluster``: where the pairs run: None (``workers`` threads here), a spec such as "local:2" or
-    "tcp://HOST:PORT" (opened once the runs are loaded, closed after the search) or an open
-    executor (``vista_core.cluster.open_cluster``).
+    ``cluster``: where the pairs run: None (``workers`` threads here) or an open executor
+    (``vista_core.cluster.open_cluster``; its opener closes it).
     """
-    from vista_core.cluster import executor_for
     from vista_core.mapping.runs import load_run
     if Path(out).exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
@@ -237,10 +231,9 @@ def run_match(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.
                               f"{need} a submap needs")
     sa = submaps_mod.build(a.map.mu, params.submaps, a.camera_tilt_deg)
     sb = submaps_mod.build(b.map.mu, params.submaps, b.camera_tilt_deg)
-    with executor_for(cluster, workers) as executor:
-        label = f"matching {a.root.name} x {b.root.name}" if progress else False
-        res = search(a.map.mu, b.map.mu, sa, sb, params, workers, label, sizes=(a.map.sizes, b.map.sizes),
-                     cluster=executor)
+    label = f"matching {a.root.name} x {b.root.name}" if progress else False
+    res = search(a.map.mu, b.map.mu, sa, sb, params, workers, label, sizes=(a.map.sizes, b.map.sizes),
+                 cluster=cluster)
     extra = {"run_a": str(Path(run_a).resolve()), "run_b": str(Path(run_b).resolve()), "params": to_dict(params)}
     save_match(res, out, extra, overwrite)
     return {**extra, **res.info}
