@@ -252,7 +252,7 @@ class TrackLayer:
 # ----------------------------------------------------------------------------- framing
 
 def framing(points: np.ndarray, fov: float = np.radians(60.0), elevation_deg: float = 55.0,
-            azimuth_deg: float = -90.0, margin: float = 1.25) -> tuple[np.ndarray, np.ndarray] | None:
+            azimuth_deg: float = -90.0, margin: float = 1.0) -> tuple[np.ndarray, np.ndarray] | None:
     """(camera position, look-at point) that frames ``points`` (N, 3; world), seen from above at an angle."""
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
