@@ -197,6 +197,9 @@ def test_bad_fleets_are_refused_in_one_line(fleet_runs, tmp_path, capsys):
     (other / "fleet.json").write_text('{"maps": 3}')
     with pytest.raises(F.FleetError, match="fleet.json: not a fleet"):
         F.load_fleet(other)
+    (other / "fleet.json").write_text('{"maps": [{"run": "a", "T_common_odom": [[1, 0], [0]]}], "pairs": []}')
+    with pytest.raises(F.FleetError, match=r"fleet.json: maps\[0\].T_common_odom"):  # ragged: refused, not raised on
+        F.load_fleet(other)
 
 
 def test_fleet_view_builds_headless(local_fleet):

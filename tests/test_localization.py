@@ -8,7 +8,7 @@ import pytest
 
 from vista_core.cli import main
 from vista_core.evaluation import pair_relevance, run_evaluate, true_transform
-from vista_core.localization import load_localization, localization_error, localize
+from vista_core.localization import LocalizationError, load_localization, localization_error, localize
 from vista_core.mapping.runs import load_run, run_map
 from vista_core.matching.match_files import load_match, run_match
 from vista_core.params import VistaParams
@@ -66,6 +66,23 @@ def test_cli_localize_writes_loc_json_and_refuses_bad_matches(viewer_runs, tmp_p
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "landmarks" in err
     assert not (tmp_path / "l2").exists() and not (tmp_path / "l3").exists()  # nothing half-written
+
+
+@pytest.mark.parametrize("t_ab", [
+    "[[1, 0], [0]]",                                   # ragged: numpy would raise on it
+    "[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, " + "9" * 400 + "]]",  # overflows a float
+    '[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, "1"]]',
+    "[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, true]]",
+    "[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, NaN]]",
+    "[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]]",
+    '"identity"',
+])
+def test_a_forged_loc_json_is_refused_naming_it(tmp_path, t_ab):
+    path = tmp_path / "loc.json"
+    path.write_text('{"status": "localized", "T_ab": ' + t_ab + "}", encoding="utf-8")
+    with pytest.raises(LocalizationError, match=r"loc\.json") as info:
+        load_localization(tmp_path)
+    assert len(str(info.value).splitlines()) == 1
 
 
 def test_relevance_protocols_on_a_map_against_itself(viewer_runs):

@@ -350,7 +350,7 @@ def _pair_done(folder: Path, run_a: Path, run_b: Path, params: VistaParams) -> d
 
 def load_fleet(path: str | os.PathLike) -> dict:
     """fleet.json of a FLEET folder (or the file), checked for what readers use; a FleetError naming the file."""
-    from vista_core.io_utils import path_state, read_json
+    from vista_core.io_utils import json_matrix, path_state, read_json
     path = Path(path)
     where = path / FLEET_FILE if path.is_dir() else path
     if path_state(where) == "missing":
@@ -363,10 +363,8 @@ def load_fleet(path: str | os.PathLike) -> dict:
         if not isinstance(m, dict) or not isinstance(m.get("run"), str):
             raise FleetError(f"{where}: maps[{k}] needs a \"run\" path")
         T = m.get("T_common_odom")
-        if T is not None:
-            arr = np.asarray(T, float) if isinstance(T, list) else None
-            if arr is None or arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
-                raise FleetError(f"{where}: maps[{k}].T_common_odom must be a 4 x 4 nested list or null")
+        if T is not None and json_matrix(T) is None:
+            raise FleetError(f"{where}: maps[{k}].T_common_odom must be a 4 x 4 nested list or null")
     for k, p in enumerate(data["pairs"]):
         if not isinstance(p, dict) or not all(isinstance(p.get(x), int) and 0 <= p[x] < n for x in ("i", "j")) \
                 or p.get("verdict") not in VERDICTS:

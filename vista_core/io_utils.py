@@ -131,6 +131,31 @@ def read_json(path: str | os.PathLike, limit: int, error: Callable[[str], Except
     return parse_json(read_bytes(path, limit, error), error, max_depth)
 
 
+def json_matrix(value: Any, rows: int = 4, cols: int = 4) -> "list[list[float]] | None":
+    """A JSON value read as a rows x cols nested list of finite numbers, or None when it is not one.
+
+    Checked before any conversion, so ragged rows, strings, bools and huge integers are refused,
+    not raised on."""
+    if not (isinstance(value, list) and len(value) == rows
+            and all(isinstance(r, list) and len(r) == cols for r in value)):
+        return None
+    out = []
+    for row in value:
+        vals = []
+        for x in row:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                return None
+            try:
+                f = float(x)
+            except OverflowError:  # an integer of hundreds of digits
+                return None
+            if f != f or f in (float("inf"), float("-inf")):
+                return None
+            vals.append(f)
+        out.append(vals)
+    return out
+
+
 def short(value: Any, limit: int = 80) -> str:
     """``str(value)`` on one line, cut short: an error message never prints a huge input."""
     text = " ".join(str(value).split())

@@ -200,16 +200,13 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
 
 def load_localization(path: str | os.PathLike) -> dict:
     """A loc.json (or the LOC folder holding it), checked for the keys other tools read."""
-    from vista_core.io_utils import read_json
+    from vista_core.io_utils import json_matrix, read_json
     path = Path(path)
     if path.is_dir():
         path = path / "loc.json"
     data = read_json(path, 1 << 26, lambda msg: LocalizationError(f"{path}: {msg}"))
     if not isinstance(data, dict) or data.get("status") not in STATUSES:
         raise LocalizationError(f"{path}: not a localisation (needs a status among {', '.join(STATUSES)})")
-    T = data.get("T_ab")
-    if T is not None:
-        arr = np.asarray(T, float) if isinstance(T, list) else None
-        if arr is None or arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
-            raise LocalizationError(f"{path}: T_ab must be a 4 x 4 nested list of finite numbers or null")
+    if data.get("T_ab") is not None and json_matrix(data["T_ab"]) is None:
+        raise LocalizationError(f"{path}: T_ab must be a 4 x 4 nested list of finite numbers or null")
     return data
