@@ -8,7 +8,7 @@ from vista_core.matching import submaps
 from vista_core.frontend import tracks as T
 from vista_core.evaluation import footprint_iou, map_accuracy, pr_curve, recall_at_precision
 from vista_core.geometry import make_pose, rot_z
-from vista_core.params import MappingParams, SubmapParams, VistaParams
+from vista_core.params import MappingParams, ParameterError, SubmapParams, VistaParams
 from vista_core.matching.registration import arun, transform_error
 from vista_core.matching.search import match_submaps
 from vista_core.mapping.triangulation import (BEHIND, DEGENERATE, OK, REPROJECTION, TOO_FEW, dlt, triangulate_track)
@@ -201,6 +201,26 @@ def test_submap_windows():
     ids = np.arange(2000)[::-1]
     s2 = submaps.by_id_order(pts, ids, prm)
     assert all(len(m) <= 50 for m in s2.members) and len(s2) >= 2000 // 25 - 2
+
+
+def test_frame_anchored_grids_coincide_for_maps_in_one_frame():
+    """Two maps in one odometry frame, covering different parts: on the frame's grid their windows
+    are the same squares; on each map's own extent they are offset by the maps' different corners."""
+    rng = np.random.default_rng(5)
+    pts = np.column_stack([rng.uniform(0, 10, (3000, 2)), np.zeros(3000)])
+    a, b = pts[pts[:, 0] < 7.3], pts[pts[:, 0] > 2.6]
+    for origin, coincide in (("frame", True), ("extent", False)):
+        prm = SubmapParams(inlier_percentile=100.0, window_size=2.0, window_step=1.0, grid_origin=origin)
+        ca, cb = submaps.build(a, prm).centers, submaps.build(b, prm).centers
+        both = cb[cb[:, 0] <= ca[:, 0].max()]  # b's windows over the part a covers too
+        assert len(both) > 20
+        shared = (np.abs(both[:, None, :] - ca[None, :, :]).max(-1) < 1e-9).any(1)
+        assert shared.all() if coincide else not shared.any(), origin
+        if origin == "frame":
+            assert np.allclose(ca, np.round(ca))  # multiples of α = 1 m in the frame
+            assert np.allclose(cb, np.round(cb))
+    with pytest.raises(ParameterError):
+        SubmapParams(grid_origin="map")
 
 
 def test_sparse_maps_give_no_submaps():

@@ -189,6 +189,9 @@ def _highbay_conditions(frames: int = HIGHBAY_FRAMES) -> tuple[Condition, ...]:
     return (Condition("highbay-1 nadir/nadir", nadir, nadir),
             Condition("highbay-1 nadir/oblique", nadir, oblique),
             Condition("highbay-1 nadir/oblique, takeoff frames", take(nadir), take(oblique)),
+            # the same flights with the window grid on the (shared) odometry frame: windows coincide
+            Condition("highbay-1 nadir/oblique, takeoff frames, grid on the frame", take(nadir), take(oblique),
+                      methods=("vista",), overrides=(("submaps", "grid_origin", "frame"),)),
             Condition("highbay-1, maps that do not overlap", nadir, nadir, methods=("vista", "sos-match"),
                       overlapping=False))
 

@@ -168,6 +168,10 @@ class SubmapParams(ParamSection):
     min_landmarks: int = param(3, "", "landmarks", "submaps with fewer landmarks are dropped", 3, 10**6)
     oblique_tilt: float = param(20.0, "", "deg", "a map whose median camera tilt off nadir exceeds this counts as oblique "
                                                  "(decided where the submaps are built)", 0.0, 90.0)
+    grid_origin: str = param("extent", "", "", "where the window grid starts: extent, at the inliers' lowest x and y; "
+                                               "frame, at multiples of α in the odometry frame, so maps whose odometry "
+                                               "frames agree (flights from one take-off spot) get coinciding windows",
+                             choices=("extent", "frame"))
 
 
 @dataclass(frozen=True)

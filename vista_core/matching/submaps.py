@@ -52,9 +52,11 @@ def inlier_percentile(prm: SubmapParams, camera_tilt_deg: float) -> float:
 def build(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0) -> Submaps:
     """Submaps of landmark positions ``points`` (N, 3) of a map seen at ``camera_tilt_deg``.
 
-    Centres lie on a grid of spacing α over the inliers' xy extent; each submap holds the
-    inliers inside its w x w window, at most the n_max closest to its centre; submaps with
-    fewer than ``min_landmarks`` landmarks are dropped.
+    Centres lie on a grid of spacing α over the inliers' xy extent, starting at their lowest x
+    and y (``grid_origin: extent``) or at the multiple of α below it (``frame``: the grid is the
+    odometry frame's, the same for every map in that frame); each submap holds the inliers
+    inside its w x w window, at most the n_max closest to its centre; submaps with fewer than
+    ``min_landmarks`` landmarks are dropped.
     """
     points = np.asarray(points, float).reshape(-1, 3)
     inl = mahalanobis_inliers(points, inlier_percentile(prm, camera_tilt_deg))
@@ -64,6 +66,8 @@ def build(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0) -
     xy = points[idx, :2]
     lo, hi = xy.min(0), xy.max(0)
     step = prm.window_step
+    if prm.grid_origin == "frame":
+        lo = np.floor(lo / step) * step
     nx, ny = (np.floor((hi - lo) / step) + 1).tolist()
     if nx * ny > MAX_WINDOWS:
         raise SubmapError(f"α = {step:g} m over a {hi[0] - lo[0]:.1f} m x {hi[1] - lo[1]:.1f} m map makes "
