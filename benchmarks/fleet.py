@@ -68,11 +68,13 @@ def costs(fleets: dict) -> dict:
     maps = [m for f in fleets.values() for m in f["maps"] if m["map_s"] is not None]
     mean = lambda xs: float(sum(xs) / len(xs)) if xs else None  # noqa: E731
     sub = mean([p["submap_pairs"] for p in pairs])
-    ms = mean([p["time_per_submap_pair_ms"] for p in pairs if p["time_per_submap_pair_ms"] is not None])
+    timed = [p for p in pairs if p["time_per_submap_pair_ms"] is not None]
+    ms = mean([p["time_per_submap_pair_ms"] for p in timed])
     search = mean([p["search_s"] for p in fresh if p["search_s"] is not None])
     seconds = mean([p["seconds"] for p in fresh])
     workers = mean([p["workers"] for p in fresh if p["workers"]]) or 1
-    cpu = sub * ms / 1000 if sub and ms else None
+    # per map pair, then averaged: the mean of products (a product of means is off when fleets mix map sizes)
+    cpu = mean([p["submap_pairs"] * p["time_per_submap_pair_ms"] / 1000 for p in timed])
     return {"map_pairs": len(pairs), "submap_pairs_per_map_pair": sub, "ms_per_submap_pair": ms,
             "search_cpu_s_per_map_pair": cpu, "search_wall_s_per_map_pair": search,
             "seconds_per_map_pair": seconds, "search_threads": workers,
