@@ -8,6 +8,7 @@ every answer there is a false localisation. Methods:
 
     vista        the paper's method (geometric windows, plain consistency)
     vista-size   VISTA with the object-size term (sizes from the maps, ``clipper.size_weighting``)
+    vista-prefilter  VISTA with the approximate prefilter (``search.prefilter_top_k`` = PREFILTER_K)
     vista-box, vista-point   the ablation's prompts
     id-order     SOS-Match's id-ordered submaps with VISTA's plain consistency
     sos-match    SOS-Match style: id-ordered submaps and the size term
@@ -49,8 +50,10 @@ from vista_core.params import VistaParams, preset
 
 SEED_OFFSET_B = 1000
 WORLD_OFFSET = 100
-METHODS = ("vista", "vista-size", "vista-box", "vista-point", "id-order", "sos-match", "orb")
-METHOD_LABELS = {"vista": "VISTA", "vista-size": "VISTA + size term", "vista-box": "VISTA, box prompts",
+METHODS = ("vista", "vista-size", "vista-prefilter", "vista-box", "vista-point", "id-order", "sos-match", "orb")
+PREFILTER_K = 10  # candidates of B per submap of A: about 10 % of B's windows indoors, a quarter in the forest
+METHOD_LABELS = {"vista": "VISTA", "vista-size": "VISTA + size term", "vista-prefilter": f"VISTA, prefilter K = {PREFILTER_K}",
+                 "vista-box": "VISTA, box prompts",
                  "vista-point": "VISTA, point prompts", "id-order": "VISTA, id-ordered submaps",
                  "sos-match": "SOS-Match (style)", "orb": "ORB + RANSAC"}
 PROTOCOLS = ("hull_iou", "shared_objects", "center_distance")
@@ -186,20 +189,21 @@ def _highbay_conditions(frames: int = HIGHBAY_FRAMES) -> tuple[Condition, ...]:
     nadir = Flight("highbay-1", "nadir", "lawnmower", frames=frames, coverage=COVERAGE)
     oblique = Flight("highbay-1", "oblique", "loop", frames=frames, coverage=COVERAGE)
     take = lambda f: replace(f, odom_frame="takeoff")  # noqa: E731
-    return (Condition("highbay-1 nadir/nadir", nadir, nadir),
-            Condition("highbay-1 nadir/oblique", nadir, oblique),
-            Condition("highbay-1 nadir/oblique, takeoff frames", take(nadir), take(oblique)),
+    methods = ("vista", "vista-prefilter", "sos-match", "orb")
+    return (Condition("highbay-1 nadir/nadir", nadir, nadir, methods=methods),
+            Condition("highbay-1 nadir/oblique", nadir, oblique, methods=methods),
+            Condition("highbay-1 nadir/oblique, takeoff frames", take(nadir), take(oblique), methods=methods),
             # the same flights with the window grid on the (shared) odometry frame: windows coincide
             Condition("highbay-1 nadir/oblique, takeoff frames, grid on the frame", take(nadir), take(oblique),
                       methods=("vista",), overrides=(("submaps", "grid_origin", "frame"),)),
-            Condition("highbay-1, maps that do not overlap", nadir, nadir, methods=("vista", "sos-match"),
-                      overlapping=False))
+            Condition("highbay-1, maps that do not overlap", nadir, nadir,
+                      methods=("vista", "vista-prefilter", "sos-match"), overlapping=False))
 
 
 def _season(a: str, b: str, frames: int = FOREST_FRAMES) -> Condition:
     return Condition(f"{a} vs {b}", Flight("forest", "nadir", "lawnmower", a, frames=frames, coverage=COVERAGE),
                      Flight("forest", "nadir", "lawnmower", b, frames=frames, coverage=COVERAGE), "forest",
-                     ("vista", "vista-size", "id-order", "sos-match", "orb"))
+                     ("vista", "vista-size", "vista-prefilter", "id-order", "sos-match", "orb"))
 
 
 SEASON_PAIRS = (("summer-1", "summer-2"), ("winter-1", "winter-2"), ("early-spring", "late-spring"),
@@ -213,7 +217,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                                               coverage=COVERAGE),
                                        Flight("forest", "nadir", "lawnmower", "summer-2", frames=FOREST_FRAMES,
                                               coverage=COVERAGE),
-                                       "forest", ("vista", "sos-match"), overlapping=False),)),
+                                       "forest", ("vista", "vista-prefilter", "sos-match"), overlapping=False),)),
     "ablation": Experiment("ablation", (Condition("highbay-1 nadir/oblique",
                                                   Flight("highbay-1", frames=HIGHBAY_FRAMES, coverage=COVERAGE),
                                                   Flight("highbay-1", "oblique", "loop", frames=HIGHBAY_FRAMES,
@@ -385,6 +389,8 @@ def _log(msg: str, quiet: bool) -> None:
 def _method_params(method: str, params: VistaParams) -> VistaParams:
     if method == "vista-size":
         return params.replace(clipper={"size_weighting": "geometric", "min_size_ratio": 0.5})
+    if method == "vista-prefilter":
+        return params.replace(search={"prefilter_top_k": PREFILTER_K})
     return params
 
 
