@@ -56,3 +56,12 @@ def viewer_runs(make_sequence, tmp_path_factory) -> dict[str, Path]:
     out["match"] = root / "match"
     out["params"] = params
     return out
+
+
+@pytest.fixture(scope="session")
+def viewer_pair(viewer_runs):
+    """The viewer runs loaded: (run A, run B, their match, the parameters)."""
+    from vista_core.mapping.runs import load_run
+    from vista_core.matching.match_files import load_match
+    ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
+    return ra, rb, load_match(viewer_runs["match"]), viewer_runs["params"]

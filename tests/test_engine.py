@@ -9,11 +9,9 @@ import pytest
 
 from tests.conftest import SHARED
 from vista_core.evaluation import pair_labels, pr_curve, recall_at_precision, summarize
-from vista_core.mapping.runs import load_run
 from vista_core.matching import clipper
 from vista_core.matching import submaps as SM
 from vista_core.matching.engine import Cancelled, PairEngine, PairInputs, PairTooLarge, match_points
-from vista_core.matching.match_files import load_match
 from vista_core.matching.pairs import PairSet
 from vista_core.matching.search import match_submaps, search
 from vista_core.params import VistaParams
@@ -48,14 +46,8 @@ def test_compiled_path_matches_the_numpy_path_and_the_reference(name, rounding):
     assert ours.score == pytest.approx(float(d["out_ones_score"]), rel=1e-6)
 
 
-@pytest.fixture(scope="module")
-def real_pair(viewer_runs):
-    ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
-    return ra, rb, load_match(viewer_runs["match"]), viewer_runs["params"]
-
-
-def test_compiled_path_matches_the_numpy_path_on_every_pair_of_a_simulated_match(real_pair):
-    ra, rb, m, params = real_pair
+def test_compiled_path_matches_the_numpy_path_on_every_pair_of_a_simulated_match(viewer_pair):
+    ra, rb, m, params = viewer_pair
     sa, sb = m.submaps_a, m.submaps_b
     rng = np.random.default_rng(0)
     sizes_a, sizes_b = rng.uniform(0.05, 0.5, len(ra.map)), rng.uniform(0.05, 0.5, len(rb.map))
@@ -72,8 +64,8 @@ def test_compiled_path_matches_the_numpy_path_on_every_pair_of_a_simulated_match
                          match_submaps(pa, pb, sized, za, zb)), k
 
 
-def test_threads_give_the_single_thread_answers(real_pair):
-    ra, rb, m, params = real_pair
+def test_threads_give_the_single_thread_answers(viewer_pair):
+    ra, rb, m, params = viewer_pair
     one = search(ra.map.mu, rb.map.mu, m.submaps_a, m.submaps_b, params, workers=1)
     two = search(ra.map.mu, rb.map.mu, m.submaps_a, m.submaps_b, params, workers=2)
     for name in ("sub_a", "sub_b", "size", "score", "T_ab", "assoc_a", "assoc_b", "pruned"):
@@ -81,8 +73,8 @@ def test_threads_give_the_single_thread_answers(real_pair):
         assert np.array_equal(getattr(one.pairs, name), getattr(m.pairs, name)), name
 
 
-def test_exact_skipping_leaves_the_evaluation_unchanged(real_pair):
-    ra, rb, _, params = real_pair
+def test_exact_skipping_leaves_the_evaluation_unchanged(viewer_pair):
+    ra, rb, _, params = viewer_pair
     # small windows with few, sparse landmarks: some pairs' graphs are provably too small for a transform
     prm = params.replace(submaps={"window_size": 0.75, "window_step": 0.5, "max_landmarks": 8},
                          clipper={"epsilon": 0.04, "sigma": 0.02})
@@ -155,8 +147,8 @@ def test_a_pair_too_large_for_memory_is_refused_before_it_is_built():
         match_points(pa, pb, prm)
 
 
-def test_the_prefilter_keeps_the_true_pairs_and_records_the_rest(real_pair):
-    ra, _, _, params = real_pair
+def test_the_prefilter_keeps_the_true_pairs_and_records_the_rest(viewer_pair):
+    ra, _, _, params = viewer_pair
     prm = params.replace(search={"prefilter_top_k": 3})
     sa = SM.build(ra.map.mu, prm.submaps, ra.camera_tilt_deg)
     res = search(ra.map.mu, ra.map.mu, sa, sa, prm, workers=2)

@@ -14,14 +14,8 @@ from vista_core.matching.match_files import load_match, run_match
 from vista_core.params import VistaParams
 
 
-@pytest.fixture(scope="module")
-def pair(viewer_runs):
-    ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
-    return ra, rb, load_match(viewer_runs["match"]), viewer_runs["params"]
-
-
-def test_localize_recovers_the_true_transform(pair):
-    ra, rb, m, params = pair
+def test_localize_recovers_the_true_transform(viewer_pair):
+    ra, rb, m, params = viewer_pair
     loc = localize(m, ra.map.mu, rb.map.mu, ra.map.cov, rb.map.cov, params)
     assert loc.status == "localized" and 0 < loc.confidence <= 1
     assert len(loc.supporting_pairs) >= params.localization.min_supporting_pairs
@@ -33,8 +27,8 @@ def test_localize_recovers_the_true_transform(pair):
     assert np.all(np.linalg.norm(ra.map.mu[la] - placed, axis=1) < params.localization.inlier_distance)
 
 
-def test_maps_that_do_not_overlap_are_not_localized(pair, make_sequence, tmp_path):
-    ra, _, _, params = pair
+def test_maps_that_do_not_overlap_are_not_localized(viewer_pair, make_sequence, tmp_path):
+    ra, _, _, params = viewer_pair
     other = make_sequence(scene="highbay-1", camera="nadir", trajectory="lawnmower", frames=60, drift=0.0, world_seed=7)
     run_map(other, tmp_path / "other", params, tracker="groundtruth", workers=1, progress=False)
     run_match(ra.root, tmp_path / "other", tmp_path / "match", params, workers=2, progress=False)

@@ -13,6 +13,7 @@ import logging
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -516,9 +517,14 @@ def serve(run_a, run_b=None, match=None, params: VistaParams | None = None, host
           port: int = 8080, workers: int = 0, verbose: bool = False) -> None:
     """Start the inspector and block until interrupted."""
     app = ViewerApp(run_a, run_b, match, params, host, port, workers, verbose=verbose)
-    print(f"[view] inspector at {app.url}  (Ctrl+C to stop)", flush=True)
+    serve_until_interrupted("inspector", app.url, app.stop)
+
+
+def serve_until_interrupted(what: str, url: str, stop: Callable[[], None]) -> None:
+    """Announce a running server, block until Ctrl+C, then ``stop`` it."""
+    print(f"[view] {what} at {url}  (Ctrl+C to stop)", flush=True)
     try:
         while True:
             time.sleep(1.0)
     finally:
-        app.stop()
+        stop()

@@ -9,7 +9,6 @@ for use without a browser).
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -140,10 +139,6 @@ class FleetViewer:
 
 def serve_fleet(folder: str | Path, host: str = "127.0.0.1", port: int = 8080, verbose: bool = False) -> None:
     """Show a fleet and block until interrupted."""
+    from vista_viewer.app import serve_until_interrupted
     viewer = FleetViewer(folder, host, port, verbose)
-    print(f"[view] fleet at {viewer.url}  (Ctrl+C to stop)", flush=True)
-    try:
-        while True:
-            time.sleep(1.0)
-    finally:
-        viewer.stop()
+    serve_until_interrupted("fleet", viewer.url, viewer.stop)
