@@ -23,7 +23,7 @@ if str(ROOT) not in sys.path[:1]:
 import numpy as np  # noqa: E402
 
 import vista_core  # noqa: E402
-from vista_core import evaluation  # noqa: E402
+from vista_core.evaluation import protocol as evaluation  # noqa: E402
 from vista_core.matching.pairs import PairResult, PairSet  # noqa: E402
 from vista_core.params import VistaParams  # noqa: E402
 
@@ -56,7 +56,7 @@ def machine() -> dict:
 
 
 def write_json(path: Path, obj: dict) -> None:
-    from vista_core.io_utils import atomic_write_text
+    from vista_core.data.files import atomic_write_text
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(obj, indent=2, default=_plain) + "\n")
@@ -123,8 +123,8 @@ class Demo:
 
 
 def load_demo(data: Path) -> Demo:
-    """``vista_core.demo.prepare(data)`` (every stage cached; it runs the demo when something is missing)."""
-    from vista_core import demo
+    """``vista_core.experiments.demo.prepare(data)`` (every stage cached; it runs the demo when something is missing)."""
+    from vista_core.experiments import demo
     from vista_core.mapping.runs import load_run
     from vista_core.matching.match_files import load_match
     from vista_core.params import from_dict

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vista_core.cluster import cores, open_cluster
-from vista_core.geometry import make_pose, rot_z
-from vista_core.io_utils import atomic_write_text
+from vista_core.runtime.cluster import cores, open_cluster
+from vista_core.data.geometry import make_pose, rot_z
+from vista_core.data.files import atomic_write_text
 from vista_core.matching import submaps
 from vista_core.matching.search import all_pairs, search
 from vista_core.params import VistaParams

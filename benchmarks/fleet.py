@@ -36,7 +36,7 @@ from pathlib import Path
 import _common  # noqa: F401  (this checkout first on sys.path)
 from _common import ROOT, machine, write_json
 
-from vista_core import experiments as E
+from vista_core.experiments import runner as E
 
 TARGETS = {"highbay": (0.2, 2.0), "forest": (2.0, 2.0)}
 # the 100-map estimate's table: machines x cores each

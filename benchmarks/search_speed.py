@@ -68,7 +68,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5, help="(b): best of this many")
     args = ap.parse_args()
     parts = set(args.parts.lower())
-    from vista_core.parallel import worker_count
+    from vista_core.runtime.parallel import worker_count
     workers = worker_count(args.workers)
     out: dict = {"benchmark": "search_speed", "machine": _common.machine(), "command": _common.command(),
                  "workers": workers, "quick": args.quick}

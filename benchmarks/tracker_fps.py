@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from vista_core.dataset import load_sequence
+from vista_core.data.sequence import load_sequence
 from vista_core.params import VistaParams
 from vista_core.simulation.simulate import SimulationConfig, simulate
 from vista_core.frontend.tracker import Tracker

@@ -31,7 +31,7 @@ from pathlib import Path
 import _common
 import numpy as np
 
-from vista_core import evaluation
+from vista_core.evaluation import protocol as evaluation
 from vista_core.matching.rematch import Cancelled, Rematcher
 
 TARGETS = {"selected_pair_ms": 100.0, "first_partial_s": 1.0, "full_rematch_s": 30.0}

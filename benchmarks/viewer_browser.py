@@ -316,7 +316,7 @@ def main() -> int:
     args = ap.parse_args()
     width, height = (int(x) for x in args.viewport.lower().split("x"))
 
-    from vista_core import demo
+    from vista_core.experiments import demo
     from vista_viewer.app import ViewerApp
     paths = demo.prepare(args.data, quiet=True)
     app = ViewerApp(paths.run("nadir"), paths.run("oblique"), paths.match, port=free_port(), workers=1)

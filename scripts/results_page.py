@@ -37,7 +37,7 @@ def main() -> int:
         for png in sorted(args.root.glob(f"pr-{name}-*.png")):
             shutil.copyfile(png, images / png.name)
             parts.append(f"![{png.stem}](images/results/{png.name})\n")
-    from vista_core.io_utils import atomic_write_text
+    from vista_core.data.files import atomic_write_text
     atomic_write_text(args.out, "\n".join(parts))
     print(f"wrote {args.out}")
     return 0

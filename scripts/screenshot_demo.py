@@ -22,7 +22,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "images")
     args = ap.parse_args()
     from tests.browser import free_port, open_viser_page, screenshot, select_dropdown, wait_for_text
-    from vista_core import demo
+    from vista_core.experiments import demo
     from vista_viewer.app import ViewerApp
 
     paths = demo.prepare(args.data)

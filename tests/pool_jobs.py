@@ -51,5 +51,5 @@ def first_fast(folder: str, job: int) -> int:
 
 def run_parent(folder: str) -> None:
     """A parent for the parent-death test: a pool of two workers on slow jobs."""
-    from vista_core.parallel import parallel_map
+    from vista_core.runtime.parallel import parallel_map
     parallel_map(note_and_sleep, list(range(8)), folder, workers=2, min_jobs=1, chunksize=1)

@@ -9,7 +9,7 @@ import pytest
 from vista_core.mapping import landmark_map as LM
 from vista_core.matching import submaps as SM
 from vista_core.cli import main
-from vista_core.evaluation import evaluate, world_points
+from vista_core.evaluation.protocol import evaluate, world_points
 from vista_core.mapping.runs import load_run
 from vista_core.params import VistaParams
 from vista_core.matching.match_files import load_match, save_match
@@ -34,7 +34,7 @@ def test_map_is_accurate_compact_and_exported(runs):
     for f in ("tracks.npz", "map.ply", "map_ellipsoids.glb"):
         assert (runs / "a" / f).stat().st_size > 0
     seq = run.sequence()
-    from vista_core.evaluation import map_accuracy
+    from vista_core.evaluation.protocol import map_accuracy
     acc = map_accuracy(world_points(run.map.mu, seq.groundtruth.T_world_odom), seq.groundtruth.centers())
     assert acc["rmse_xy_m"] < 0.1
     assert acc["objects_within_0.2m_xy"] >= 0.9

@@ -13,14 +13,14 @@ import cv2
 import numpy as np
 import pytest
 
-from vista_core import components
+from vista_core.frontend import registry as components
 from vista_core import params as P
 from vista_core.cli import main
-from vista_core.dataset import Camera, format_tum, write_camera
+from vista_core.data.sequence import Camera, format_tum, write_camera
 from vista_core.frontend.backends import Segmenter
 from vista_core.frontend.frames import Frame
 from vista_core.frontend.tracker import Tracker
-from vista_core.geometry import make_pose
+from vista_core.data.geometry import make_pose
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 MODULE = "bright_backend_under_test"

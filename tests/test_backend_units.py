@@ -6,8 +6,8 @@ import pytest
 from vista_core.mapping import landmark_map as LM
 from vista_core.matching import submaps
 from vista_core.frontend import tracks as T
-from vista_core.evaluation import footprint_iou, map_accuracy, pr_curve, recall_at_precision
-from vista_core.geometry import make_pose, rot_z
+from vista_core.evaluation.protocol import footprint_iou, map_accuracy, pr_curve, recall_at_precision
+from vista_core.data.geometry import make_pose, rot_z
 from vista_core.params import MappingParams, ParameterError, SubmapParams, VistaParams
 from vista_core.matching.registration import arun, transform_error
 from vista_core.matching.search import match_submaps
@@ -289,7 +289,7 @@ def test_footprint_iou_and_map_accuracy():
 
 
 def test_footprint_iou_of_rotated_and_disjoint_hulls():
-    from vista_core.evaluation import _hull
+    from vista_core.evaluation.protocol import _hull
     rng = np.random.default_rng(7)
     pts = rng.uniform(0, 1, (200, 2))
     ang = 0.6

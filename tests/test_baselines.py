@@ -10,9 +10,9 @@ import pytest
 from vista_core.frontend import tracks as tracks_mod
 from vista_core.baselines import orb_ransac as O
 from vista_core.baselines import sos_match as S
-from vista_core.dataset import Camera, DatasetError, load_sequence
-from vista_core.evaluation import _area, evaluate
-from vista_core.geometry import make_pose
+from vista_core.data.sequence import Camera, DatasetError, load_sequence
+from vista_core.evaluation.protocol import _area, evaluate
+from vista_core.data.geometry import make_pose
 from vista_core.params import EvaluationParams, ParameterError, VistaParams
 from vista_core.mapping import sizes as sizes_mod
 from vista_core.matching.match_files import PAIR_KEYS, load_match, save_match

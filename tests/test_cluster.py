@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vista_core import cluster as C
-from vista_core.geometry import make_pose, rot_z
+from vista_core.runtime import cluster as C
+from vista_core.data.geometry import make_pose, rot_z
 from vista_core.matching import submaps as SM
 from vista_core.matching.search import all_pairs, pair_inputs, run_pairs, search
 from vista_core.params import VistaParams
@@ -88,8 +88,8 @@ def test_specs_threads_and_batches():
 
 
 def test_vista_core_imports_no_dask():
-    code = ("import sys, vista_core.cluster, vista_core.cli, vista_core.matching.match_files; "
-            "vista_core.cluster.parse_cluster_spec('local:2'); "
+    code = ("import sys, vista_core.runtime.cluster, vista_core.cli, vista_core.matching.match_files; "
+            "vista_core.runtime.cluster.parse_cluster_spec('local:2'); "
             "assert not {'dask', 'distributed'} & set(sys.modules), sorted({'dask', 'distributed'} & set(sys.modules))")
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=120)
 

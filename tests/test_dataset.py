@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from vista_core.cli import main
-from vista_core.dataset import DatasetError, check_sequence, load_sequence, read_tum, summary
-from vista_core.geometry import invert_pose
+from vista_core.data.sequence import DatasetError, check_sequence, load_sequence, read_tum, summary
+from vista_core.data.geometry import invert_pose
 
 
 @pytest.fixture()

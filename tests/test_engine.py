@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import SHARED
-from vista_core.evaluation import pair_labels, pr_curve, recall_at_precision, summarize
+from vista_core.evaluation.protocol import pair_labels, pr_curve, recall_at_precision, summarize
 from vista_core.matching import clipper
 from vista_core.matching import submaps as SM
 from vista_core.matching.engine import Cancelled, PairEngine, PairInputs, PairTooLarge, match_points

@@ -11,9 +11,9 @@ import socket
 import numpy as np
 import pytest
 
-from vista_core import fleet as F
+from vista_core.localization import fleet as F
 from vista_core.cli import main
-from vista_core.geometry import make_pose, rot_z
+from vista_core.data.geometry import make_pose, rot_z
 from vista_core.mapping.runs import load_run
 from vista_core.params import VistaParams
 
@@ -105,7 +105,7 @@ def test_a_worker_killed_mid_fleet_costs_only_its_tasks(fleet_runs, local_fleet)
     import signal
     import threading
     from distributed import Client, LocalCluster
-    from vista_core import cluster as C
+    from vista_core.runtime import cluster as C
     from vista_core.params import load
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, **C.LOCAL_CLUSTER_QUIET,
                            env=C.worker_environment(1))

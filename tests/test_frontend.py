@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vista_core.cli import main
-from vista_core.dataset import load_sequence
+from vista_core.data.sequence import load_sequence
 from vista_core.params import TrackingParams, VistaParams
 from vista_core.frontend.classical import grid_prompts, segment
 from vista_core.frontend.quality import track_quality

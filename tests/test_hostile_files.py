@@ -29,14 +29,14 @@ from tests.forge import (deflate, forge_map, join_map, npy_header, npz_members, 
                          rewrite_npz, split_map, zero_bomb)
 from vista_core.cli import main
 from vista_core.errors import VistaError
-from vista_core.evaluation import run_evaluate
+from vista_core.evaluation.protocol import run_evaluate
 from vista_core.frontend.tracks import TrackFormatError
 from vista_core.mapping import landmark_map as LM
 from vista_core.mapping.landmark_map import MapFormatError
 from vista_core.mapping.runs import RunError, load_run, run_map
 from vista_core.matching.match_files import check_against_maps, load_match, run_match
 from vista_core.matching.search import SearchError
-from vista_core.npz import Member, read_npz
+from vista_core.data.npz import Member, read_npz
 from vista_core.params import VistaParams
 
 PARAMS = VistaParams().replace(submaps={"max_landmarks": 15})
@@ -607,7 +607,7 @@ def test_label_images_in_place_of_files_are_refused(tree, deadline):
 
 
 def test_a_sequence_that_changed_length_is_refused(tree):
-    from vista_core.dataset import DatasetError
+    from vista_core.data.sequence import DatasetError
     info = json.loads((tree / "a/run.json").read_text())
     info["frames"] = FRAMES + 1
     (tree / "a/run.json").write_text(json.dumps(info))

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from vista_core.cli import main
-from vista_core.dataset import (Camera, DatasetError, GroundTruthObject, check_sequence, format_tum, load_sequence,
+from vista_core.data.sequence import (Camera, DatasetError, GroundTruthObject, check_sequence, format_tum, load_sequence,
                                 summary, write_camera, write_groundtruth)
 from vista_core.errors import VistaError
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from vista_core.cli import main
-from vista_core.evaluation import pair_relevance, run_evaluate, true_transform
-from vista_core.localization import LocalizationError, load_localization, localization_error, localize
+from vista_core.evaluation.protocol import pair_relevance, run_evaluate, true_transform
+from vista_core.localization.answer import LocalizationError, load_localization, localization_error, localize
 from vista_core.mapping.runs import load_run, run_map
 from vista_core.matching.match_files import load_match, run_match
 from vista_core.params import VistaParams

@@ -15,7 +15,7 @@ import pytest
 
 from tests import pool_jobs
 from vista_core.errors import VistaError
-from vista_core.parallel import WorkerDied, imap, parallel_map
+from vista_core.runtime.parallel import WorkerDied, imap, parallel_map
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to see processes end")

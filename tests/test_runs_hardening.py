@@ -20,7 +20,7 @@ import vista_core
 from vista_core import params as P
 from vista_core.cli import main
 from vista_core.errors import VistaError
-from vista_core.io_utils import atomic_directory, atomic_write_bytes
+from vista_core.data.files import atomic_directory, atomic_write_bytes
 from vista_core.mapping import landmark_map as LM
 from vista_core.matching.submaps import MAX_WINDOWS
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from vista_core.cli import main
-from vista_core.dataset import check_sequence, load_sequence
-from vista_core.geometry import invert_pose, roll_pitch_yaw, wrap_angle
+from vista_core.data.sequence import check_sequence, load_sequence
+from vista_core.data.geometry import invert_pose, roll_pitch_yaw, wrap_angle
 from vista_core.simulation.appearance import SEASONS
 from vista_core.simulation.layout import build_layout
 from vista_core.simulation.simulate import SimulationConfig, odometry, simulate
@@ -168,7 +168,7 @@ def test_odometry_frames_differ_between_sequences(make_sequence):
 
 def test_takeoff_frames_are_a_few_degrees_apart(make_sequence):
     """Flights from one pad share nearly one odometry frame; random frames are far apart; images do not change."""
-    from vista_core.geometry import roll_pitch_yaw
+    from vista_core.data.geometry import roll_pitch_yaw
     from vista_core.simulation.simulate import TAKEOFF_HEADING_SD_DEG
     flights = [("nadir", "lawnmower", 0), ("oblique", "loop", 1), ("nadir", "lawnmower", 2)]
     take = [load_sequence(make_sequence(scene="highbay-1", camera=c, trajectory=t, frames=3, seed=s,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vista_core.matching import submaps as SM
-from vista_core.geometry import make_pose, rot_z
+from vista_core.data.geometry import make_pose, rot_z
 from vista_core.mapping.landmark_map import ellipsoid_instances
 from vista_core.params import VistaParams
 from vista_core.matching.rematch import Cancelled, Rematcher
@@ -67,7 +67,7 @@ def test_ellipsoid_instances_reproduce_the_covariance():
     m = rng.normal(size=(20, 3, 3))
     cov = m @ m.transpose(0, 2, 1) + 0.01 * np.eye(3)
     wxyz, radii = ellipsoid_instances(cov, 2.0)
-    from vista_core.geometry import quat_to_matrix
+    from vista_core.data.geometry import quat_to_matrix
     r = quat_to_matrix(wxyz[:, [1, 2, 3, 0]])
     rebuilt = r @ (radii[:, :, None] ** 2 * np.eye(3)) @ r.transpose(0, 2, 1)
     assert np.allclose(rebuilt, 4.0 * cov, atol=1e-9)
@@ -196,7 +196,7 @@ def test_recomputer_stays_responsive_under_extreme_settings(viewer_runs):
 
 
 def test_inspector_plot_is_the_evaluation_curve(viewer_runs):
-    from vista_core.evaluation import pr_points, run_evaluate
+    from vista_core.evaluation.protocol import pr_points, run_evaluate
     from vista_viewer import state as ST
     data = ST.load_data(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
     rec = ST.Recomputer(data, workers=1)
@@ -354,7 +354,7 @@ def test_bad_states_are_reported_not_fatal(viewer_runs, app_factory, tmp_path):
 
 
 def test_demo_reuses_a_shipped_match_only_for_identical_inputs(viewer_runs, tmp_path):
-    from vista_core import demo
+    from vista_core.experiments import demo
     paths = demo.DemoPaths(tmp_path / "data")
     shutil.copytree(viewer_runs["nadir"], paths.run("nadir"))
     shutil.copytree(viewer_runs["oblique"], paths.run("oblique"))

@@ -55,7 +55,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     # no first line here: check is quick and scripts read its stdout ("ok" or nothing)
-    from vista_core.dataset import check_sequence, load_sequence, summary
+    from vista_core.data.sequence import check_sequence, load_sequence, summary
     seq = load_sequence(args.sequence)
     if not args.quick:
         check_sequence(seq, progress=not args.quiet)
@@ -93,7 +93,7 @@ def cmd_map(args: argparse.Namespace) -> int:
 
 def cmd_match(args: argparse.Namespace) -> int:
     _announce(args, f"{args.run_a} x {args.run_b} -> {args.out}")
-    from vista_core.cluster import executor_for
+    from vista_core.runtime.cluster import executor_for
     from vista_core.mapping.runs import load_run
     from vista_core.matching.match_files import run_match
     params = load_params(args)
@@ -111,7 +111,7 @@ def cmd_match(args: argparse.Namespace) -> int:
 
 def cmd_localize(args: argparse.Namespace) -> int:
     _announce(args, f"{args.run_b} in {args.run_a} -> {args.out}")
-    from vista_core.localization import run_localize
+    from vista_core.localization.answer import run_localize
     if args.match is not None and args.cluster.kind != "local":
         print("vista localize: --cluster has no effect with --match (nothing is searched)", file=sys.stderr)
     info = run_localize(args.run_a, args.run_b, args.out, load_params(args), args.match, args.overwrite, args.workers,
@@ -128,7 +128,7 @@ def cmd_localize(args: argparse.Namespace) -> int:
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:
-    from vista_core.fleet import run_fleet
+    from vista_core.localization.fleet import run_fleet
     data = run_fleet(args.runs, args.out, load_params(args), args.cluster, args.workers, args.overwrite, args.quiet,
                      progress=not args.quiet)
     used = sum(p["used"] for p in data["pairs"])
@@ -143,7 +143,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     _announce(args, f"{args.name} -> {args.out}")
-    from vista_core.experiments import run_experiment
+    from vista_core.experiments.runner import run_experiment
     run_experiment(args.name, args.out, args.workers, args.quiet, seeds=args.seeds, cluster=args.cluster)
     print(f"wrote {args.out / f'results-{args.name}.md'} and {args.out / f'results-{args.name}.json'}")
     return 0
@@ -151,7 +151,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     print(f"[evaluate] {args.match}", flush=True)
-    from vista_core.evaluation import run_evaluate
+    from vista_core.evaluation.protocol import run_evaluate
     params = load_params(args) if (args.preset or args.params) else None
     res = run_evaluate(args.match, args.json, args.plot, params)
     r = res["recall_at_precision"]
@@ -186,7 +186,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_track_quality(args: argparse.Namespace) -> int:
     import json
     import cv2
-    from vista_core.io_utils import atomic_write_text
+    from vista_core.data.files import atomic_write_text
     from vista_core.mapping.runs import RunError, load_run
     from vista_core.frontend.quality import track_quality
     run = load_run(args.run)
@@ -213,7 +213,7 @@ def cmd_track_quality(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from vista_core.cluster import add_cluster_argument
+    from vista_core.runtime.cluster import add_cluster_argument
     from vista_core.mapping.runs import TRACKERS
     from vista_core.simulation.appearance import SEASONS
     from vista_core.simulation.layout import SCENES
@@ -308,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_cluster_argument(p)
     p.set_defaults(func=cmd_fleet)
 
-    from vista_core.experiments import EXPERIMENTS
+    from vista_core.experiments.runner import EXPERIMENTS
     p = sub.add_parser("experiment", help="run a named experiment end to end (resumable): tables, curves, JSON")
     p.add_argument("name", choices=tuple(EXPERIMENTS))
     p.add_argument("--out", type=Path, required=True)

@@ -7,7 +7,7 @@ Experiment 0 column and a forest scene scaled to drone altitude.
 
 A component declares its own parameters the same way: a frozen dataclass deriving from
 ``ParamSection`` with ``param(...)`` fields. The front-end backends registered in
-``vista_core.components`` each bring one such section (``classical``, ``flow``, ``sam``,
+``vista_core.frontend.registry`` each bring one such section (``classical``, ``flow``, ``sam``,
 ``sam2``); they travel inside ``VistaParams`` and parameter files like the stages' own.
 """
 
@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, ClassVar, Mapping
 
-from vista_core import components
+from vista_core.frontend import registry as components
 from vista_core.errors import VistaError
 
 
@@ -477,7 +477,7 @@ def _parse_yaml(text: str, path: Path) -> Any:
 
 def load(path: str | os.PathLike, base: VistaParams | None = None) -> VistaParams:
     """Read a YAML (.yaml/.yml) or TOML (.toml) file; fields it omits keep ``base``'s values."""
-    from vista_core.io_utils import read_bytes
+    from vista_core.data.files import read_bytes
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".toml", ".yaml", ".yml"):
@@ -544,7 +544,7 @@ def save(params: VistaParams, path: str | os.PathLike) -> None:
     suffix = path.suffix.lower()
     if suffix not in (".toml", ".yaml", ".yml"):
         raise ParameterError(f"{path}: unknown parameter file type (use .yaml, .yml or .toml)")
-    from vista_core.io_utils import atomic_write_text
+    from vista_core.data.files import atomic_write_text
     atomic_write_text(path, dumps(params, "toml" if suffix == ".toml" else "yaml"))
 
 

@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from vista_core import evaluation
+from vista_core.evaluation import protocol as evaluation
 from vista_core.errors import VistaError
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE
 from vista_core.params import VistaParams

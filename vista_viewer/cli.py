@@ -45,7 +45,7 @@ def export(args: argparse.Namespace, params) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     print(f"[demo] preparing the default pair (highbay-1, nadir and oblique) under {args.data}/", flush=True)
-    from vista_core import demo
+    from vista_core.experiments import demo
     from vista_core.cli import load_params
     paths = demo.prepare(args.data, load_params(args), fresh=args.fresh, workers=args.workers)
     if args.no_view:

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Callable, Iterator
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.geometry import make_pose, matrix_to_quat, quat_to_matrix
+from vista_core.data.geometry import make_pose, matrix_to_quat, quat_to_matrix
 from vista_viewer import layers as L
 from vista_viewer import panels as P
 from vista_viewer import scene as S
@@ -224,7 +224,7 @@ def export_demo(source: "ViewerApp | ST.InspectorData", out_dir: str | Path, *, 
 
     Shows ``pair`` (default: the strongest). The folder appears whole or not at all.
     """
-    from vista_core.io_utils import atomic_directory
+    from vista_core.data.files import atomic_directory
     from vista_viewer.app import ViewerApp
     out = Path(out_dir)
     if out.exists() and not overwrite:

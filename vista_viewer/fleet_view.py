@@ -35,7 +35,7 @@ class FleetScene:
 
 def fleet_scene(folder: str | Path, max_points: int = MAX_POINTS_PER_MAP) -> FleetScene:
     """What ``vista view FLEET`` draws, from FLEET/fleet.json and the runs' maps."""
-    from vista_core.fleet import load_fleet
+    from vista_core.localization.fleet import load_fleet
     from vista_core.mapping.runs import load_run
     folder = Path(folder)
     data = load_fleet(folder)

@@ -114,6 +114,6 @@ def subsample(n: int, most: int) -> np.ndarray:
 
 def pose_wxyz_position(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """viser's (wxyz, position) of 4x4 poses ((..., 4), (..., 3))."""
-    from vista_core.geometry import matrix_to_quat
+    from vista_core.data.geometry import matrix_to_quat
     q = matrix_to_quat(np.asarray(T)[..., :3, :3])
     return q[..., [3, 0, 1, 2]], np.asarray(T)[..., :3, 3]

@@ -22,10 +22,10 @@ from typing import Callable
 
 import numpy as np
 
-from vista_core import evaluation
-from vista_core.dataset import DatasetError, Sequence
+from vista_core.evaluation import protocol as evaluation
+from vista_core.data.sequence import DatasetError, Sequence
 from vista_core.errors import VistaError
-from vista_core.localization import Localization, localization_error, localize, succeeded
+from vista_core.localization.answer import Localization, localization_error, localize, succeeded
 from vista_core.mapping.runs import Run, load_run
 from vista_core.matching.match_files import check_against_maps, load_match
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
@@ -425,7 +425,7 @@ def localization_text(data: InspectorData, snap: Snapshot) -> str:
             f"{len(loc.supporting_pairs)} submap pairs, the next answer {loc.second_support:.0f}")
     if loc.T_ab is None:
         return head
-    from vista_core.geometry import roll_pitch_yaw
+    from vista_core.data.geometry import roll_pitch_yaw
     r, p_, y = np.degrees(roll_pitch_yaw(loc.T_ab[:3, :3]))
     t = loc.T_ab[:3, 3]
     lines = [head, f"T_AB: yaw {y:.1f}°, roll {r:.1f}°, pitch {p_:.1f}°, t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) m"]

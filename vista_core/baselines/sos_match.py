@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
                    args.overwrite, args.workers, progress=True)
     print(f"{info['n_pairs']} pairs, {info['time_per_pair_ms']['mean']:.1f} ms per pair")
     if args.evaluate:
-        from vista_core.evaluation import run_evaluate
+        from vista_core.evaluation.protocol import run_evaluate
         res = run_evaluate(args.out, Path(args.out) / "evaluation.json", params=prm)
         print(json.dumps(res["recall_at_precision"]))
     return 0

@@ -2,7 +2,7 @@
 
 A segmenter turns a frame into masks of distinct objects (segment-everything); a propagator
 carries the current masks from one frame to the next. Each is a class registered by name in
-``vista_core.components`` with its parameter section as ``Params``; the tracker builds the
+``vista_core.frontend.registry`` with its parameter section as ``Params``; the tracker builds the
 ones ``tracking.segmenter`` and ``tracking.propagator`` name.
 
 Adding a backend: write a module with a class that follows ``Segmenter`` (or
@@ -17,7 +17,7 @@ from typing import ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 
-from vista_core import components
+from vista_core.frontend import registry as components
 from vista_core.frontend.frames import Frame, Segmentation
 from vista_core.params import ParamSection, ParameterError, VistaParams
 

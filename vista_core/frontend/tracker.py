@@ -106,7 +106,7 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None, progress: bool
     frames = (sequence.image(i) for i in range(len(sequence)))
     it = tracker.run(frames)
     if progress:
-        from vista_core.progress import wrap
+        from vista_core.runtime.progress import wrap
         it = wrap(it, len(sequence), f"tracking {sequence.root.name}", "frame")
     cols: list[list[np.ndarray]] = [[], [], [], []]
     for k, labels in it:

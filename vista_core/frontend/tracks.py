@@ -10,7 +10,7 @@ File format ``tracks.npz`` (numpy, loaded without pickle)::
     source_id (T,)   int32   ground-truth object id behind the track (0 = unknown)
     meta      ()     str     JSON: tracker, frame count, image size
 
-Loading (``load``) reads it with ``vista_core.npz.read_npz`` (exactly these members, dtypes
+Loading (``load``) reads it with ``vista_core.data.npz.read_npz`` (exactly these members, dtypes
 of the right kind, bounded sizes) and refuses, with a ``TrackFormatError`` naming the file,
 anything inconsistent: offsets that do not start at 0, end at D and grow by at least one
 per track; track ids that are not >= 1 and strictly ascending; frames that are negative,
@@ -33,8 +33,8 @@ from typing import Callable
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.io_utils import parse_json, short
-from vista_core.npz import Member, read_npz
+from vista_core.data.files import parse_json, short
+from vista_core.data.npz import Member, read_npz
 
 # tracks of a few hundred thousand detections take a few MiB; 256 MiB is far beyond any sequence
 MAX_FILE_BYTES = 256 << 20
@@ -94,7 +94,7 @@ def from_detections(track: np.ndarray, frame: np.ndarray, uv: np.ndarray, area: 
 
 
 def save(tracks: Tracks, path: str | os.PathLike) -> None:
-    from vista_core.io_utils import atomic_write_bytes
+    from vista_core.data.files import atomic_write_bytes
     buf = io.BytesIO()
     np.savez_compressed(buf, track_id=tracks.track_id, offsets=tracks.offsets, frame=tracks.frame, uv=tracks.uv,
                         area=tracks.area, source_id=tracks.source_id, meta=np.array(json.dumps(tracks.meta)))
@@ -205,7 +205,7 @@ def groundtruth_tracks(sequence, min_area: int = 30, progress: bool = False) -> 
     smaller than ``min_area`` pixels.
     """
     if sequence.mask_paths is None:
-        from vista_core.dataset import DatasetError
+        from vista_core.data.sequence import DatasetError
         raise DatasetError(sequence.root / "masks", "the groundtruth tracker needs masks/ (none in this sequence)")
     frames = range(len(sequence))
     if progress:

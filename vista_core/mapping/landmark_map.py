@@ -35,6 +35,7 @@ proves the file was not damaged, not that its writer was sane):
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -47,7 +48,7 @@ from typing import Callable
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.io_utils import MAX_JSON_DEPTH, parse_json, read_bytes, short
+from vista_core.data.files import MAX_JSON_DEPTH, parse_json, read_bytes, short
 
 MAGIC = b"VISTAMAP"
 VERSION = 2
@@ -208,7 +209,7 @@ def from_bytes(data: bytes, path: str | os.PathLike = "<bytes>") -> LandmarkMap:
 
 def save(m: LandmarkMap, path: str | os.PathLike) -> int:
     """Write atomically; returns the file size in bytes."""
-    from vista_core.io_utils import atomic_write_bytes
+    from vista_core.data.files import atomic_write_bytes
     data = to_bytes(m)
     atomic_write_bytes(path, data)
     return len(data)
@@ -226,7 +227,7 @@ def load(path: str | os.PathLike) -> LandmarkMap:
 def export_ply(m: LandmarkMap, path: str | os.PathLike) -> None:
     """Landmark positions as a PLY point cloud."""
     import trimesh
-    from vista_core.io_utils import atomic_write_bytes
+    from vista_core.data.files import atomic_write_bytes
     cloud = trimesh.PointCloud(m.mu if len(m) else np.zeros((0, 3)))
     atomic_write_bytes(path, cloud.export(file_type="ply"))
 
@@ -247,7 +248,7 @@ def ellipsoid_mesh(mu: np.ndarray, cov: np.ndarray, k_sigma: float = 2.0, subdiv
 def ellipsoid_instances(cov: np.ndarray, k_sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     """Per landmark, the rotation (wxyz quaternion, (N, 4)) and per-axis radii ((N, 3), m) that
     turn a unit sphere into its k-sigma covariance ellipsoid."""
-    from vista_core.geometry import matrix_to_quat
+    from vista_core.data.geometry import matrix_to_quat
     cov = np.asarray(cov, float).reshape(-1, 3, 3)
     if len(cov) == 0:
         return np.zeros((0, 4)), np.zeros((0, 3))
@@ -260,10 +261,19 @@ def ellipsoid_instances(cov: np.ndarray, k_sigma: float = 2.0) -> tuple[np.ndarr
 def export_ellipsoids_glb(m: LandmarkMap, path: str | os.PathLike, k_sigma: float = 2.0) -> None:
     """Covariance ellipsoids (k-sigma) as one GLB mesh."""
     import trimesh
-    from vista_core.io_utils import atomic_write_bytes
+    from vista_core.data.files import atomic_write_bytes
     if len(m) == 0:
         data = trimesh.Scene().export(file_type="glb")
     else:
         v, f = ellipsoid_mesh(m.mu, m.cov, k_sigma)
         data = trimesh.Trimesh(v, f, process=False).export(file_type="glb")
     atomic_write_bytes(path, data)
+
+
+def map_digest(path: str | os.PathLike) -> str:
+    """Digest of a map's landmarks (not its header, which names the source sequence's path)."""
+    m = load(path)
+    h = hashlib.sha256()
+    for arr in (m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame, m.sizes):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()

@@ -31,8 +31,8 @@ import numpy as np
 
 from vista_core.mapping import landmark_map
 from vista_core.frontend import tracks as tracks_mod
-from vista_core.dataset import DatasetError, Sequence, load_sequence
-from vista_core.io_utils import path_state, read_bytes, read_json, short
+from vista_core.data.sequence import DatasetError, Sequence, load_sequence
+from vista_core.data.files import path_state, read_bytes, read_json, short
 from vista_core.params import VistaParams, check_recorded, to_dict
 from vista_core.mapping.sizes import object_sizes
 from vista_core.mapping.triangulation import OK, triangulate_tracks
@@ -148,7 +148,7 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
 def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaParams, tracker: str = "auto",
             overwrite: bool = False, workers: int = 0, progress: bool = True) -> dict:
     """``vista map``: write RUN from SEQUENCE; returns run.json's content."""
-    from vista_core.io_utils import atomic_directory, atomic_write_text
+    from vista_core.data.files import atomic_directory, atomic_write_text
     t0 = time.perf_counter()
     seq = load_sequence(sequence)
     if Path(out).exists() and not overwrite:

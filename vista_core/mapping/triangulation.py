@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vista_core.dataset import Camera
-from vista_core.parallel import parallel_map
+from vista_core.data.sequence import Camera
+from vista_core.runtime.parallel import parallel_map
 from vista_core.params import MappingParams
 
 OK, TOO_FEW, DEGENERATE, BEHIND, NOT_CONVERGED, REPROJECTION = range(6)

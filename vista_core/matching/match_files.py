@@ -11,7 +11,7 @@
 ``load_match`` refuses (``SearchError`` naming the file) anything but a folder whose
 match.json is a JSON object with ``run_a``/``run_b`` non-empty strings, ``params`` (if
 present) a table ``vista_core.params.from_dict`` accepts and counts (if present) that agree
-with the arrays; whose npz files hold exactly their arrays (``vista_core.npz``: dtype kinds,
+with the arrays; whose npz files hold exactly their arrays (``vista_core.data.npz``: dtype kinds,
 shapes, sizes); and whose arrays agree: per map, submap offsets start at 0, grow by at
 least one and end at the member count, members are strictly ascending within a submap
 and index the map's inlier flags (one per landmark); per pair, sub_a/sub_b index the
@@ -31,11 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-from vista_core.io_utils import read_json, short
+from vista_core.data.files import read_json, short
 from vista_core.matching import submaps as submaps_mod
 from vista_core.matching.pairs import PairSet
 from vista_core.matching.search import PairExecutor, SearchError, SearchResult, search
-from vista_core.npz import Member, read_npz
+from vista_core.data.npz import Member, read_npz
 from vista_core.params import VistaParams, check_recorded, to_dict
 
 PAIR_KEYS = tuple(PairSet.__dataclass_fields__)
@@ -75,7 +75,7 @@ def _submaps_arrays(s: submaps_mod.Submaps, prefix: str) -> dict:
 
 def save_match(result: SearchResult, out: str | os.PathLike, extra: dict, overwrite: bool = False) -> None:
     """Write MATCH (whole or not at all); ``extra`` joins match.json (runs, parameters, method)."""
-    from vista_core.io_utils import atomic_directory, atomic_write_bytes, atomic_write_text
+    from vista_core.data.files import atomic_directory, atomic_write_bytes, atomic_write_text
     with atomic_directory(out, overwrite) as tmp:
         buf = io.BytesIO()
         np.savez_compressed(buf, **result.pairs.arrays())
@@ -218,7 +218,7 @@ def run_match(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.
     """``vista match``: search RUN_A x RUN_B, write MATCH; returns match.json's content.
 
     ``cluster``: where the pairs run: None (``workers`` threads here) or an open executor
-    (``vista_core.cluster.open_cluster``; its opener closes it).
+    (``vista_core.runtime.cluster.open_cluster``; its opener closes it).
     """
     from vista_core.mapping.runs import load_run
     if Path(out).exists() and not overwrite:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vista_core.geometry import make_pose, roll_pitch_yaw
+from vista_core.data.geometry import make_pose, roll_pitch_yaw
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, is_pruned
 
 

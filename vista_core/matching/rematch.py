@@ -27,7 +27,7 @@ from vista_core.matching.engine import Cancelled, PairEngine, PairInputs
 from vista_core.matching.pairs import FILTERED, PairResult, PairSet, time_stats
 from vista_core.matching.prefilter import candidate_mask
 from vista_core.matching.search import SearchResult, all_pairs, check_search_size
-from vista_core.parallel import worker_count
+from vista_core.runtime.parallel import worker_count
 from vista_core.params import VistaParams
 
 MAX_CACHED_PAIRS = 500_000

@@ -21,14 +21,14 @@ from typing import Callable, Protocol
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.geometry import roll_pitch_yaw
+from vista_core.data.geometry import roll_pitch_yaw
 from vista_core.matching import clipper
 from vista_core.matching import submaps as submaps_mod
 from vista_core.matching.engine import PairEngine, PairInputs, size_similarity
 from vista_core.matching.pairs import FILTERED, MIN_TRANSFORM_SIZE, PairResult, PairSet, is_pruned, time_stats
 from vista_core.matching.prefilter import candidate_mask
 from vista_core.matching.registration import transform_of
-from vista_core.parallel import worker_count
+from vista_core.runtime.parallel import worker_count
 from vista_core.params import VistaParams
 
 
@@ -99,7 +99,7 @@ def pair_inputs(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.S
 
 
 class PairExecutor(Protocol):
-    """Where a search's pairs run (``vista_core.cluster``: threads here, or a Dask cluster)."""
+    """Where a search's pairs run (``vista_core.runtime.cluster``: threads here, or a Dask cluster)."""
 
     def match_pairs(self, inputs: PairInputs, pairs: np.ndarray, run: np.ndarray,
                     on_pairs: Callable[[int], None] | None = None) -> tuple[PairSet, dict]:
@@ -128,7 +128,7 @@ def search(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submap
     """Match every submap of A with every submap of B (or only ``pairs``, (P, 2) submap indices).
 
     The pairs run on the compiled path (``engine``), ``workers`` threads (0: every core), or
-    on ``cluster`` when given (``vista_core.cluster.open_cluster``; ``workers`` then does not apply).
+    on ``cluster`` when given (``vista_core.runtime.cluster.open_cluster``; ``workers`` then does not apply).
     ``sizes``: per-landmark object sizes of A and B for the size term (see module docstring).
     """
     if len(sub_a) == 0 or len(sub_b) == 0:
@@ -145,7 +145,7 @@ def search(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submap
     inputs = pair_inputs(points_a, points_b, sub_a, sub_b, params, sizes)
     bar = None
     if progress:
-        from vista_core.progress import bar as make_bar
+        from vista_core.runtime.progress import bar as make_bar
         bar = make_bar(int(run.sum()), progress if isinstance(progress, str) else "matching submap pairs", "pair")
     lock = threading.Lock()
 

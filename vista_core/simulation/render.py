@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from vista_core.dataset import Camera
+from vista_core.data.sequence import Camera
 from vista_core.simulation.appearance import Appearance
 
 

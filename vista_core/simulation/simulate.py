@@ -13,11 +13,11 @@ import cv2
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.dataset import Camera, GroundTruthObject, format_tum, write_camera, write_groundtruth
-from vista_core.geometry import invert_pose, make_pose, rot_z
-from vista_core.io_utils import atomic_directory, atomic_write_text
-from vista_core.parallel import imap, worker_count
-from vista_core.progress import bar as progress_bar
+from vista_core.data.sequence import Camera, GroundTruthObject, format_tum, write_camera, write_groundtruth
+from vista_core.data.geometry import invert_pose, make_pose, rot_z
+from vista_core.data.files import atomic_directory, atomic_write_text
+from vista_core.runtime.parallel import imap, worker_count
+from vista_core.runtime.progress import bar as progress_bar
 from vista_core.simulation import render as render_mod
 from vista_core.simulation.appearance import INDOOR_SEASON, SEASONS, appearance_for
 from vista_core.simulation.layout import SCENES, build_layout

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from vista_core.geometry import make_pose
+from vista_core.data.geometry import make_pose
 
 TRAJECTORIES = ("lawnmower", "lawnmower-cross", "loop", "random")
 

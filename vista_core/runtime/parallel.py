@@ -185,7 +185,7 @@ def parallel_map(work: Callable[[Any, Any], Any], jobs: Sequence, shared: Any = 
     (and the stage, should a worker die)."""
     bar = None
     if progress:
-        from vista_core.progress import bar as make_bar
+        from vista_core.runtime.progress import bar as make_bar
         bar = make_bar(len(jobs), progress, unit)
     out = []
     try:

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairSet, is_hypothesis, time_stats
-from vista_core.geometry import roll_pitch_yaw
+from vista_core.data.geometry import roll_pitch_yaw
 from vista_core.matching.registration import transform_error
 from vista_core.params import EvaluationParams, VistaParams
 from vista_core.errors import VistaError
@@ -237,8 +237,8 @@ def summarize(pairs: PairSet, correct: np.ndarray, relevant: np.ndarray, s_max: 
 
 
 def evaluate_localization(match, run_a, run_b, params: VistaParams, t_true: np.ndarray) -> dict:
-    """The map-level answer of a search result and its error against the truth (see ``vista_core.localization``)."""
-    from vista_core.localization import localization_error, localize, succeeded
+    """The map-level answer of a search result and its error against the truth (see ``vista_core.localization.answer``)."""
+    from vista_core.localization.answer import localization_error, localize, succeeded
     loc = localize(match, run_a.map.mu, run_b.map.mu, run_a.map.cov, run_b.map.cov, params)
     out = {"status": loc.status, "confidence": loc.confidence, "support": loc.support,
            "second_support": loc.second_support, "supporting_pairs": int(len(loc.supporting_pairs)),
@@ -308,7 +308,7 @@ def plot_pr_curves(curves: dict[str, list[dict]], path: str | os.PathLike, title
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from vista_core.io_utils import atomic_write_bytes
+    from vista_core.data.files import atomic_write_bytes
     fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
     for label, curve in curves.items():
         rec, prec, s_max = pr_points(curve)
@@ -341,7 +341,7 @@ def plot_pr(result: dict, path: str | os.PathLike, title: str = "") -> None:
 def run_evaluate(match_path: str | os.PathLike, json_path=None, plot_path=None,
                  params: VistaParams | None = None) -> dict:
     """``vista evaluate``: evaluate MATCH against the ground truth of its two runs."""
-    from vista_core.io_utils import atomic_write_text
+    from vista_core.data.files import atomic_write_text
     from vista_core.mapping.runs import load_run
     from vista_core.params import from_dict
     from vista_core.matching.match_files import load_match

@@ -186,7 +186,7 @@ class LocalExecutor:
 
     def thread_count(self, params: "VistaParams | None" = None) -> int:
         """Threads a batch of pairs runs on."""
-        from vista_core.parallel import worker_count
+        from vista_core.runtime.parallel import worker_count
         return worker_count(self.threads or (params.search.workers if params is not None else 0))
 
     def map(self, work: Callable[[Any, Any], Any], shared: Any, jobs: Sequence,
@@ -214,7 +214,7 @@ class LocalExecutor:
 
 def code_digest() -> str:
     """Digest of the code a batch runs (the search's import closure and this module), to compare machines."""
-    from vista_core.provenance import search_code_digest
+    from vista_core.data.provenance import search_code_digest
     return hashlib.sha256(search_code_digest().encode() + Path(__file__).read_bytes()).hexdigest()
 
 
@@ -294,7 +294,7 @@ class DaskExecutor:
                 bad.append(f"worker {w} runs other VISTA code (from {r.get('path')})")
         if bad:
             raise ClusterError(f"cluster {self.label}: " + "; ".join(bad) + "; start the workers with this "
-                               f"checkout ({Path(__file__).resolve().parent.parent}) on their PYTHONPATH")
+                               f"checkout ({Path(__file__).resolve().parents[2]}) on their PYTHONPATH")
         # a task, not Client.run: loading the kernels takes a second, which must not block a worker's event loop
         warm = [self.client.submit(_warm, workers=[w], allow_other_workers=False, pure=False) for w in new]
         for w, fut in zip(new, warm):
@@ -312,11 +312,11 @@ class DaskExecutor:
             r = self.client.run_on_scheduler(_probe)
         except Exception as exc:  # noqa: BLE001 - the scheduler's own error, as it sent it
             raise ClusterError(f"cluster {self.label}: the scheduler cannot import VISTA ({type(exc).__name__}: "
-                               f"{exc}); start it with this checkout ({Path(__file__).resolve().parent.parent}) "
+                               f"{exc}); start it with this checkout ({Path(__file__).resolve().parents[2]}) "
                                f"on its PYTHONPATH") from None
         if r.get("digest") != self._digest:
             raise ClusterError(f"cluster {self.label}: the scheduler runs other VISTA code (from {r.get('path')}); "
-                               f"start it with this checkout ({Path(__file__).resolve().parent.parent}) "
+                               f"start it with this checkout ({Path(__file__).resolve().parents[2]}) "
                                f"on its PYTHONPATH")
         self._scheduler_checked = True
 

@@ -356,7 +356,7 @@ class DaskSteps:
 
     def result(self, fut):
         """A task's result; a lost cluster as a ClusterError, a step's own error as it was raised."""
-        from vista_core.cluster import _cluster_failure
+        from vista_core.runtime.cluster import _cluster_failure
         try:
             return fut.result()
         except Exception as exc:
@@ -452,8 +452,8 @@ def _match_evaluate(out: str, cond: Condition, k: int, method: str, search_s: fl
     """Evaluation (with the map-level localisation) and labels of a searched flight pair; evaluation.json's content.
 
     Pure and single-threaded enough to run as a Dask task; labels.npz, written last, marks the step done."""
-    from vista_core.evaluation import evaluate, pair_correct, pair_relevance, true_transform
-    from vista_core.io_utils import atomic_write_bytes, atomic_write_text
+    from vista_core.evaluation.protocol import evaluate, pair_correct, pair_relevance, true_transform
+    from vista_core.data.files import atomic_write_bytes, atomic_write_text
     from vista_core.mapping.runs import load_run
     from vista_core.matching.match_files import load_match
     out = Path(out)
@@ -487,7 +487,7 @@ def _match_evaluate(out: str, cond: Condition, k: int, method: str, search_s: fl
 
 def _orb(out: Path, cond: Condition, k: int, workers: int, quiet: bool) -> Path:
     from vista_core.baselines.orb_ransac import OrbParams, run_orb
-    from vista_core.io_utils import atomic_write_text
+    from vista_core.data.files import atomic_write_text
     fa, fb = cond.flights(k)
     folder = out / "orb" / f"{cond.slug}-s{k}"
     if not (folder / "wall.json").exists():
@@ -513,13 +513,13 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
 
 
 def _recall(curve: list[dict]) -> dict:
-    from vista_core.evaluation import recall_at_precision
+    from vista_core.evaluation.protocol import recall_at_precision
     return {str(lv): recall_at_precision(curve, lv / 100) for lv in (100, 90, 80, 50)}
 
 
 def pool_method(folders: list[Path], orb: bool = False) -> dict:
     """Figures of one method over the flight pairs' folders: pooled curves, localisation, cost."""
-    from vista_core.evaluation import pr_curve
+    from vista_core.evaluation.protocol import pr_curve
     per_pair = []
     arrays: dict[str, list[np.ndarray]] = {}
     for f in folders:
@@ -589,8 +589,8 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
     every search's submap pairs in batches over its workers; DIR must then be a folder every
     worker can reach. None (or "local"): as before, processes and threads of this machine.
     """
-    from vista_core.cluster import DaskExecutor, executor_for
-    from vista_core.parallel import worker_count
+    from vista_core.runtime.cluster import DaskExecutor, executor_for
+    from vista_core.runtime.parallel import worker_count
     if name not in EXPERIMENTS:
         raise ExperimentError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)})")
     exp = EXPERIMENTS[name]
@@ -614,8 +614,8 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
 def _run_conditions(exp: Experiment, n_seeds: int, out: Path, workers: int, quiet: bool,
                     steps: DaskSteps | None) -> dict:
     """The conditions x flight pairs x methods of ``exp`` (on ``steps``' cluster when given)."""
-    from vista_core.io_utils import atomic_write_text
-    from vista_core.parallel import parallel_map
+    from vista_core.data.files import atomic_write_text
+    from vista_core.runtime.parallel import parallel_map
     name = exp.name
     t0 = time.perf_counter()
     needs: dict[Flight, set[str]] = {}
@@ -701,9 +701,9 @@ def _condition_on_cluster(out: Path, cond: Condition, n_seeds: int, workers: int
 def _run_fleets(exp: Experiment, out: Path, workers: int, quiet: bool, steps: DaskSteps | None) -> dict:
     """A fleet experiment: each case's flights simulated and mapped, put in one frame by ``vista fleet``
     (DIR/fleets/CASE), and every map's placement compared with the truth."""
-    from vista_core.fleet import run_fleet
-    from vista_core.io_utils import atomic_write_text
-    from vista_core.parallel import parallel_map
+    from vista_core.localization.fleet import run_fleet
+    from vista_core.data.files import atomic_write_text
+    from vista_core.runtime.parallel import parallel_map
     name = exp.name
     t0 = time.perf_counter()
     jobs = [(str(out), f, [case.prompt], {case.prompt: case.params()}) for case in exp.fleets for f in case.flights]
@@ -744,7 +744,7 @@ def _run_fleets(exp: Experiment, out: Path, workers: int, quiet: bool, steps: Da
 def evaluate_fleet(fleet: dict, folder: Path, case: FleetCase | None = None) -> dict:
     """A fleet's maps against the truth (placement errors, see ``fleet.placement_errors``) and its costs:
     per map pair the search's submap pairs and seconds, per map its mapping time."""
-    from vista_core.fleet import placement_errors
+    from vista_core.localization.fleet import placement_errors
     from vista_core.mapping.runs import load_run
     runs = [load_run(m["run"]) for m in fleet["maps"]]
     truth = [r.sequence().groundtruth.T_world_odom for r in runs]
@@ -808,7 +808,7 @@ def fleet_markdown(results: dict) -> str:
 # ----------------------------------------------------------------------------- reporting
 
 def _plot(path: Path, title: str, row: dict) -> None:
-    from vista_core.evaluation import plot_pr_curves
+    from vista_core.evaluation.protocol import plot_pr_curves
     curves = {METHOD_LABELS[m]: r["pr_curve"] for m, r in row.items() if r.get("pr_curve")}
     if curves:
         plot_pr_curves(curves, path, f"{title} (pooled)")

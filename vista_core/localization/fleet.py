@@ -310,7 +310,7 @@ def check_runs(runs: list[str | os.PathLike]) -> list[Path]:
 
 def _prepare_folder(out: Path, runs: list[Path], overwrite: bool) -> None:
     """Make FLEET (or check that it is this fleet's), writing runs.json; refuse a folder that is another thing."""
-    from vista_core.io_utils import atomic_write_text, path_state, read_json
+    from vista_core.data.files import atomic_write_text, path_state, read_json
     import shutil
     state = path_state(out)
     if state not in ("missing", "dir"):
@@ -335,7 +335,7 @@ def _prepare_folder(out: Path, runs: list[Path], overwrite: bool) -> None:
 
 def _pair_done(folder: Path, run_a: Path, run_b: Path, params: VistaParams) -> dict | None:
     """loc.json of a finished pair made from these runs and parameters, else None."""
-    from vista_core.localization import LocalizationError, load_localization
+    from vista_core.localization.answer import LocalizationError, load_localization
     if not (folder / "loc.json").is_file():
         return None
     try:
@@ -350,7 +350,7 @@ def _pair_done(folder: Path, run_a: Path, run_b: Path, params: VistaParams) -> d
 
 def load_fleet(path: str | os.PathLike) -> dict:
     """fleet.json of a FLEET folder (or the file), checked for what readers use; a FleetError naming the file."""
-    from vista_core.io_utils import json_matrix, path_state, read_json
+    from vista_core.data.files import json_matrix, path_state, read_json
     path = Path(path)
     where = path / FLEET_FILE if path.is_dir() else path
     if path_state(where) == "missing":
@@ -378,7 +378,7 @@ def load_fleet(path: str | os.PathLike) -> dict:
 def export_landmarks(maps: list, poses: dict[int, np.ndarray], colors: np.ndarray, out: Path) -> dict:
     """landmarks.ply and landmarks.glb: every placed map's landmarks in the common frame, coloured by map."""
     import trimesh
-    from vista_core.io_utils import atomic_write_bytes
+    from vista_core.data.files import atomic_write_bytes
     pts, cols = [], []
     scene = trimesh.Scene()
     for k, m in enumerate(maps):
@@ -409,7 +409,7 @@ def localize_pairs(runs: list[Path], out: Path, params: VistaParams, executor=No
                    quiet: bool = True, progress: bool = False,
                    on_pair: Callable[[int, int, dict, bool, float], None] | None = None) -> dict[tuple[int, int], dict]:
     """Every pair's loc.json (reused when finished, else searched on ``executor`` and localised), in pair order."""
-    from vista_core.localization import run_localize
+    from vista_core.localization.answer import run_localize
     found: dict[tuple[int, int], dict] = {}
     pairs = all_map_pairs(len(runs))
     for n, (i, j) in enumerate(pairs):
@@ -437,8 +437,8 @@ def run_fleet(runs: list[str | os.PathLike], out: str | os.PathLike, params: Vis
     ``cluster``: where the searches' submap pairs run (None: ``workers`` threads here; a spec
     such as "local:2" or "tcp://HOST:PORT", or an open executor).
     """
-    from vista_core.cluster import executor_for
-    from vista_core.io_utils import atomic_write_text
+    from vista_core.runtime.cluster import executor_for
+    from vista_core.data.files import atomic_write_text
     from vista_core.mapping.runs import load_run
     t0 = time.perf_counter()
     paths = check_runs(list(runs))

@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from vista_core.io_utils import read_bytes, short
+from vista_core.data.files import read_bytes, short
 
 NPY_MAGIC = b"\x93NUMPY"
 # npy version -> (struct format of the header length, text encoding of the header)

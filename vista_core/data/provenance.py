@@ -9,20 +9,8 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-import numpy as np
-
 # the stage whose output the shipped result stands for; its digest covers every module it imports
 SEARCH_ENTRY = "vista_core.matching.search"
-
-
-def map_digest(path: Path) -> str:
-    """Digest of a map's landmarks (not its header, which names the source sequence's path)."""
-    from vista_core.mapping.landmark_map import load
-    m = load(path)
-    h = hashlib.sha256()
-    for arr in (m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame, m.sizes):
-        h.update(np.ascontiguousarray(arr).tobytes())
-    return h.hexdigest()
 
 
 def module_closure(entry: str) -> list[Path]:
@@ -32,7 +20,7 @@ def module_closure(entry: str) -> list[Path]:
     the search starts to use is covered without anyone listing it.
     """
     import ast
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     seen: dict[str, Path] = {}
     todo = [entry]
     while todo:
@@ -57,7 +45,7 @@ def module_closure(entry: str) -> list[Path]:
 def search_code_digest() -> str:
     """Digest of the modules a search result depends on: a changed search never reuses an old result."""
     h = hashlib.sha256()
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     for path in module_closure(SEARCH_ENTRY):
         h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
     return h.hexdigest()

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.geometry import roll_pitch_yaw, wrap_angle
+from vista_core.data.geometry import roll_pitch_yaw, wrap_angle
 from vista_core.matching.registration import arun
 from vista_core.params import LocalizationParams, VistaParams, to_dict
 
@@ -165,10 +165,10 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
 
     ``cluster``: where that search's submap pairs run: None (``workers`` threads here), a spec such
     as "local:2" or "tcp://HOST:PORT" (opened once the runs are loaded, closed after the search),
-    or an open executor (``vista_core.cluster.open_cluster``).
+    or an open executor (``vista_core.runtime.cluster.open_cluster``).
     """
-    from vista_core.cluster import executor_for
-    from vista_core.io_utils import atomic_directory, atomic_write_text
+    from vista_core.runtime.cluster import executor_for
+    from vista_core.data.files import atomic_directory, atomic_write_text
     from vista_core.mapping.runs import load_run
     from vista_core.matching.match_files import check_against_maps, load_match, run_match
     out = Path(out)
@@ -200,7 +200,7 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
 
 def load_localization(path: str | os.PathLike) -> dict:
     """A loc.json (or the LOC folder holding it), checked for the keys other tools read."""
-    from vista_core.io_utils import json_matrix, read_json
+    from vista_core.data.files import json_matrix, read_json
     path = Path(path)
     if path.is_dir():
         path = path / "loc.json"
