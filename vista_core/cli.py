@@ -324,6 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params_args(p)
     p.set_defaults(func=cmd_track_quality)
 
+    from vista_core.data.importers import add_import_parser
+    add_import_parser(sub)
+
     # commands of other packages (the viewer's `view` and `demo`): the core does not import them
     from importlib.metadata import entry_points
     for ep in sorted(entry_points(group="vista.commands"), key=lambda e: e.name):

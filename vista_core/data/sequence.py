@@ -10,6 +10,9 @@
       groundtruth.json       optional: {"T_world_odom": 4x4, "objects": [{"id", "center", "size", "label"}]}
       groundtruth_poses.txt  optional: camera-to-world poses, TUM, one line per image
       masks/                 optional: 16-bit PNG per image (same stem), pixel = object id, 0 = none
+      depth/                 optional: 16-bit PNG per image (same stem), pixel = depth along the optical
+                             axis times camera.json's "depth_scale" (default 1000: millimetres), 0 = none
+      import.json            optional metadata (a JSON object), written by `vista import`
       simulation.json        optional metadata (a JSON object), written by `vista simulate`
 
 Every refusal is a DatasetError whose message starts with the file (and line) at fault.
@@ -55,6 +58,8 @@ MAX_DISTORTION = 100.0                # |k1|, |k2|, |p1|, |p2|, |k3|
 MAX_COORDINATE_M = 1e6                # translations, object centres and sizes
 MAX_TIMESTAMP_S = 1e12                # TUM timestamps are seconds; 1e12 s is ~31700 years
 MAX_LABEL_CHARS = 256
+DEPTH_SCALE_RANGE = (1.0, 1e6)        # depth PNG units per metre: metres .. micrometres
+DEFAULT_DEPTH_SCALE = 1000.0          # millimetres, the OpenNI / ROS convention
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SIGNATURE = b"\xff\xd8"
@@ -99,6 +104,7 @@ class Camera:
     cx: float
     cy: float
     distortion: tuple[float, ...] = ()
+    depth_scale: float | None = None  # depth/ PNG units per metre; None: not given (DEFAULT_DEPTH_SCALE)
 
     @property
     def K(self) -> np.ndarray:
@@ -109,6 +115,8 @@ class Camera:
              "fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
         if self.distortion:
             d["distortion"] = list(self.distortion)
+        if self.depth_scale is not None:
+            d["depth_scale"] = self.depth_scale
         return d
 
 
@@ -145,6 +153,8 @@ class Sequence:
     groundtruth_poses: np.ndarray | None = None  # (N, 4, 4) camera-to-world
     mask_paths: tuple[Path, ...] | None = None
     meta: dict = field(default_factory=dict)
+    depth_paths: tuple[Path, ...] | None = None
+    imported: dict = field(default_factory=dict)  # import.json: how `vista import` made the sequence
 
     def __len__(self) -> int:
         return len(self.image_paths)
@@ -161,15 +171,27 @@ class Sequence:
 
     def mask(self, index: int) -> np.ndarray:
         """Ground-truth object ids of frame ``index`` (H, W) uint16."""
-        import cv2
         if self.mask_paths is None:
             raise DatasetError(self.root / "masks", "this sequence has no masks")
-        path = self.mask_paths[index]
-        m = _opencv_decode(path, _read_image_file(path), cv2.IMREAD_UNCHANGED, "mask")
+        return self._png16(self.mask_paths[index], "mask")
+
+    def depth(self, index: int) -> np.ndarray:
+        """Measured depth of frame ``index`` along the optical axis (H, W) float32 metres, NaN where none."""
+        if self.depth_paths is None:
+            raise DatasetError(self.root / "depth", "this sequence has no depth images")
+        raw = self._png16(self.depth_paths[index], "depth image")
+        scale = self.camera.depth_scale or DEFAULT_DEPTH_SCALE
+        out = raw.astype(np.float32) / np.float32(scale)
+        out[raw == 0] = np.nan
+        return out
+
+    def _png16(self, path: Path, what: str) -> np.ndarray:
+        import cv2
+        m = _opencv_decode(path, _read_image_file(path), cv2.IMREAD_UNCHANGED, what)
         if m.dtype != np.uint16 or m.ndim != 2:
-            raise DatasetError(path, f"mask must be a single-channel 16-bit PNG, got {m.dtype} with shape {m.shape}")
+            raise DatasetError(path, f"{what} must be a single-channel 16-bit PNG, got {m.dtype} with shape {m.shape}")
         if m.shape != (self.camera.height, self.camera.width):
-            raise DatasetError(path, f"mask is {m.shape[1]}x{m.shape[0]}, camera.json says "
+            raise DatasetError(path, f"{what} is {m.shape[1]}x{m.shape[0]}, camera.json says "
                                      f"{self.camera.width}x{self.camera.height}")
         return m
 
@@ -323,7 +345,13 @@ def read_camera(path: str | os.PathLike) -> Camera:
         raise DatasetError(path, "field 'distortion' must be a list of 4 or 5 finite numbers [k1, k2, p1, p2, k3]")
     if any(abs(k) > MAX_DISTORTION for k in coeffs):
         raise DatasetError(path, f"field 'distortion' has a coefficient of magnitude above {MAX_DISTORTION:g}: {coeffs}")
-    return Camera(int(w), int(h), fx, fy, cx, cy, tuple(coeffs))
+    depth_scale = None
+    if data.get("depth_scale") is not None:
+        depth_scale = _number(path, data, "depth_scale", True)
+        if not DEPTH_SCALE_RANGE[0] <= depth_scale <= DEPTH_SCALE_RANGE[1]:
+            raise DatasetError(path, f"field 'depth_scale' = {depth_scale:g} units per metre is outside "
+                                     f"{DEPTH_SCALE_RANGE[0]:g}..{DEPTH_SCALE_RANGE[1]:g}")
+    return Camera(int(w), int(h), fx, fy, cx, cy, tuple(coeffs), depth_scale)
 
 
 # ----------------------------------------------------------------------------- TUM poses
@@ -584,14 +612,14 @@ def _check_size(path: Path, what: str, size: tuple[int, int], camera: Camera) ->
         raise DatasetError(path, f"{what} is {size[0]}x{size[1]}, camera.json says {camera.width}x{camera.height}")
 
 
-def _verify_image(path: Path, camera: Camera, mask: bool) -> np.ndarray | None:
-    """Decode an image or mask file completely; refuses broken, truncated or wrongly sized ones.
-    Returns a mask's ids (H, W), None for an image."""
+def _verify_image(path: Path, camera: Camera, mask: bool, what: str = "") -> np.ndarray | None:
+    """Decode an image, mask or depth file completely; refuses broken, truncated or wrongly sized ones.
+    Returns a mask's (or depth image's) pixels (H, W), None for an image."""
     data = _read_image_file(path)
-    what = "mask" if mask else "image"
+    what = what or ("mask" if mask else "image")
     w, h, kind = _image_header(path, data)
     if mask and kind != "png16":
-        raise DatasetError(path, "mask must be a single-channel 16-bit PNG")
+        raise DatasetError(path, f"{what} must be a single-channel 16-bit PNG")
     _check_size(path, what, (w, h), camera)  # before decoding: nothing allocated for a wrong size
     im = _pillow_image(path, data)
     if kind == "jpeg" and not _scan_complete(path, data, im):
@@ -601,7 +629,7 @@ def _verify_image(path: Path, camera: Camera, mask: bool) -> np.ndarray | None:
         return None
     ids = np.asarray(im)
     if ids.dtype != np.uint16 or ids.ndim != 2:
-        raise DatasetError(path, f"mask must be a single-channel 16-bit PNG, decodes as {ids.dtype} {ids.shape}")
+        raise DatasetError(path, f"{what} must be a single-channel 16-bit PNG, decodes as {ids.dtype} {ids.shape}")
     return ids
 
 
@@ -637,29 +665,30 @@ def _present(path: Path) -> bool:
     return _state(path) != "missing"
 
 
-def _masks(root: Path, images: list[Path], camera: Camera) -> tuple[Path, ...]:
-    folder = root / "masks"
+def _per_image_png16(root: Path, name: str, what: str, images: list[Path], camera: Camera) -> tuple[Path, ...]:
+    """The 16-bit PNG of folder ``name`` (masks/, depth/) for each image, matched by stem."""
+    folder = root / name
     by_stem: dict[str, Path] = {}
     for p in _list_images(folder):
         if p.stem in by_stem:
-            raise DatasetError(p, f"a second mask for stem {shown_path(p.stem)!r} (also {shown_path(by_stem[p.stem].name)})")
+            raise DatasetError(p, f"a second {what} for stem {shown_path(p.stem)!r} (also {shown_path(by_stem[p.stem].name)})")
         by_stem[p.stem] = p
     stems: dict[str, Path] = {}
-    masks = []
+    found = []
     for img in images:
-        if img.stem in stems:  # masks are matched by stem: two images would share one
-            raise DatasetError(img, f"shares its stem with {shown_path(stems[img.stem].name)}; masks are matched by stem")
+        if img.stem in stems:  # matched by stem: two images would share one
+            raise DatasetError(img, f"shares its stem with {shown_path(stems[img.stem].name)}; {name}/ is matched by stem")
         stems[img.stem] = img
         m = by_stem.get(img.stem)
         if m is None:
-            raise DatasetError(folder, f"no mask for image {shown_path(img.name)} (expected {shown_path(img.stem)}.png)")
+            raise DatasetError(folder, f"no {what} for image {shown_path(img.name)} (expected {shown_path(img.stem)}.png)")
         w, h, kind = image_header_size(m)
         if kind != "png16":
-            what = "a JPEG" if kind.startswith("jpeg") else f"a PNG of another type ({kind})"
-            raise DatasetError(m, f"mask must be a single-channel 16-bit PNG, this is {what}")
-        _check_size(m, "mask", (w, h), camera)
-        masks.append(m)
-    return tuple(masks)
+            kind_text = "a JPEG" if kind.startswith("jpeg") else f"a PNG of another type ({kind})"
+            raise DatasetError(m, f"{what} must be a single-channel 16-bit PNG, this is {kind_text}")
+        _check_size(m, what, (w, h), camera)
+        found.append(m)
+    return tuple(found)
 
 
 def load_sequence(root: str | os.PathLike) -> Sequence:
@@ -688,9 +717,11 @@ def load_sequence(root: str | os.PathLike) -> Sequence:
         _, gt_poses = read_tum(root / "groundtruth_poses.txt")
         if len(gt_poses) != len(images):
             raise DatasetError(root / "groundtruth_poses.txt", f"{len(gt_poses)} poses for {len(images)} images")
-    masks = _masks(root, images, camera) if _present(root / "masks") else None
+    masks = _per_image_png16(root, "masks", "mask", images, camera) if _present(root / "masks") else None
+    depth = _per_image_png16(root, "depth", "depth image", images, camera) if _present(root / "depth") else None
     meta = read_metadata(root / "simulation.json") if _present(root / "simulation.json") else {}
-    return Sequence(root, camera, stamps, poses, tuple(images), gt, gt_poses, masks, meta)
+    imported = read_metadata(root / "import.json") if _present(root / "import.json") else {}
+    return Sequence(root, camera, stamps, poses, tuple(images), gt, gt_poses, masks, meta, depth, imported)
 
 
 def check_sequence(seq: Sequence, progress: bool = False) -> None:
@@ -711,6 +742,8 @@ def check_sequence(seq: Sequence, progress: bool = False) -> None:
                     bad = ids[(ids != 0) & ~np.isin(ids, known)]
                     if len(bad):
                         raise DatasetError(seq.mask_paths[i], f"object ids {bad[:5].tolist()} are not in groundtruth.json")
+            if seq.depth_paths is not None:
+                _verify_image(seq.depth_paths[i], seq.camera, mask=True, what="depth image")
             if bar is not None:
                 bar.update()
     finally:
@@ -776,6 +809,11 @@ def summary(seq: Sequence) -> str:
                      f"({d['final_error_percent_of_path']:.2f} % of path), max {d['max_position_error_m']:.3f} m, "
                      f"final yaw {d['final_yaw_error_deg']:.2f} deg")
     lines.append(f"masks        {'yes' if seq.mask_paths is not None else 'no'}")
+    lines.append(f"depth        {'yes' if seq.depth_paths is not None else 'no'}"
+                 + (f" ({c.depth_scale or DEFAULT_DEPTH_SCALE:g} units per metre)" if seq.depth_paths is not None else ""))
+    if seq.imported:
+        lines.append("imported     " + ", ".join(f"{key} {_printable(seq.imported.get(key))}"
+                                                 for key in ("format", "source", "frames_kept", "frames_dropped")))
     if seq.meta:
         m = seq.meta
         lines.append("simulated    " + ", ".join(f"{key} {_printable(m.get(key))}"
