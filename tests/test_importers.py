@@ -205,3 +205,223 @@ def test_tum_shared_part(tmp_path, capsys):
     assert len(seq) == 240 and seq.depth_paths is not None and seq.camera.fx == 517.3
     assert seq.imported["gravity_tilt_deg"] < 6  # the README: mocap z within about 3 degrees of up
     check_sequence(seq)
+
+
+# ----------------------------------------------------------------------------- photos with EXIF GPS and DJI XMP
+
+BASE = (46.84, -91.99, 200.0)  # lat, lon, take-off altitude
+PW, PH, PF, ALTITUDE = 160, 120, 100.0, 20.0  # photo size, focal length px, flight height m
+GROUND_PX_PER_M = 10.0
+
+
+def ground_texture(size_m: float = 80.0) -> np.ndarray:
+    rng = np.random.default_rng(11)
+    n = int(size_m * GROUND_PX_PER_M)
+    tex = cv2.GaussianBlur(rng.integers(0, 255, (n, n, 3)).astype(np.uint8), (0, 0), 2.0)
+    return cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX)
+
+
+def nadir_view(tex: np.ndarray, east: float, north: float, yaw_deg: float) -> np.ndarray:
+    """What a camera at (east, north, ALTITUDE) looking straight down sees, its image top towards
+    ``yaw_deg`` (clockwise from north): derived from the texture, not from the importer's rotation."""
+    psi = np.radians(yaw_deg)
+    forward, right = np.array([np.sin(psi), np.cos(psi)]), np.array([np.cos(psi), -np.sin(psi)])
+    m_per_px = ALTITUDE / PF
+    half = tex.shape[0] / 2
+    # texture pixel (col, row) of ground (E, N): col = half + E * s, row = half - N * s
+    def tex_px(e_n):
+        return np.array([half + e_n[0] * GROUND_PX_PER_M, half - e_n[1] * GROUND_PX_PER_M])
+    c = np.array([east, north])
+    origin = tex_px(c + m_per_px * (-(PW - 1) / 2 * right + (PH - 1) / 2 * forward))
+    du = tex_px(c + m_per_px * right) - tex_px(c)
+    dv = tex_px(c - m_per_px * forward) - tex_px(c)
+    A = np.array([[du[0], dv[0], origin[0]], [du[1], dv[1], origin[1]]])
+    return cv2.warpAffine(tex, A, (PW, PH), flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR)
+
+
+def photo_bytes(pixels: np.ndarray, *, gps: tuple | None, when: str | None = "2016:06:23 16:31:59",
+                yaw: float | None = 0.0, pitch: float = -90.0, model: str = "TESTCAM", focal_mm: float | None = 4.0,
+                focal_35: int | None = None, xmp_extra: str = "", exif_edit=None) -> bytes:
+    from PIL import Image
+    exif = Image.Exif()
+    exif[0x010F], exif[0x0110] = "DJI", model
+    sub = exif.get_ifd(0x8769)
+    if when is not None:
+        sub[0x9003] = when
+    if focal_mm is not None:
+        sub[0x920A] = focal_mm
+    if focal_35 is not None:
+        sub[0xA405] = focal_35
+    if gps is not None:
+        lat, lon, alt = gps
+        g = exif.get_ifd(0x8825)
+        def dms(x):
+            x = abs(x)
+            d, m = int(x), int((x - int(x)) * 60)
+            return (float(d), float(m), round((x - d - m / 60) * 3600, 6))
+        g[1], g[2], g[3], g[4], g[6] = ("N" if lat >= 0 else "S"), dms(lat), ("E" if lon >= 0 else "W"), dms(lon), alt
+    if exif_edit is not None:
+        exif_edit(exif)
+    angles = "" if yaw is None else (f' drone-dji:GimbalYawDegree="{yaw:+.2f}" drone-dji:GimbalPitchDegree="{pitch:+.2f}"'
+                                     f' drone-dji:GimbalRollDegree="+0.00"')
+    xmp = (f'<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#">'
+           f'<rdf:Description xmlns:drone-dji="http://www.dji.com/drone-dji/1.0/" drone-dji:RelativeAltitude="+{ALTITUDE:.2f}"'
+           f'{angles}{xmp_extra}/></rdf:RDF></x:xmpmeta>').encode()
+    import io
+    buf = io.BytesIO()
+    Image.fromarray(pixels).save(buf, "JPEG", quality=92, exif=exif, xmp=xmp)
+    return buf.getvalue()
+
+
+def make_photos(root: Path, legs=((0.0, 4), (180.0, 4)), spacing: float = 4.0, tagged_yaw=None, **kw) -> Path:
+    """A survey: legs of (heading deg, photos), 4 m apart, each photo rendered from one ground texture;
+    the XMP yaw tag is the heading unless ``tagged_yaw(leg, yaw)`` says otherwise. Names are shuffled
+    against capture order, and two photos share each EXIF second."""
+    import pymap3d
+    root.mkdir(parents=True)
+    tex = ground_texture()
+    pos = np.array([-6.0, -6.0])
+    k = 0
+    for leg, (heading, count) in enumerate(legs):
+        step = spacing * np.array([np.sin(np.radians(heading)), np.cos(np.radians(heading))])
+        if leg:
+            pos = pos + np.array([spacing * 1.5, 0.0])  # side step between legs
+        for _ in range(count):
+            lat, lon, alt = pymap3d.enu2geodetic(pos[0], pos[1], ALTITUDE, *BASE)
+            yaw = heading if tagged_yaw is None else tagged_yaw(leg, heading)
+            data = photo_bytes(nadir_view(tex, *pos, heading), gps=(lat, lon, alt), yaw=yaw,
+                               when=f"2016:06:23 16:32:{k // 2:02d}", focal_mm=PF * 6.17 / PW, model="FC300S", **kw)
+            (root / f"IMG_{(7 * k) % 11:02d}_{k:02d}.JPG").write_bytes(data)  # name order differs from capture order
+            pos = pos + step
+            k += 1
+    return root
+
+
+def test_gimbal_rotation_convention():
+    from vista_core.data.importers.images import gimbal_rotation
+    down = gimbal_rotation(0, -90, 0)
+    np.testing.assert_allclose(down[:, 2], [0, 0, -1], atol=1e-12)   # looks down
+    np.testing.assert_allclose(down[:, 0], [1, 0, 0], atol=1e-12)    # image x to the east
+    np.testing.assert_allclose(-down[:, 1], [0, 1, 0], atol=1e-12)   # image top to the north
+    east = gimbal_rotation(90, -90, 0)
+    np.testing.assert_allclose(-east[:, 1], [1, 0, 0], atol=1e-12)   # yaw 90: image top to the east
+    level = gimbal_rotation(0, 0, 0)
+    np.testing.assert_allclose(level[:, 2], [0, 1, 0], atol=1e-12)   # pitch 0 looks north, level
+    np.testing.assert_allclose(level[:, 1], [0, 0, -1], atol=1e-12)  # image down is down
+    for r in (down, east, gimbal_rotation(-132.0, -89.9, 3.0)):
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+        assert np.isclose(np.linalg.det(r), 1.0)
+
+
+def test_images_import_positions_order_and_motion(tmp_path, capsys):
+    src = make_photos(tmp_path / "photos")
+    out = tmp_path / "seq"
+    code, text, err = run(capsys, "import", "images", src, "--out", out, "--check-motion")
+    assert code == 0, err
+    assert "8 of 8 frames kept" in text and "7 of 7 measured pairs within 45 deg" in text, text
+    seq = checked(capsys, out)
+    # capture order, sub-second spread by file name within each EXIF second
+    assert np.all(np.diff(seq.timestamps) > 0)
+    np.testing.assert_allclose(np.diff(seq.timestamps)[:2], [0.5, 0.5])
+    # ENU about the first photo's take-off point: the first photo sits ALTITUDE above the origin
+    np.testing.assert_allclose(seq.poses[0, :3, 3], [0, 0, ALTITUDE], atol=0.05)
+    np.testing.assert_allclose(seq.poses[1, :3, 3] - seq.poses[0, :3, 3], [0, 4.0, 0], atol=0.05)
+    assert abs(seq.camera.fx - PF) < 0.5  # FocalLength over the FC300S sensor width
+    angles = [p["angle_deg"] for p in seq.imported["motion_check"]["pairs"]]
+    assert max(a for a in angles if a is not None) < 10
+
+
+def test_images_motion_check_finds_a_flipped_leg(tmp_path, capsys):
+    # the second leg's yaw tags half a turn off (as on the Brighton flight's middle leg); --yaw first repairs it
+    src = make_photos(tmp_path / "photos", legs=((0.0, 4), (0.0, 4)), tagged_yaw=lambda leg, y: y + 180 * leg)
+    code, text, _ = run(capsys, "import", "images", src, "--out", tmp_path / "a", "--check-motion")
+    assert code == 0 and "disagreeing pairs" in text and "[4, 5]" in text, text
+    code, text, _ = run(capsys, "import", "images", src, "--out", tmp_path / "b", "--check-motion", "--yaw", "first")
+    assert code == 0 and "7 of 7 measured pairs within 45 deg" in text, text
+
+
+def test_images_origin_and_max_width(tmp_path, capsys):
+    src = make_photos(tmp_path / "photos", legs=((90.0, 3),))
+    out = tmp_path / "seq"
+    origin = f"{BASE[0]},{BASE[1]},{BASE[2]}"
+    code, _, err = run(capsys, "import", "images", src, "--out", out, "--origin", origin, "--max-width", "80")
+    assert code == 0, err
+    seq = checked(capsys, out)
+    assert (seq.camera.width, seq.camera.height) == (80, 60) and abs(seq.camera.fx - PF / 2) < 0.5
+    np.testing.assert_allclose(seq.poses[:, :3, 3], [[-6, -6, ALTITUDE], [-2, -6, ALTITUDE], [2, -6, ALTITUDE]], atol=0.05)
+
+
+def _one_photo(tmp_path: Path, **kw) -> Path:
+    src = tmp_path / "photos"
+    src.mkdir()
+    pixels = np.random.default_rng(1).integers(0, 255, (PH, PW, 3), dtype=np.uint8)
+    kw.setdefault("gps", (46.84, -91.99, 220.0))
+    kw.setdefault("model", "FC300S")
+    (src / "DJI_0001.JPG").write_bytes(photo_bytes(pixels, **kw))
+    return src
+
+
+def _rational(numerator: int, denominator: int):
+    from PIL.TiffImagePlugin import IFDRational
+    return IFDRational(numerator, denominator)
+
+
+def _corrupt_exif(data: bytes) -> bytes:
+    i = data.find(b"Exif\x00\x00") + 6
+    return data[:i] + b"MM\x00\x2a\xff\xff\xff\xf0" + data[i + 8:]
+
+
+IMAGE_FAILURES = {
+    "GPS missing": (dict(gps=None), "DJI_0001.JPG: GPS missing"),
+    "NaN latitude (0/0)": (dict(exif_edit=lambda e: e.get_ifd(0x8825).__setitem__(2, (_rational(0, 0), 0.0, 0.0))),
+                     "DJI_0001.JPG: EXIF GPS latitude"),
+    "latitude beyond 90": (dict(exif_edit=lambda e: e.get_ifd(0x8825).__setitem__(2, (95.0, 0.0, 0.0))),
+                           "DJI_0001.JPG: EXIF GPS latitude 95"),
+    "unparsable capture time": (dict(when="yesterday"), "DJI_0001.JPG: no usable EXIF capture time"),
+    "no capture time": (dict(when=None), "DJI_0001.JPG: no usable EXIF capture time"),
+    "impossible date": (dict(when="2016:13:45 99:00:00"), "DJI_0001.JPG: EXIF capture time"),
+    "unknown camera": (dict(model="NOPE", focal_35=None), "DJI_0001.JPG: unknown camera (NOPE)"),
+    "no pose (no gimbal angles)": (dict(yaw=None), "DJI_0001.JPG: no pose"),
+    "NaN gimbal angle": (dict(xmp_extra=' drone-dji:FlightYawDegree="nan"'), "DJI_0001.JPG: DJI XMP FlightYawDegree"),
+    "overflowing gimbal angle": (dict(xmp_extra=' drone-dji:FlightRollDegree="1e999"'), "DJI_0001.JPG: DJI XMP FlightRollDegree"),
+}
+
+
+@pytest.mark.parametrize("kind", IMAGE_FAILURES)
+def test_images_refusals(kind, tmp_path, capsys):
+    kw, message = IMAGE_FAILURES[kind]
+    src = _one_photo(tmp_path, **kw)
+    refused(capsys, ["import", "images", src, "--out", tmp_path / "seq"], message, tmp_path / "seq")
+
+
+def test_images_corrupt_exif_fifo_and_empty(tmp_path, capsys):
+    src = _one_photo(tmp_path)
+    photo = src / "DJI_0001.JPG"
+    good = photo.read_bytes()
+    photo.write_bytes(_corrupt_exif(good))
+    out = tmp_path / "seq"
+    refused(capsys, ["import", "images", src, "--out", out], "DJI_0001.JPG: corrupt EXIF", out)
+    photo.unlink()
+    refused(capsys, ["import", "images", src, "--out", out], "photos: no JPEG photos", out)
+    os.mkfifo(src / "DJI_0002.JPG")
+    refused(capsys, ["import", "images", src, "--out", out], "DJI_0002.JPG: is not a regular file", out)
+    (src / "DJI_0002.JPG").unlink()
+    photo.write_bytes(good)
+    refused(capsys, ["import", "images", src, "--out", out, "--origin", "91,0,0"], "--origin", out)
+    # with the camera given, an unknown body imports
+    (tmp_path / "cam.json").write_text(json.dumps({**CAMERA_JSON, "width": PW, "height": PH, "cx": 79.5, "cy": 59.5}))
+    code, _, err = run(capsys, "import", "images", src, "--out", out, "--camera", tmp_path / "cam.json")
+    assert code == 0, err
+
+
+@pytest.mark.skipif(not (SHARED / "data" / "brighton-beach" / "images").is_dir(), reason="shared Brighton photos not present")
+def test_images_brighton_motion_agrees_with_gps(tmp_path, capsys):
+    out = tmp_path / "brighton"
+    code, text, err = run(capsys, "import", "images", SHARED / "data" / "brighton-beach" / "images", "--out", out,
+                          "--max-width", "1000", "--yaw", "first", "--check-motion")
+    assert code == 0, err
+    seq = checked(capsys, out)
+    assert len(seq) == 18 and seq.camera.width == 1000
+    assert abs(seq.camera.fx / seq.camera.width - 3.61 / 6.17) < 0.01
+    check = seq.imported["motion_check"]
+    assert check["measured"] >= 15 and check["disagreeing"] == 0

@@ -13,6 +13,7 @@ from pathlib import Path
 
 FORMATS = {
     "tum": "a TUM RGB-D folder: rgb.txt, groundtruth.txt (or --trajectory), optional depth.txt, accelerometer.txt",
+    "images": "a folder of geotagged JPEG photos: EXIF GPS and capture time, DJI XMP gimbal angles",
 }
 
 
@@ -33,4 +34,6 @@ def add_import_parser(sub: argparse._SubParsersAction) -> None:
 def cmd_import(args: argparse.Namespace) -> int:
     report = importlib.import_module(f"vista_core.data.importers.{args.format}").run(args)
     print(f"wrote {args.out}: {report.line()}; {report.seconds:.1f} s")
+    if "motion_summary" in report.notes:
+        print(report.notes["motion_summary"])
     return 0
