@@ -425,3 +425,142 @@ def test_images_brighton_motion_agrees_with_gps(tmp_path, capsys):
     assert abs(seq.camera.fx / seq.camera.width - 3.61 / 6.17) < 0.01
     check = seq.imported["motion_check"]
     assert check["measured"] >= 15 and check["disagreeing"] == 0
+
+
+# ----------------------------------------------------------------------------- video
+
+def make_video(root: Path, frames: int = 12, fps: float = 10.0, name: str = "clip.avi") -> Path:
+    """An MJPG video whose frames show their index as a grey level, a 20 Hz TUM trajectory from t=100 s."""
+    root.mkdir(parents=True, exist_ok=True)
+    video = root / name
+    writer = cv2.VideoWriter(str(root / "tmp.avi"), cv2.VideoWriter_fourcc(*"MJPG"), fps, (W, H))
+    assert writer.isOpened()
+    for k in range(frames):
+        writer.write(np.full((H, W, 3), 10 + 20 * k, np.uint8))
+    writer.release()
+    os.replace(root / "tmp.avi", video)
+    t = 100.0 + np.arange(0, frames / fps + 0.5, 0.05)
+    (root / "traj.txt").write_text(tum_lines(t, trajectory(t)))
+    (root / "camera.json").write_text(json.dumps(CAMERA_JSON))
+    return video
+
+
+def test_video_frames_at_trajectory_timestamps(tmp_path, capsys):
+    video = make_video(tmp_path / "v", frames=12, fps=10.0)
+    out = tmp_path / "seq"
+    code, text, err = run(capsys, "import", "video", video, "--trajectory", video.parent / "traj.txt",
+                          "--camera", video.parent / "camera.json", "--out", out)
+    assert code == 0, err
+    seq = checked(capsys, out)
+    # poses at 20 Hz, frames at 10 Hz: each frame once, at the pose on its time; the rest dropped
+    assert len(seq) == 12 and seq.imported["dropped"]["no_video_frame"] > 0
+    np.testing.assert_allclose(seq.timestamps, 100.0 + np.arange(12) / 10, atol=1e-6)
+    levels = [seq.image(i).mean() for i in range(len(seq))]
+    np.testing.assert_allclose(levels, 10 + 20 * np.arange(12), atol=3)  # frame k at pose time 100 + k/10
+
+
+def test_video_refusals(tmp_path, capsys):
+    video = make_video(tmp_path / "v", frames=4)
+    d = video.parent
+    out = tmp_path / "seq"
+    base = ["import", "video", video, "--trajectory", d / "traj.txt", "--camera", d / "camera.json", "--out", out]
+    refused(capsys, base[:5] + ["--out", out], "clip.avi: unknown camera", out)
+    (d / "bad.txt").write_text("100.0 0 0 0 0 0 0 1\n100.0 0 0 0 0 0 0 1\n")
+    refused(capsys, ["import", "video", video, "--trajectory", d / "bad.txt", "--camera", d / "camera.json",
+                     "--out", out], "bad.txt:2: duplicate timestamp", out)
+    refused(capsys, base + ["--start", "500"], "traj.txt: no trajectory pose falls on a video frame", out)
+    (d / "not.avi").write_bytes(b"\x00" * 1000)
+    refused(capsys, ["import", "video", d / "not.avi"] + base[3:], "not.avi: cannot open as a video", out)
+    os.mkfifo(d / "fifo.avi")
+    refused(capsys, ["import", "video", d / "fifo.avi"] + base[3:], "fifo.avi: is not a regular file", out)
+
+
+def test_video_file_name_not_utf8(tmp_path, capsys):
+    video = make_video(tmp_path / "v", frames=3, name="clip.avi")
+    odd = video.parent / os.fsdecode(b"cl\xffip.avi")
+    os.replace(video, odd)
+    code, _, err = run(capsys, "import", "video", odd, "--trajectory", video.parent / "traj.txt",
+                       "--camera", video.parent / "camera.json", "--out", tmp_path / "seq")
+    assert code == 0, err
+    assert len(checked(capsys, tmp_path / "seq")) == 3
+
+
+# ----------------------------------------------------------------------------- EuRoC / ASL
+
+T_BS = make_pose(np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]), np.array([0.1, 0.0, -0.05]))
+
+
+def make_euroc(root: Path, frames: int = 5) -> Path:
+    rng = np.random.default_rng(5)
+    cam = root / "mav0" / "cam0"
+    (cam / "data").mkdir(parents=True)
+    stamps = 1_403_636_580_000_000_000 + np.arange(frames) * 50_000_000
+    rows = ["#timestamp [ns],filename"]
+    for s in stamps:
+        assert cv2.imwrite(str(cam / "data" / f"{s}.png"), image(rng)[:, :, 0])  # grey, as EuRoC's
+        rows.append(f"{s},{s}.png")
+    (cam / "data.csv").write_text("\n".join(rows) + "\n")
+    (cam / "sensor.yaml").write_text(
+        "%YAML:1.0\nsensor_type: camera\ncomment: test\nT_BS:\n  cols: 4\n  rows: 4\n  data: ["
+        + ", ".join(f"{v:.6f}" for v in T_BS.ravel()) + "]\nrate_hz: 20\nresolution: [64, 48]\n"
+        "camera_model: pinhole\nintrinsics: [50.0, 51.0, 31.5, 23.5]\ndistortion_model: radial-tangential\n"
+        "distortion_coefficients: [-0.28, 0.07, 0.0002, 0.00002]\n")
+    gt = root / "mav0" / "state_groundtruth_estimate0"
+    gt.mkdir(parents=True)
+    t = stamps[0] - 20_000_000 + np.arange(0, frames * 50 + 40, 5) * 1_000_000
+    body = trajectory(t * 1e-9)
+    q = matrix_to_quat(body[:, :3, :3])
+    lines = ["#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], "
+             "v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x, b_w_RS_S_y, b_w_RS_S_z, "
+             "b_a_RS_S_x, b_a_RS_S_y, b_a_RS_S_z"]
+    for ti, p, qi in zip(t, body, q):
+        lines.append(f"{ti},{p[0, 3]:.7f},{p[1, 3]:.7f},{p[2, 3]:.7f},{qi[3]:.9f},{qi[0]:.9f},{qi[1]:.9f},{qi[2]:.9f}"
+                     + ",0" * 9)
+    (gt / "data.csv").write_text("\n".join(lines) + "\n")
+    return root
+
+
+def test_euroc_import(tmp_path, capsys):
+    src = make_euroc(tmp_path / "asl", frames=5)
+    out = tmp_path / "seq"
+    code, text, err = run(capsys, "import", "euroc", src, "--out", out)
+    assert code == 0, err
+    seq = checked(capsys, out)
+    assert len(seq) == 5 and seq.camera.fy == 51.0 and seq.camera.distortion[0] == -0.28
+    truth = trajectory(np.r_[1_403_636_580.0 - 0.02, seq.timestamps])[1:] @ T_BS
+    np.testing.assert_allclose(seq.poses, truth, atol=1e-5)
+    # a TUM body trajectory from the user's VIO instead of the ground truth
+    tum = tmp_path / "vio.txt"
+    t = 1_403_636_580.0 + np.arange(-2, 40) * 0.01
+    tum.write_text(tum_lines(t, trajectory(t)))
+    code, _, err = run(capsys, "import", "euroc", src, "--out", tmp_path / "seq2", "--trajectory", tum)
+    assert code == 0, err
+    assert checked(capsys, tmp_path / "seq2").groundtruth_poses is None
+
+
+EUROC_FAILURES = {
+    "missing data.csv": (lambda s: (s / "mav0/cam0/data.csv").unlink(), "cam0/data.csv: file is missing"),
+    "unparsable timestamp": (lambda s: _edit(s / "mav0/cam0/data.csv", 3, "14036x,a.png"), "data.csv:3: non-numeric"),
+    "duplicate timestamp": (lambda s: _edit(s / "mav0/cam0/data.csv", 3, "1403636580000000000,a.png"),
+                            "data.csv:3: duplicate timestamp"),
+    "sensor.yaml without intrinsics": (lambda s: (s / "mav0/cam0/sensor.yaml").write_text("resolution: [64, 48]\n"),
+                                       "sensor.yaml: needs 'intrinsics'"),
+    "sensor.yaml not YAML": (lambda s: (s / "mav0/cam0/sensor.yaml").write_text("a: [1, 2\n"), "sensor.yaml"),
+    "fisheye model": (lambda s: (s / "mav0/cam0/sensor.yaml").write_text(
+        (s / "mav0/cam0/sensor.yaml").read_text().replace("radial-tangential", "equidistant")), "equidistant"),
+    "NaN focal length": (lambda s: (s / "mav0/cam0/sensor.yaml").write_text(
+        (s / "mav0/cam0/sensor.yaml").read_text().replace("[50.0,", "[.nan,")), "sensor.yaml: needs 'intrinsics'"),
+    "images with no pose": (lambda s: (s / "mav0/state_groundtruth_estimate0/data.csv").write_text(
+        "1,0,0,0,1,0,0,0\n2,0,0,0,1,0,0,0\n"), "no frame could be imported"),
+    "bad quaternion": (lambda s: _edit(s / "mav0/state_groundtruth_estimate0/data.csv", 3, "1403636579985000000,0,0,0,2,0,0,0"),
+                       "data.csv:3: quaternion norm"),
+    "image listed but missing": (lambda s: next((s / "mav0/cam0/data").iterdir()).unlink(), "(listed in data.csv line"),
+}
+
+
+@pytest.mark.parametrize("kind", EUROC_FAILURES)
+def test_euroc_refusals(kind, tmp_path, capsys):
+    src = make_euroc(tmp_path / "asl", frames=3)
+    breaker, message = EUROC_FAILURES[kind]
+    breaker(src)
+    refused(capsys, ["import", "euroc", src, "--out", tmp_path / "seq"], message, tmp_path / "seq")

@@ -14,6 +14,8 @@ from pathlib import Path
 FORMATS = {
     "tum": "a TUM RGB-D folder: rgb.txt, groundtruth.txt (or --trajectory), optional depth.txt, accelerometer.txt",
     "images": "a folder of geotagged JPEG photos: EXIF GPS and capture time, DJI XMP gimbal angles",
+    "video": "a video file with a TUM trajectory of its camera and a camera.json",
+    "euroc": "an ASL (EuRoC MAV) folder: mav0/cam0/data.csv, data/, sensor.yaml, a body trajectory",
 }
 
 

@@ -56,9 +56,10 @@ def _is_plain_number(token: str) -> bool:
 
 
 def read_table(path: str | os.PathLike, columns: int, names: str, text_column: bool = False,
-               separator: str | None = None, skip_header: bool = False) -> Table:
-    """A table of ``columns`` numbers per line (then one text field if ``text_column``); '#'
-    lines and blank lines are skipped. ``names`` describes the columns for messages."""
+               separator: str | None = None, skip_header: bool = False, ignore_rest: bool = False) -> Table:
+    """A table of ``columns`` numbers per line (then one text field if ``text_column``, or any
+    further columns ignored if ``ignore_rest``); '#' lines and blank lines are skipped.
+    ``names`` describes the columns for messages."""
     path = Path(path)
     text = _read_text(path, MAX_TRAJECTORY_BYTES)
     if text.count("\n") >= MAX_TRAJECTORY_LINES:
@@ -76,6 +77,8 @@ def read_table(path: str | os.PathLike, columns: int, names: str, text_column: b
                 continue
         parts = [p.strip() for p in s.split(separator, want - 1)] if text_column else \
             [p.strip() for p in s.split(separator, want)]
+        if ignore_rest and len(parts) == want + 1:
+            parts = parts[:want]
         if len(parts) != want:
             got = len(parts) if len(parts) < want else "more"
             raise DatasetError(path, f"expected {want} columns '{names}', got {got}", lineno)
@@ -111,10 +114,14 @@ def check_timestamps(path: Path, stamps: np.ndarray, lines: np.ndarray | None = 
     back = np.flatnonzero(step < 0)
     if len(dup) and (not len(back) or dup[0] < back[0]):
         i = dup[0] + 1
-        raise DatasetError(path, f"duplicate timestamp {stamps[i]!r} (also on the previous data line)", at(i))
+        raise DatasetError(path, f"duplicate timestamp {_stamp(stamps[i])} (also on the previous data line)", at(i))
     if len(back):
         i = back[0] + 1
-        raise DatasetError(path, f"timestamp {stamps[i]!r} goes back in time", at(i))
+        raise DatasetError(path, f"timestamp {_stamp(stamps[i])} goes back in time", at(i))
+
+
+def _stamp(value: float) -> str:
+    return np.format_float_positional(float(value), trim="-")
 
 
 def tum_line_numbers(path: Path) -> np.ndarray:
