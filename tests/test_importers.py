@@ -564,3 +564,112 @@ def test_euroc_refusals(kind, tmp_path, capsys):
     breaker, message = EUROC_FAILURES[kind]
     breaker(src)
     refused(capsys, ["import", "euroc", src, "--out", tmp_path / "seq"], message, tmp_path / "seq")
+
+
+# ----------------------------------------------------------------------------- ROS bags
+
+def write_bag(path: Path, ros: int, frames: int = 4, compressed: bool = False, pose_type: str = "PoseStamped",
+              empty_images: bool = False, info: bool = True, pose_value=None) -> Path:
+    """A small bag written with rosbags' own writer: 10 Hz images, camera_info, 50 Hz poses from t=50 s."""
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS1_NOETIC if ros == 1 else Stores.ROS2_HUMBLE)
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    P, Q = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
+    Pose = T["geometry_msgs/msg/Pose"]
+    rng = np.random.default_rng(9)
+
+    def header(t: float):
+        sec = int(t)
+        return Header(seq=0, stamp=Time(sec=sec, nanosec=int(round((t - sec) * 1e9))), frame_id="cam") if ros == 1 else \
+            Header(stamp=Time(sec=sec, nanosec=int(round((t - sec) * 1e9))), frame_id="cam")
+
+    if ros == 1:
+        from rosbags.rosbag1 import Writer
+        writer, serialize = Writer(path), ts.serialize_ros1
+    else:
+        from rosbags.rosbag2 import Writer
+        writer, serialize = Writer(path, version=9), ts.serialize_cdr
+    with writer:
+        img_type = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
+        c_img = writer.add_connection("/cam/image", img_type, typestore=ts)
+        c_info = writer.add_connection("/cam/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts) if info else None
+        c_pose = writer.add_connection("/cam/pose", f"geometry_msgs/msg/{pose_type}" if pose_type != "Odometry"
+                                       else "nav_msgs/msg/Odometry", typestore=ts)
+        for k in range(0 if empty_images else frames):
+            t = 50.0 + k / 10
+            pix = image(rng)
+            if compressed:
+                ok, enc = cv2.imencode(".jpg", pix[:, :, ::-1])
+                msg = T[img_type](header=header(t), format="jpeg", data=enc.ravel())
+            else:
+                msg = T[img_type](header=header(t), height=H, width=W, encoding="rgb8", is_bigendian=0, step=W * 3,
+                                  data=pix.ravel())
+            writer.write(c_img, int(t * 1e9), serialize(msg, img_type))
+            if c_info is not None:
+                Roi = T["sensor_msgs/msg/RegionOfInterest"]
+                matrices = {"d": np.array([0.1, -0.05, 0.0, 0.0, 0.0]), "k": np.array([50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1]),
+                            "r": np.eye(3).ravel(), "p": np.zeros(12)}
+                info_msg = T["sensor_msgs/msg/CameraInfo"](
+                    header=header(t), height=H, width=W, distortion_model="plumb_bob",
+                    **{(k.upper() if ros == 1 else k): v for k, v in matrices.items()}, binning_x=0, binning_y=0,
+                    roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+                writer.write(c_info, int(t * 1e9), serialize(info_msg, "sensor_msgs/msg/CameraInfo"))
+        t_pose = 49.98 + np.arange(frames * 5 + 4) * 0.02
+        for t, pose in zip(t_pose, trajectory(t_pose)):
+            q = matrix_to_quat(pose[:3, :3])
+            p = pose[:3, 3] if pose_value is None else pose_value
+            body = Pose(position=P(x=p[0], y=p[1], z=p[2]), orientation=Q(x=q[0], y=q[1], z=q[2], w=q[3]))
+            if pose_type == "PoseStamped":
+                msg, mtype = T["geometry_msgs/msg/PoseStamped"](header=header(t), pose=body), "geometry_msgs/msg/PoseStamped"
+            else:
+                cov = T["geometry_msgs/msg/PoseWithCovariance"](pose=body, covariance=np.zeros(36))
+                twist = T["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0),
+                                                       angular=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0)),
+                    covariance=np.zeros(36))
+                msg, mtype = T["nav_msgs/msg/Odometry"](header=header(t), child_frame_id="cam", pose=cov,
+                                                        twist=twist), "nav_msgs/msg/Odometry"
+            writer.write(c_pose, int(t * 1e9), serialize(msg, mtype))
+    return path
+
+
+@pytest.mark.parametrize("ros,compressed,pose_type", [(1, False, "PoseStamped"), (2, True, "Odometry"),
+                                                      (2, False, "PoseStamped")])
+def test_rosbag_import(ros, compressed, pose_type, tmp_path, capsys):
+    bag = write_bag(tmp_path / ("in.bag" if ros == 1 else "in_bag"), ros, compressed=compressed, pose_type=pose_type)
+    out = tmp_path / "seq"
+    code, text, err = run(capsys, "import", "rosbag", bag, "--out", out)
+    assert code == 0, err
+    seq = checked(capsys, out)
+    assert len(seq) == 4 and seq.camera.fx == 50.0 and seq.camera.distortion[:2] == (0.1, -0.05)
+    np.testing.assert_allclose(seq.timestamps, 50.0 + np.arange(4) / 10, atol=1e-6)
+    np.testing.assert_allclose(seq.poses, trajectory(np.r_[49.98, seq.timestamps])[1:], atol=1e-5)
+
+
+ROSBAG_FAILURES = {
+    "empty image topic": (dict(empty_images=True), "topic '/cam/image' is empty"),
+    "no camera_info": (dict(info=False), "camera_info topic: found none"),
+    "NaN pose": (dict(pose_value=(float("nan"), 0.0, 0.0)), "topic cam/pose: pose message 0 is not finite"),
+    "overflowing pose": (dict(pose_value=(1e300, 0.0, 0.0)), "topic cam/pose: pose message 0"),
+}
+
+
+@pytest.mark.parametrize("kind", ROSBAG_FAILURES)
+def test_rosbag_refusals(kind, tmp_path, capsys):
+    kw, message = ROSBAG_FAILURES[kind]
+    bag = write_bag(tmp_path / "in.bag", 1, **kw)
+    refused(capsys, ["import", "rosbag", bag, "--out", tmp_path / "seq"], message, tmp_path / "seq")
+
+
+def test_rosbag_bad_sources(tmp_path, capsys):
+    out = tmp_path / "seq"
+    bag = write_bag(tmp_path / "in.bag", 1)
+    refused(capsys, ["import", "rosbag", bag, "--out", out, "--image-topic", "/nope"], "in.bag: no topic '/nope'", out)
+    refused(capsys, ["import", "rosbag", bag, "--out", out, "--pose-topic", "/cam/image"],
+            "in.bag: topic '/cam/image' is sensor_msgs/msg/Image", out)
+    (tmp_path / "junk.bag").write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 100)
+    refused(capsys, ["import", "rosbag", tmp_path / "junk.bag", "--out", out], "junk.bag: cannot read as a ROS bag", out)
+    os.mkfifo(tmp_path / "fifo.bag")
+    refused(capsys, ["import", "rosbag", tmp_path / "fifo.bag", "--out", out], "fifo.bag: is not a bag file", out)
+    refused(capsys, ["import", "rosbag", tmp_path / "none.bag", "--out", out], "none.bag: is missing", out)

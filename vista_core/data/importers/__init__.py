@@ -16,6 +16,7 @@ FORMATS = {
     "images": "a folder of geotagged JPEG photos: EXIF GPS and capture time, DJI XMP gimbal angles",
     "video": "a video file with a TUM trajectory of its camera and a camera.json",
     "euroc": "an ASL (EuRoC MAV) folder: mav0/cam0/data.csv, data/, sensor.yaml, a body trajectory",
+    "rosbag": "a ROS 1 .bag or ROS 2 bag folder: an image topic, camera_info and a pose or odometry topic",
 }
 
 

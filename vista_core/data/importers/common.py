@@ -163,10 +163,12 @@ class Interpolated:
     in_gap: int            # query times between two poses further apart than max_gap
 
 
-def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, query: np.ndarray, max_gap: float) -> Interpolated:
+def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, query: np.ndarray, max_gap: float,
+                      quats: np.ndarray | None = None) -> Interpolated:
     """Poses at ``query`` times: slerp of the rotation, linear translation, between the two
     trajectory poses around each time; times outside the trajectory or in a gap longer
-    than ``max_gap`` seconds get none. ``stamps`` must increase strictly."""
+    than ``max_gap`` seconds get none. ``stamps`` must increase strictly; ``quats`` are the
+    poses' rotations as (qx, qy, qz, qw) when already known."""
     query = np.asarray(query, dtype=float)
     n = len(stamps)
     inside = (query >= stamps[0]) & (query <= stamps[-1])
@@ -180,7 +182,7 @@ def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, query: np.ndarray, 
     kept = inside & gap_ok
     i, q = i[kept], query[kept]
     alpha = np.clip((q - stamps[i]) / (stamps[i + 1] - stamps[i]), 0.0, 1.0)
-    quats = matrix_to_quat(poses[:, :3, :3])
+    quats = matrix_to_quat(poses[:, :3, :3]) if quats is None else quats
     rot = quat_to_matrix(slerp(quats[i], quats[i + 1], alpha))
     trans = (1 - alpha)[:, None] * poses[i, :3, 3] + alpha[:, None] * poses[i + 1, :3, 3]
     return Interpolated(make_pose(rot, trans), kept, int((~inside).sum()), int((inside & ~gap_ok).sum()))
