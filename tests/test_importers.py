@@ -13,7 +13,7 @@ import pytest
 
 from tests.conftest import SHARED
 from vista_core.cli import main
-from vista_core.data.geometry import make_pose, matrix_to_quat, quat_to_matrix
+from vista_core.data.geometry import make_pose, matrix_to_quat
 from vista_core.data.sequence import check_sequence, load_sequence
 
 W, H = 64, 48
@@ -338,6 +338,20 @@ def test_images_motion_check_finds_a_flipped_leg(tmp_path, capsys):
     assert code == 0 and "disagreeing pairs" in text and "[4, 5]" in text, text
     code, text, _ = run(capsys, "import", "images", src, "--out", tmp_path / "b", "--check-motion", "--yaw", "first")
     assert code == 0 and "7 of 7 measured pairs within 45 deg" in text, text
+    code, text, _ = run(capsys, "import", "images", src, "--out", tmp_path / "c", "--yaw", "auto")
+    assert code == 0 and "7 of 7 measured pairs within 45 deg" in text, text
+    assert load_sequence(tmp_path / "c").imported["yaw_turned_half"] == [4, 5, 6, 7]
+    np.testing.assert_allclose(load_sequence(tmp_path / "c").poses, load_sequence(tmp_path / "b").poses, atol=1e-9)
+
+
+def test_images_odd_file_names(tmp_path, capsys):
+    src = make_photos(tmp_path / "photos", legs=((90.0, 3),))
+    names = [os.fsdecode(b"\xff\xfe.JPG"), "with space.jpg", "-x.jpeg"]
+    for old, new in zip(sorted(src.iterdir()), names):
+        os.replace(old, src / new)
+    code, _, err = run(capsys, "import", "images", src, "--out", tmp_path / "seq")
+    assert code == 0, err
+    assert len(checked(capsys, tmp_path / "seq")) == 3
 
 
 def test_images_origin_and_max_width(tmp_path, capsys):
@@ -418,13 +432,16 @@ def test_images_corrupt_exif_fifo_and_empty(tmp_path, capsys):
 def test_images_brighton_motion_agrees_with_gps(tmp_path, capsys):
     out = tmp_path / "brighton"
     code, text, err = run(capsys, "import", "images", SHARED / "data" / "brighton-beach" / "images", "--out", out,
-                          "--max-width", "1000", "--yaw", "first", "--check-motion")
+                          "--max-width", "1000", "--yaw", "auto")
     assert code == 0, err
     seq = checked(capsys, out)
     assert len(seq) == 18 and seq.camera.width == 1000
     assert abs(seq.camera.fx / seq.camera.width - 3.61 / 6.17) < 0.01
     check = seq.imported["motion_check"]
     assert check["measured"] >= 15 and check["disagreeing"] == 0
+    # the middle leg (DJI_0024..0029) is tagged -132 deg but photographed like the others (about 45 deg)
+    assert seq.imported["yaw_turned_half"] == [6, 7, 8, 9, 10, 11]
+    assert max(p["angle_deg"] for p in check["pairs"] if p["angle_deg"] is not None) < 15
 
 
 # ----------------------------------------------------------------------------- video
@@ -673,3 +690,14 @@ def test_rosbag_bad_sources(tmp_path, capsys):
     os.mkfifo(tmp_path / "fifo.bag")
     refused(capsys, ["import", "rosbag", tmp_path / "fifo.bag", "--out", out], "fifo.bag: is not a bag file", out)
     refused(capsys, ["import", "rosbag", tmp_path / "none.bag", "--out", out], "none.bag: is missing", out)
+
+
+def test_numeric_options_refused(tmp_path, capsys):
+    src = make_tum(tmp_path / "tum", frames=3)
+    out = tmp_path / "seq"
+    for flag, value in (("--max-gap", "nan"), ("--max-gap", "-1"), ("--depth-tolerance", "inf")):
+        refused(capsys, ["import", "tum", src, "--out", out, "--camera", src / "camera.json", flag, value], f"{flag}: must be", out)
+    bag = write_bag(tmp_path / "in.bag", 1)
+    refused(capsys, ["import", "rosbag", bag, "--out", out, "--max-gap", "nan"], "--max-gap: must be", out)
+    photos = _one_photo(tmp_path)
+    refused(capsys, ["import", "images", photos, "--out", out, "--sensor-width", "nan"], "--sensor-width: must be", out)

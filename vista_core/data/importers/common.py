@@ -209,6 +209,13 @@ def gravity_alignment(up_in_world: np.ndarray) -> np.ndarray:
     return rotation_between(u, np.array([0.0, 0.0, 1.0]))
 
 
+def positive_option(flag: str, value: float, unit: str = "s") -> float:
+    """A command-line number that must be positive and finite (NaN and inf are refused)."""
+    if not (math.isfinite(value) and value > 0):
+        raise DatasetError(Path(flag), f"must be a positive number ({unit}), got {value}")
+    return value
+
+
 # ----------------------------------------------------------------------------- camera
 
 def add_camera_argument(p: argparse.ArgumentParser, presets: bool = True) -> None:

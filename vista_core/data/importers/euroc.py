@@ -20,7 +20,7 @@ import numpy as np
 from vista_core.data.files import read_bytes
 from vista_core.data.geometry import make_pose, quat_to_matrix
 from vista_core.data.importers.common import (ImportReport, camera_from_option, check_timestamps,
-                                              interpolate_poses, open_output, read_table, read_trajectory, timed)
+                                              interpolate_poses, open_output, positive_option, read_table, read_trajectory, timed)
 from vista_core.data.sequence import (MAX_IMAGE_BYTES, MAX_JSON_BYTES, QUAT_NORM_TOLERANCE, Camera, DatasetError,
                                       _read_text, _reals, shown_path)
 
@@ -89,6 +89,7 @@ def read_groundtruth_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def run(args: argparse.Namespace) -> ImportReport:
     start = time.perf_counter()
+    positive_option("--max-gap", args.max_gap)
     source = Path(args.source)
     cam_dir = source / "mav0" / args.camera_name
     if not cam_dir.is_dir():

@@ -14,14 +14,18 @@ is that body frame with its axes renamed, so
 
 At pitch -90 and yaw 0 the camera looks down with the image top to the north and its x
 axis to the east. ``--yaw flight`` takes FlightYawDegree instead, ``--yaw first`` the first
-photo's gimbal yaw for every photo (flights that keep one heading, whatever their tags say).
+photo's gimbal yaw for every photo (flights that keep one heading, whatever their tags say),
+``--yaw auto`` the gimbal yaw, turned by half a turn for every run of photos (a flight leg:
+yaw tags within 30 degrees of the previous photo's) whose pairs move, by their median, more
+than 135 degrees against the GPS track in the motion check below.
 
 ``--check-motion`` compares, for each consecutive pair, the image motion (SIFT features and a
 RANSAC homography) with the motion the poses predict for the ground (z = 0) under the first
 image's centre, and reports the angle between them in import.json: a leg whose yaw tags are
 half a turn off shows up as pairs near 180 degrees. On the Brighton flight the middle leg's
 gimbal and flight yaw tags say -132 degrees while its photos are not turned against the
-other legs' (about 45 degrees): imported with ``--yaw first`` every pair agrees.
+other legs' (about 45 degrees): imported with ``--yaw auto`` (which turns that leg) or
+``--yaw first`` every pair agrees.
 
 Intrinsics: ``--camera FILE``, else EXIF FocalLength (mm) over the sensor width of the body
 (``--sensor-width`` or the table below), else FocalLengthIn35mmFilm over the 35 mm diagonal;
@@ -47,6 +51,7 @@ import numpy as np
 from vista_core.data.files import read_bytes
 from vista_core.data.geometry import make_pose
 from vista_core.data.importers.common import (ImportReport, add_camera_argument, camera_from_option, open_output,
+                                              positive_option,
                                               scaled_camera, timed)
 from vista_core.data.sequence import (IMAGE_SUFFIXES, MAX_IMAGE_BYTES, Camera, DatasetError, _FILE_PROBLEM,
                                       _FOLDER_PROBLEM, _image_header, _state, load_sequence, shown_path)
@@ -82,9 +87,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="downscale wider photos to this width (intrinsics scaled alike)")
     p.add_argument("--assume-nadir", action="store_true",
                    help="photos without gimbal angles look straight down with the image top to the north")
-    p.add_argument("--yaw", choices=("gimbal", "flight", "first"), default="gimbal",
-                   help="camera heading: the gimbal's yaw tag (default), the airframe's, or the first photo's "
-                        "gimbal yaw for all")
+    p.add_argument("--yaw", choices=("gimbal", "auto", "flight", "first"), default="gimbal",
+                   help="camera heading: the gimbal's yaw tag (default); auto: the gimbal's, turned half a turn "
+                        "for flight legs whose image motion runs against the GPS track; the airframe's; or the "
+                        "first photo's gimbal yaw for all")
     p.add_argument("--check-motion", action="store_true",
                    help="compare consecutive photos' image motion with the GPS track (import.json, one line)")
 
@@ -296,6 +302,8 @@ def run(args: argparse.Namespace) -> ImportReport:
     start = time.perf_counter()
     source = Path(args.source)
     files = _list_photos(source)
+    if args.sensor_width is not None:
+        positive_option("--sensor-width", args.sensor_width, "mm")
     if args.max_width is not None and args.max_width < 16:
         raise DatasetError(Path("--max-width"), f"must be at least 16 px, got {args.max_width}")
     photos = [read_photo(p) for p in files]
@@ -327,51 +335,86 @@ def run(args: argparse.Namespace) -> ImportReport:
                               "fx_px": camera.fx, "scale": scale}
     first_yaw = first.angles.get("GimbalYawDegree", first.angles.get("FlightYawDegree", 0.0))
     report.notes["yaw"] = args.yaw
+    angles = [_camera_angles(p, args.yaw, first_yaw, args.assume_nadir) for p in order]
     with open_output(args.out, args.overwrite) as writer:
-        for p, t, position in zip(order, times, enu):
-            a = p.angles
-            if "GimbalPitchDegree" in a:
-                yaw = {"gimbal": a.get("GimbalYawDegree", a.get("FlightYawDegree")), "first": first_yaw,
-                       "flight": a.get("FlightYawDegree")}[args.yaw]
-                if yaw is None:
-                    raise DatasetError(p.path, f"no pose: no {'FlightYawDegree' if args.yaw == 'flight' else 'yaw'} "
-                                               "in the DJI XMP")
-                rot = gimbal_rotation(yaw, a["GimbalPitchDegree"], a.get("GimbalRollDegree", 0.0))
-            elif args.assume_nadir:
-                rot = gimbal_rotation(0.0, -90.0, 0.0)
-            else:
-                raise DatasetError(p.path, "no pose: no DJI gimbal angles in the XMP (GimbalPitchDegree ...); "
-                                           "pass --assume-nadir for photos that look straight down")
+        for p, t, position, (yaw, pitch, roll) in zip(order, times, enu, angles):
             data = read_bytes(p.path, MAX_IMAGE_BYTES, lambda m, p=p: DatasetError(p.path, m))
             pixels = data if scale == 1 else _downscaled(p.path, data, out_w, out_h)
-            writer.add(t, make_pose(rot, position), pixels, p.path, jpeg_quality=95)
+            writer.add(t, make_pose(gimbal_rotation(yaw, pitch, roll), position), pixels, p.path, jpeg_quality=95)
         report.notes["source_files"] = [shown_path(p.path.name) for p in order]
         header = f"vista import images {shown_path(source)}: EXIF capture time, GPS in local ENU metres, {args.yaw} yaw"
         writer.finish(camera, report, header)
-        if args.check_motion:
-            pairs = motion_agreement(load_sequence(writer.root))
-            bad = [p for p in pairs if p["angle_deg"] is not None and p["angle_deg"] > MOTION_TOLERANCE_DEG]
-            measured = [p for p in pairs if p["angle_deg"] is not None]
-            report.notes["motion_check"] = {"pairs": pairs, "measured": len(measured), "disagreeing": len(bad),
-                                            "tolerance_deg": MOTION_TOLERANCE_DEG}
-            report.notes["motion_summary"] = (
-                f"image motion against the GPS track: {len(measured) - len(bad)} of {len(measured)} measured pairs "
-                f"within {MOTION_TOLERANCE_DEG:g} deg" + (f"; disagreeing pairs (frame indices) "
-                f"{[p['pair'] for p in bad][:8]}: yaw tags may be off, try --yaw first" if bad else ""))
+        if args.check_motion or args.yaw == "auto":
+            observed = observed_motion(load_sequence(writer.root))
+            pairs = motion_agreement(observed, np.array(writer.poses), camera)
+            if args.yaw == "auto":
+                flipped = flipped_runs([a[0] for a in angles], pairs)
+                for i in flipped:
+                    yaw, pitch, roll = angles[i]
+                    angles[i] = (yaw + 180.0, pitch, roll)
+                    writer.poses[i] = make_pose(gimbal_rotation(*angles[i]), writer.poses[i][:3, 3])
+                report.notes["yaw_turned_half"] = flipped
+                pairs = motion_agreement(observed, np.array(writer.poses), camera)
+            _record_motion(report, pairs)
             writer.finish(camera, report, header)
     return timed(report, start)
 
 
 MOTION_TOLERANCE_DEG = 45.0
 MOTION_MIN_INLIERS = 30
+RUN_YAW_STEP_DEG = 30.0      # a new run (flight leg) starts where the yaw tag turns by more than this
+FLIPPED_RUN_DEG = 135.0      # a run whose pairs move against the track by more than this is half a turn off
 
 
-def motion_agreement(seq, max_width: int = 1000) -> list[dict]:
-    """Per consecutive pair: the angle between the observed image motion of the first image's
-    centre (SIFT, ratio test, RANSAC homography) and the motion the poses predict for the ground plane
-    z = 0; None where fewer than MOTION_MIN_INLIERS features agree."""
+def _camera_angles(photo: Photo, mode: str, first_yaw: float, assume_nadir: bool) -> tuple[float, float, float]:
+    """(yaw, pitch, roll) in degrees for ``gimbal_rotation``."""
+    a = photo.angles
+    if "GimbalPitchDegree" not in a:
+        if assume_nadir:
+            return 0.0, -90.0, 0.0
+        raise DatasetError(photo.path, "no pose: no DJI gimbal angles in the XMP (GimbalPitchDegree ...); "
+                                       "pass --assume-nadir for photos that look straight down")
+    gimbal = a.get("GimbalYawDegree", a.get("FlightYawDegree"))
+    yaw = {"gimbal": gimbal, "auto": gimbal, "first": first_yaw, "flight": a.get("FlightYawDegree")}[mode]
+    if yaw is None:
+        raise DatasetError(photo.path, f"no pose: no {'FlightYawDegree' if mode == 'flight' else 'yaw'} in the DJI XMP")
+    return yaw, a["GimbalPitchDegree"], a.get("GimbalRollDegree", 0.0)
+
+
+def flipped_runs(yaws: list[float], pairs: list[dict]) -> list[int]:
+    """Photos of runs (consecutive photos whose yaw tags stay within RUN_YAW_STEP_DEG) whose
+    measured pairs move, by their median, more than FLIPPED_RUN_DEG against the GPS track."""
+    step = np.abs((np.diff(yaws) + 180.0) % 360.0 - 180.0)
+    run_id = np.r_[0, np.cumsum(step > RUN_YAW_STEP_DEG)]
+    flipped = []
+    for r in np.unique(run_id):
+        members = np.flatnonzero(run_id == r)
+        inside = [p["angle_deg"] for p in pairs if p["angle_deg"] is not None
+                  and run_id[p["pair"][0]] == r and run_id[p["pair"][1]] == r]
+        if inside and float(np.median(inside)) > FLIPPED_RUN_DEG:
+            flipped.extend(int(i) for i in members)
+    return flipped
+
+
+def _record_motion(report: ImportReport, pairs: list[dict]) -> None:
+    bad = [p for p in pairs if p["angle_deg"] is not None and p["angle_deg"] > MOTION_TOLERANCE_DEG]
+    measured = [p for p in pairs if p["angle_deg"] is not None]
+    report.notes["motion_check"] = {"pairs": pairs, "measured": len(measured), "disagreeing": len(bad),
+                                    "tolerance_deg": MOTION_TOLERANCE_DEG}
+    turned = report.notes.get("yaw_turned_half")
+    report.notes["motion_summary"] = (
+        f"image motion against the GPS track: {len(measured) - len(bad)} of {len(measured)} measured pairs "
+        f"within {MOTION_TOLERANCE_DEG:g} deg"
+        + (f"; yaw turned half a turn for photos {turned}" if turned else "")
+        + (f"; disagreeing pairs (frame indices) {[p['pair'] for p in bad][:8]}: yaw tags may be off, "
+           "try --yaw auto or --yaw first" if bad else ""))
+
+
+def observed_motion(seq, max_width: int = 1000) -> list[tuple[int, np.ndarray | None]]:
+    """Per consecutive pair (i-1, i): (inliers, where the centre of image i-1 appears in image i
+    minus the centre, px), from SIFT features (ratio test) and a RANSAC homography; the shift is
+    None where fewer than MOTION_MIN_INLIERS features agree."""
     import cv2
-    K = seq.camera.K
     scale = min(1.0, max_width / seq.camera.width)
     sift = cv2.SIFT_create(3000)
     matcher = cv2.BFMatcher(cv2.NORM_L2)
@@ -383,28 +426,41 @@ def motion_agreement(seq, max_width: int = 1000) -> list[dict]:
             grey = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         features = sift.detectAndCompute(grey, None)
         if previous is not None:
-            entry = {"pair": [i - 1, i], "inliers": 0, "observed_px": None, "predicted_px": None, "angle_deg": None}
             (k0, d0), (k1, d1) = previous, features
-            pairs = matcher.knnMatch(d0, d1, k=2) if d0 is not None and d1 is not None and len(d1) > 1 else []
-            matches = [m[0] for m in pairs if len(m) == 2 and m[0].distance < 0.75 * m[1].distance]
-            T0, T1 = seq.poses[i - 1], seq.poses[i]
-            ray = T0[:3, :3] @ np.linalg.solve(K, centre)
-            if len(matches) >= MOTION_MIN_INLIERS and ray[2] < 0 < T0[2, 3]:
+            knn = matcher.knnMatch(d0, d1, k=2) if d0 is not None and d1 is not None and len(d1) > 1 else []
+            matches = [m[0] for m in knn if len(m) == 2 and m[0].distance < 0.75 * m[1].distance]
+            entry: tuple[int, np.ndarray | None] = (0, None)
+            if len(matches) >= MOTION_MIN_INLIERS:
                 p0 = np.float32([k0[m.queryIdx].pt for m in matches]) / scale
                 p1 = np.float32([k1[m.trainIdx].pt for m in matches]) / scale
                 H, inliers = cv2.findHomography(p0, p1, cv2.RANSAC, 5.0 / scale)
                 if H is not None and int(inliers.sum()) >= MOTION_MIN_INLIERS:
                     seen = H @ centre
-                    observed = seen[:2] / seen[2] - centre[:2]
-                    ground = T0[:3, 3] + ray * (-T0[2, 3] / ray[2])
-                    x1 = K @ (T1[:3, :3].T @ (ground - T1[:3, 3]))
-                    predicted = x1[:2] / x1[2] - centre[:2]
-                    cos = observed @ predicted / max(np.linalg.norm(observed) * np.linalg.norm(predicted), 1e-9)
-                    entry.update(inliers=int(inliers.sum()), observed_px=observed.round(1).tolist(),
-                                 predicted_px=predicted.round(1).tolist(),
-                                 angle_deg=round(float(np.degrees(np.arccos(np.clip(cos, -1, 1)))), 2))
+                    entry = (int(inliers.sum()), seen[:2] / seen[2] - centre[:2])
             out.append(entry)
         previous = features
+    return out
+
+
+def motion_agreement(observed: list[tuple[int, np.ndarray | None]], poses: np.ndarray, camera: Camera) -> list[dict]:
+    """Per consecutive pair: the angle between the observed image motion of the first image's
+    centre and the motion the poses predict for the ground plane z = 0 under it (None where
+    the motion was not measured or the centre's ray does not reach the ground)."""
+    K = camera.K
+    centre = np.array([camera.cx, camera.cy, 1.0])
+    out = []
+    for i, (inliers, seen) in enumerate(observed, start=1):
+        entry = {"pair": [i - 1, i], "inliers": inliers, "observed_px": None, "predicted_px": None, "angle_deg": None}
+        T0, T1 = poses[i - 1], poses[i]
+        ray = T0[:3, :3] @ np.linalg.solve(K, centre)
+        if seen is not None and ray[2] < 0 < T0[2, 3]:
+            ground = T0[:3, 3] + ray * (-T0[2, 3] / ray[2])
+            x1 = K @ (T1[:3, :3].T @ (ground - T1[:3, 3]))
+            predicted = x1[:2] / x1[2] - centre[:2]
+            cos = seen @ predicted / max(np.linalg.norm(seen) * np.linalg.norm(predicted), 1e-9)
+            entry.update(observed_px=seen.round(1).tolist(), predicted_px=predicted.round(1).tolist(),
+                         angle_deg=round(float(np.degrees(np.arccos(np.clip(cos, -1, 1)))), 2))
+        out.append(entry)
     return out
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from vista_core.data.geometry import make_pose, quat_to_matrix
 from vista_core.data.importers.common import (ImportReport, camera_from_option, check_timestamps,
-                                              interpolate_poses, open_output, timed)
+                                              interpolate_poses, open_output, positive_option, timed)
 from vista_core.data.sequence import (MAX_DISTORTION, QUAT_NORM_TOLERANCE, Camera, DatasetError, _state,
                                       shown_path)
 
@@ -124,6 +124,7 @@ def _pixels(bag: Path, msg, topic: str) -> np.ndarray:
 def run(args: argparse.Namespace) -> ImportReport:
     from rosbags.highlevel import AnyReader
     start = time.perf_counter()
+    positive_option("--max-gap", args.max_gap)
     bag = Path(args.source)
     state = _state(bag)
     if state not in ("file", "dir"):

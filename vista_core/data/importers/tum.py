@@ -20,7 +20,8 @@ import numpy as np
 from vista_core.data.files import read_bytes
 from vista_core.data.importers.common import (CAMERA_PRESETS, ImportReport, add_camera_argument,
                                               camera_from_option, gravity_alignment, interpolate_poses,
-                                              check_timestamps, open_output, read_table, read_trajectory, timed)
+                                              check_timestamps, open_output, positive_option, read_table,
+                                              read_trajectory, timed)
 from vista_core.data.sequence import MAX_IMAGE_BYTES, Camera, DatasetError, _image_header, _read_text, shown_path
 
 TUM_DEPTH_SCALE = 5000.0  # TUM depth PNG units per metre
@@ -75,8 +76,8 @@ def run(args: argparse.Namespace) -> ImportReport:
     source = Path(args.source)
     if not source.is_dir():
         raise DatasetError(source, "is not a folder (a TUM RGB-D folder holds rgb.txt)")
-    if not (args.max_gap > 0 and np.isfinite(args.max_gap)):
-        raise DatasetError(Path("--max-gap"), f"must be a positive number of seconds, got {args.max_gap}")
+    positive_option("--max-gap", args.max_gap)
+    positive_option("--depth-tolerance", args.depth_tolerance)
     stamps, lines, files, rgb_txt = _listing(source, "rgb.txt")
     report = ImportReport("tum", str(source), frames_total=len(stamps))
     traj_path = Path(args.trajectory) if args.trajectory is not None else source / "groundtruth.txt"
@@ -87,7 +88,7 @@ def run(args: argparse.Namespace) -> ImportReport:
     keep = np.flatnonzero(interp.kept)
     poses = interp.poses
 
-    depth_files: list[Path | None] = [None] * len(stamps)
+    depth_files: list[tuple[Path, int] | None] = [None] * len(stamps)
     if args.depth == "auto" and (source / "depth.txt").exists():
         d_stamps, d_lines, d_files, depth_txt = _listing(source, "depth.txt")
         j = np.clip(np.searchsorted(d_stamps, stamps), 1, max(len(d_stamps) - 1, 1))
