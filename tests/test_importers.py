@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import cv2
@@ -701,3 +702,61 @@ def test_numeric_options_refused(tmp_path, capsys):
     refused(capsys, ["import", "rosbag", bag, "--out", out, "--max-gap", "nan"], "--max-gap: must be", out)
     photos = _one_photo(tmp_path)
     refused(capsys, ["import", "images", photos, "--out", out, "--sensor-width", "nan"], "--sensor-width: must be", out)
+
+
+# ----------------------------------------------------------------------------- the depth/ folder in the layout
+
+@pytest.fixture
+def tum_sequence(tmp_path, capsys) -> Path:
+    src = make_tum(tmp_path / "tum", frames=3)
+    out = tmp_path / "seq"
+    assert run(capsys, "import", "tum", src, "--out", out, "--camera", src / "camera.json")[0] == 0
+    return out
+
+
+def _depth_file(seq: Path) -> Path:
+    return sorted((seq / "depth").iterdir())[0]
+
+
+DEPTH_BREAKERS = {
+    "8-bit depth image": (lambda s: cv2.imwrite(str(_depth_file(s)), np.zeros((H, W), np.uint8)),
+                          "depth image must be a single-channel 16-bit PNG"),
+    "depth of another size": (lambda s: cv2.imwrite(str(_depth_file(s)), np.zeros((H, W + 1), np.uint16)),
+                              "depth image is 65x48, camera.json says 64x48"),
+    "depth image missing": (lambda s: _depth_file(s).unlink(), "depth: no depth image for image 000000"),
+    "depth as a FIFO": (lambda s: (_depth_file(s).unlink(), os.mkfifo(s / "depth" / "000000.png")),
+                        "000000.png: is not a regular file"),
+    "depth a file, not a folder": (lambda s: (shutil.rmtree(s / "depth"), (s / "depth").write_text("x")),
+                                   "depth: is a file, not a folder"),
+    "depth_scale NaN": (lambda s: (s / "camera.json").write_text(
+        (s / "camera.json").read_text().replace('"depth_scale": 5000.0', '"depth_scale": NaN')), "'depth_scale' must be a finite"),
+    "depth_scale beyond range": (lambda s: (s / "camera.json").write_text(
+        (s / "camera.json").read_text().replace('"depth_scale": 5000.0', '"depth_scale": 1e9')), "'depth_scale' = 1e+09"),
+}
+
+
+@pytest.mark.parametrize("kind", DEPTH_BREAKERS)
+def test_depth_folder_guards(kind, tum_sequence, capsys):
+    breaker, message = DEPTH_BREAKERS[kind]
+    breaker(tum_sequence)
+    refused(capsys, ["check", tum_sequence, "--quiet"], message)
+
+
+def test_depth_truncated_found_by_full_check(tum_sequence, capsys):
+    f = _depth_file(tum_sequence)
+    data = f.read_bytes()
+    f.write_bytes(data[:len(data) // 2] + data[-12:])  # IEND kept: the header check passes, decoding does not
+    assert run(capsys, "check", tum_sequence, "--quick", "--quiet")[0] == 0
+    refused(capsys, ["check", tum_sequence, "--quiet"], "000000.png")
+
+
+def test_tum_other_trajectory(tmp_path, capsys):
+    src = make_tum(tmp_path / "tum", frames=3)
+    t = np.arange(9.95, 10.2, 0.01)
+    (tmp_path / "vo.txt").write_text(tum_lines(t, trajectory(t)))
+    out = tmp_path / "seq"
+    code, _, err = run(capsys, "import", "tum", src, "--out", out, "--camera", src / "camera.json",
+                       "--trajectory", tmp_path / "vo.txt")
+    assert code == 0, err
+    seq = checked(capsys, out)
+    assert len(seq) == 3 and seq.groundtruth_poses is None  # not the ground truth: no groundtruth_poses.txt
