@@ -8,6 +8,7 @@ Every refusal is a ``DatasetError`` naming the source file (and line); nothing i
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -292,16 +293,17 @@ class SequenceWriter:
         return f"{len(self.stamps):06d}"
 
     def add(self, stamp: float, pose: np.ndarray, image: bytes | np.ndarray, source: Path,
-            depth: bytes | None = None, truth: np.ndarray | None = None, jpeg_quality: int = 95) -> None:
-        """One frame: the image as PNG/JPEG bytes (checked, copied as they are) or an RGB array (encoded)."""
+            depth: bytes | None = None, truth: np.ndarray | None = None, encode_as: str = ".png") -> None:
+        """One frame: the image as PNG/JPEG bytes (checked, copied as they are) or an RGB array,
+        encoded as ``encode_as`` (".png", lossless, or ".jpg" at quality 95)."""
         name = self._name()
         if isinstance(image, np.ndarray):
             import cv2
-            ok, enc = cv2.imencode(".jpg" if jpeg_quality else ".png", np.ascontiguousarray(image[:, :, ::-1]),
-                                   [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if jpeg_quality else [])
+            options = [cv2.IMWRITE_JPEG_QUALITY, 95] if encode_as == ".jpg" else []
+            ok, enc = cv2.imencode(encode_as, np.ascontiguousarray(image[:, :, ::-1]), options)
             if not ok:
                 raise DatasetError(source, "cannot encode the image")
-            data, suffix, size = enc.tobytes(), ".jpg" if jpeg_quality else ".png", (image.shape[1], image.shape[0])
+            data, suffix, size = enc.tobytes(), encode_as, (image.shape[1], image.shape[0])
         else:
             data = image
             w, h, kind = _image_header(source, data)
@@ -335,15 +337,11 @@ class SequenceWriter:
         load_sequence(self.root)  # the loader's checks, before anything replaces --out
 
 
+@contextlib.contextmanager
 def open_output(out: Path, overwrite: bool) -> Iterator[SequenceWriter]:
     """``with open_output(out, overwrite) as writer:`` (atomic: --out appears only on success)."""
-    import contextlib
-
-    @contextlib.contextmanager
-    def _ctx():
-        with atomic_directory(out, overwrite) as tmp:
-            yield SequenceWriter(tmp)
-    return _ctx()
+    with atomic_directory(out, overwrite) as tmp:
+        yield SequenceWriter(tmp)
 
 
 def timed(report: ImportReport, start: float) -> ImportReport:

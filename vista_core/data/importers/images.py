@@ -340,7 +340,7 @@ def run(args: argparse.Namespace) -> ImportReport:
         for p, t, position, (yaw, pitch, roll) in zip(order, times, enu, angles):
             data = read_bytes(p.path, MAX_IMAGE_BYTES, lambda m, p=p: DatasetError(p.path, m))
             pixels = data if scale == 1 else _downscaled(p.path, data, out_w, out_h)
-            writer.add(t, make_pose(gimbal_rotation(yaw, pitch, roll), position), pixels, p.path, jpeg_quality=95)
+            writer.add(t, make_pose(gimbal_rotation(yaw, pitch, roll), position), pixels, p.path, encode_as=".jpg")
         report.notes["source_files"] = [shown_path(p.path.name) for p in order]
         header = f"vista import images {shown_path(source)}: EXIF capture time, GPS in local ENU metres, {args.yaw} yaw"
         writer.finish(camera, report, header)

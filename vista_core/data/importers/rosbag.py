@@ -199,7 +199,7 @@ def _import(args: argparse.Namespace, bag: Path, reader, start: float) -> Import
                     from vista_core.data.sequence import _image_header
                     w, h, _ = _image_header(bag / f"topic {image_topic.lstrip('/')}", image)
                 camera = camera_from_option(args.camera, w, h, bag)
-            writer.add(stamp, interp.poses[0], image, bag / f"topic {image_topic.lstrip('/')}", jpeg_quality=0)
+            writer.add(stamp, interp.poses[0], image, bag / f"topic {image_topic.lstrip('/')}", encode_as=".png")
         if camera is None:
             raise DatasetError(bag, "no image has a pose: " + report.line())
         writer.finish(camera, report, f"vista import rosbag {shown_path(bag.name)}: {image_topic} at its header stamps, "

@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> ImportReport:
                     if camera is None:
                         camera = camera_from_option(args.camera, bgr.shape[1], bgr.shape[0], source)
                     i = wanted[k]
-                    writer.add(stamps[i], poses[i], np.ascontiguousarray(bgr[:, :, ::-1]), source, jpeg_quality=0)
+                    writer.add(stamps[i], poses[i], np.ascontiguousarray(bgr[:, :, ::-1]), source, encode_as=".png")
             finally:
                 cap.release()
             if camera is None:
