@@ -189,6 +189,16 @@ def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, query: np.ndarray, 
     return Interpolated(make_pose(rot, trans), kept, int((~inside).sum()), int((inside & ~gap_ok).sum()))
 
 
+def nearest(sorted_values: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Index of the value nearest to each query in an ascending array (ties to the earlier one)."""
+    n = len(sorted_values)
+    if n == 1:
+        return np.zeros(len(query), dtype=int)
+    right = np.clip(np.searchsorted(sorted_values, query), 1, n - 1)
+    left = right - 1
+    return np.where(np.abs(sorted_values[left] - query) <= np.abs(sorted_values[right] - query), left, right)
+
+
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
     a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)

@@ -20,9 +20,10 @@ import numpy as np
 from vista_core.data.files import read_bytes
 from vista_core.data.importers.common import (CAMERA_PRESETS, ImportReport, add_camera_argument,
                                               camera_from_option, gravity_alignment, interpolate_poses,
-                                              check_timestamps, open_output, positive_option, read_table,
+                                              check_timestamps, nearest, open_output, positive_option, read_table,
                                               read_trajectory, timed)
-from vista_core.data.sequence import MAX_IMAGE_BYTES, Camera, DatasetError, _image_header, _read_text, shown_path
+from vista_core.data.sequence import (MAX_IMAGE_BYTES, Camera, DatasetError, _image_header, _read_text, _state,
+                                      shown_path)
 
 TUM_DEPTH_SCALE = 5000.0  # TUM depth PNG units per metre
 # The Kinect accelerometer's axes in the colour camera's (OpenCV) frame: x and y reversed, a half
@@ -89,16 +90,14 @@ def run(args: argparse.Namespace) -> ImportReport:
     poses = interp.poses
 
     depth_files: list[tuple[Path, int] | None] = [None] * len(stamps)
-    if args.depth == "auto" and (source / "depth.txt").exists():
-        d_stamps, d_lines, d_files, depth_txt = _listing(source, "depth.txt")
-        j = np.clip(np.searchsorted(d_stamps, stamps), 1, max(len(d_stamps) - 1, 1))
-        nearest = np.where(np.abs(d_stamps[j - 1] - stamps) <= np.abs(d_stamps[np.minimum(j, len(d_stamps) - 1)] - stamps),
-                           j - 1, np.minimum(j, len(d_stamps) - 1))
-        close = np.abs(d_stamps[nearest] - stamps) <= args.depth_tolerance
+    if args.depth == "auto" and _state(source / "depth.txt") != "missing":
+        d_stamps, d_lines, d_files, _ = _listing(source, "depth.txt")
+        match = nearest(d_stamps, stamps)
+        close = np.abs(d_stamps[match] - stamps) <= args.depth_tolerance
         report.drop("no_depth_image", int((~close[keep]).sum()))
         poses = poses[close[keep]]
         keep = keep[close[keep]]
-        depth_files = [(d_files[nearest[i]], int(d_lines[nearest[i]])) for i in range(len(stamps))]
+        depth_files = [(d_files[match[i]], int(d_lines[match[i]])) for i in range(len(stamps))]
         report.notes["depth_scale"] = TUM_DEPTH_SCALE
 
     gravity = np.eye(3)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vista_core.data.importers.common import (ImportReport, add_camera_argument, camera_from_option, open_output,
+from vista_core.data.importers.common import (ImportReport, add_camera_argument, camera_from_option, nearest, open_output,
                                               read_trajectory, timed)
 from vista_core.data.sequence import _FILE_PROBLEM, DatasetError, _state, shown_path
 
@@ -92,20 +92,16 @@ def run(args: argparse.Namespace) -> ImportReport:
         times = frame_times(source, Path(links))
         period = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
         rel = stamps - t0
-        j = np.clip(np.searchsorted(times, rel), 1, max(len(times) - 1, 1))
-        lo = np.minimum(j - 1, len(times) - 1)
-        hi = np.minimum(j, len(times) - 1)
-        nearest = np.where(np.abs(times[lo] - rel) <= np.abs(times[hi] - rel), lo, hi)
-        close = np.abs(times[nearest] - rel) <= period / 2 + 1e-6
-        gap = np.abs(times[nearest] - rel)
+        nearest_frame = nearest(times, rel)
+        gap = np.abs(times[nearest_frame] - rel)
+        close = gap <= period / 2 + 1e-6
         # a frame nearest to several poses takes the closest of them
-        order = np.lexsort((gap, nearest))
-        best = np.zeros(len(stamps), bool)
-        best[order[np.r_[True, nearest[order][1:] != nearest[order][:-1]]]] = True
-        first_use = best
+        order = np.lexsort((gap, nearest_frame))
+        closest = np.zeros(len(stamps), bool)
+        closest[order[np.r_[True, nearest_frame[order][1:] != nearest_frame[order][:-1]]]] = True
         report.drop("no_video_frame", int((~close).sum()))
-        report.drop("same_video_frame", int((close & ~first_use).sum()))
-        wanted = {int(nearest[i]): i for i in np.flatnonzero(close & first_use)}
+        report.drop("same_video_frame", int((close & ~closest).sum()))
+        wanted = {int(nearest_frame[i]): i for i in np.flatnonzero(close & closest)}
         report.notes.update(video_frames=len(times), video_period_s=period, start=float(t0))
         with open_output(args.out, args.overwrite) as writer:
             cap = _open(source, Path(links))
