@@ -284,13 +284,10 @@ def capture_order(photos: list[Photo]) -> tuple[list[Photo], np.ndarray]:
     """Photos by capture time, file name breaking ties; photos of one EXIF second (1-s
     resolution) are spread evenly across it in file-name order, so times increase strictly."""
     order = sorted(photos, key=lambda p: (p.time, os.fsencode(p.path.name)))
-    times = np.array([p.time for p in order])
-    for start in range(len(order)):
-        if start and times[start] == times[start - 1]:
-            continue
-        same = [k for k in range(start, len(order)) if times[k] == times[start]]
-        if len(same) > 1:
-            times[same] = times[start] + np.arange(len(same)) / len(same)
+    stamps = np.array([p.time for p in order])
+    _, first, counts = np.unique(stamps, return_index=True, return_counts=True)  # groups are contiguous
+    rank = np.arange(len(order)) - np.repeat(first, counts)
+    times = stamps + rank / np.repeat(counts, counts)
     if np.any(np.diff(times) <= 0):  # sub-second stamps that collide with spread ones
         raise DatasetError(order[int(np.argmax(np.diff(times) <= 0)) + 1].path,
                            "capture time not after the previous photo's")
