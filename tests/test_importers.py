@@ -433,10 +433,10 @@ def test_images_corrupt_exif_fifo_and_empty(tmp_path, capsys):
 def test_images_brighton_motion_agrees_with_gps(tmp_path, capsys):
     out = tmp_path / "brighton"
     code, text, err = run(capsys, "import", "images", SHARED / "data" / "brighton-beach" / "images", "--out", out,
-                          "--max-width", "1000", "--yaw", "auto")
+                          "--max-width", "640", "--yaw", "auto")
     assert code == 0, err
     seq = checked(capsys, out)
-    assert len(seq) == 18 and seq.camera.width == 1000
+    assert len(seq) == 18 and seq.camera.width == 640
     assert abs(seq.camera.fx / seq.camera.width - 3.61 / 6.17) < 0.01
     check = seq.imported["motion_check"]
     assert check["measured"] >= 15 and check["disagreeing"] == 0

@@ -462,8 +462,13 @@ def motion_agreement(observed: list[tuple[int, np.ndarray | None]], poses: np.nd
 
 
 def _downscaled(path: Path, data: bytes, width: int, height: int) -> np.ndarray:
+    """The photo resized to ``width`` x ``height`` (RGB): decoded at 1/2, 1/4 or 1/8 size by
+    libjpeg where that stays at least as large, then resized by pixel-area averaging."""
     import cv2
-    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    w, _, _ = _image_header(path, data)
+    reduced = {8: cv2.IMREAD_REDUCED_COLOR_8, 4: cv2.IMREAD_REDUCED_COLOR_4, 2: cv2.IMREAD_REDUCED_COLOR_2}
+    flag = next((f for k, f in reduced.items() if w // k >= width), cv2.IMREAD_COLOR)
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), flag | cv2.IMREAD_IGNORE_ORIENTATION)
     if bgr is None:
         raise DatasetError(path, "cannot decode the JPEG")
     return cv2.resize(bgr, (width, height), interpolation=cv2.INTER_AREA)[:, :, ::-1]
