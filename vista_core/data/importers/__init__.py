@@ -35,8 +35,11 @@ def add_import_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_import(args: argparse.Namespace) -> int:
+    from vista_core.data.sequence import shown_path
+    if not args.quiet:
+        print(f"[import] {args.format} {shown_path(args.source)} -> {shown_path(args.out)}", flush=True)
     report = importlib.import_module(f"vista_core.data.importers.{args.format}").run(args)
-    print(f"wrote {args.out}: {report.line()}; {report.seconds:.1f} s")
+    print(f"wrote {shown_path(args.out)}: {report.line()}; {report.seconds:.1f} s")
     if "motion_summary" in report.notes:
         print(report.notes["motion_summary"])
     return 0

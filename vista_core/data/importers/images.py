@@ -79,7 +79,8 @@ _FOCAL, _FOCAL_35 = 0x920A, 0xA405
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--origin", default=None, metavar="LAT,LON,ALT",
                    help="degrees, degrees, metres: the local ENU frame's origin (default: the first photo's "
-                        "take-off point); give the same one to flights that must share a frame")
+                        "take-off point); give the same one to flights that must share a frame (a southern latitude: "
+                        "--origin=-33.9,151.2,20)")
     add_camera_argument(p, presets=False)
     p.add_argument("--sensor-width", type=float, default=None, metavar="MM",
                    help="sensor width for bodies missing from the built-in table")
