@@ -53,8 +53,8 @@ from vista_core.data.geometry import make_pose
 from vista_core.data.importers.common import (ImportReport, add_camera_argument, camera_from_option, open_output,
                                               positive_option,
                                               scaled_camera, timed)
-from vista_core.data.sequence import (IMAGE_SUFFIXES, MAX_IMAGE_BYTES, Camera, DatasetError, _FILE_PROBLEM,
-                                      _FOLDER_PROBLEM, _image_header, _state, load_sequence, shown_path)
+from vista_core.data.sequence import (MAX_IMAGE_BYTES, Camera, DatasetError, _image_header, _list_images,
+                                      load_sequence, shown_path)
 
 # Sensor width (mm) of camera bodies, by EXIF Model. 1/2.3" sensors are 6.17 x 4.55 mm, 1" ones 13.2 x 8.8 mm.
 SENSOR_WIDTH_MM = {
@@ -264,18 +264,9 @@ def _origin(text: str) -> tuple[float, float, float]:
 
 
 def _list_photos(folder: Path) -> list[Path]:
-    state = _state(folder)
-    if state != "dir":
-        raise DatasetError(folder, _FOLDER_PROBLEM[state])
-    files = []
-    for name in sorted(os.listdir(folder)):
-        p = folder / name
-        if p.suffix.lower() not in IMAGE_SUFFIXES:
-            continue
-        state = _state(p)
-        if state != "file":
-            raise DatasetError(p, _FILE_PROBLEM[state])
-        files.append(p)
+    """The folder's PNG and JPEG files by name (the loader's listing: other entries with an image
+    suffix, FIFOs and broken links, are refused)."""
+    files = _list_images(folder)
     if not files:
         raise DatasetError(folder, "no JPEG photos")
     return files
