@@ -57,7 +57,7 @@ def _is_plain_number(token: str) -> bool:
 
 
 def read_table(path: str | os.PathLike, columns: int, names: str, text_column: bool = False,
-               separator: str | None = None, skip_header: bool = False, ignore_rest: bool = False) -> Table:
+               separator: str | None = None, ignore_rest: bool = False) -> Table:
     """A table of ``columns`` numbers per line (then one text field if ``text_column``, or any
     further columns ignored if ``ignore_rest``); '#' lines and blank lines are skipped.
     ``names`` describes the columns for messages."""
@@ -67,15 +67,10 @@ def read_table(path: str | os.PathLike, columns: int, names: str, text_column: b
         raise DatasetError(path, f"more than {MAX_TRAJECTORY_LINES} lines")
     want = columns + (1 if text_column else 0)
     lines, rows, rest = [], [], []
-    header_skipped = not skip_header
     for lineno, line in enumerate(text.split("\n"), start=1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
-        if not header_skipped:
-            header_skipped = True
-            if not _is_plain_number(s.split(separator, 1)[0].strip()):
-                continue
         parts = [p.strip() for p in s.split(separator, want - 1)] if text_column else \
             [p.strip() for p in s.split(separator, want)]
         if ignore_rest and len(parts) == want + 1:
