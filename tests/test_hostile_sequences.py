@@ -519,6 +519,31 @@ def test_byte_order_marks_and_crlf_are_accepted(seq, capsys):
     assert load_sequence(seq).camera == CAMERA
 
 
+def test_old_mac_cr_line_ends_are_accepted(seq, capsys):
+    """poses.txt (and the JSON files) with CR-only line ends hold every pose; a bad line is still named by number."""
+    for name in ("camera.json", "poses.txt", "groundtruth.json", "simulation.json"):
+        data = (seq / name).read_bytes()
+        (seq / name).write_bytes(data.replace(b"\n", b"\r"))
+    assert b"\n" not in (seq / "poses.txt").read_bytes()
+    out = _accepted(seq, capsys)
+    assert f"frames       {FRAMES} " in out
+    assert len(load_sequence(seq).poses) == FRAMES
+    lines = (seq / "poses.txt").read_bytes().split(b"\r")
+    lines[2] = b"0.2 0 0 3 x 0 0 1"
+    (seq / "poses.txt").write_bytes(b"\r".join(lines))
+    assert main(["check", "--quiet", str(seq)]) == 2
+    out, err = capsys.readouterr()
+    assert _one_error_line(err, "check").endswith(f"{shown_path(seq / 'poses.txt')}:3: non-numeric value"), err
+
+
+def test_groundtruth_without_objects_prints_objects_0(seq, capsys):
+    shutil.rmtree(seq / "masks")  # masks would name objects the ground truth no longer lists
+    write_groundtruth(seq / "groundtruth.json", np.eye(4), [])
+    out = _accepted(seq, capsys)
+    line = [l for l in out.splitlines() if l.startswith("objects")][0]
+    assert line.split() == ["objects", "0"], line
+
+
 def test_metadata_strings_are_printed_escaped(seq, capsys):
     (seq / "simulation.json").write_text('{"scene": "a\\u001b[31mred\\nline", "camera": "\\ud800", "seed": [1, 2]}')
     out = _accepted(seq, capsys)

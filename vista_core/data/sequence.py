@@ -191,11 +191,14 @@ def _reader_error(path: Path) -> Callable[[str], DatasetError]:
 
 
 def _line_of(raw: bytes, offset: int) -> int:
-    return raw.count(b"\n", 0, offset) + 1
+    """The line of byte ``offset``, counting LF, CRLF and a lone CR (old Mac) each as one line end."""
+    return raw.count(b"\n", 0, offset) + raw.count(b"\r", 0, offset) - raw.count(b"\r\n", 0, offset) + 1
 
 
 def _read_text(path: Path, limit: int) -> str:
-    """The UTF-8 text of a regular file of at most ``limit`` bytes; a leading byte-order mark is dropped."""
+    """The UTF-8 text of a regular file of at most ``limit`` bytes, with LF line ends.
+
+    A leading byte-order mark is dropped; CRLF (Windows) and lone CR (old Mac) line ends become LF."""
     raw = read_bytes(path, limit, _reader_error(path))
     if raw[:2] in (codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE):
         raise DatasetError(path, "UTF-16 text is not supported (write UTF-8)", 1)
@@ -205,9 +208,10 @@ def _read_text(path: Path, limit: int) -> str:
     if nul >= 0:
         raise DatasetError(path, "NUL byte: binary data, not text", _line_of(raw, nul))
     try:
-        return raw.decode("utf-8")
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise DatasetError(path, f"not UTF-8 text (byte 0x{raw[exc.start]:02x})", _line_of(raw, exc.start)) from None
+    return text.replace("\r\n", "\n").replace("\r", "\n")
 
 
 def _json_int(text: str) -> int | float:
@@ -767,7 +771,7 @@ def summary(seq: Sequence) -> str:
         for o in seq.groundtruth.objects:
             labels[o.label] = labels.get(o.label, 0) + 1
         top = ", ".join(f"{k} {v}" for k, v in sorted(labels.items(), key=lambda kv: -kv[1]))
-        lines.append(f"objects      {len(seq.groundtruth.objects)}: {top}")
+        lines.append(f"objects      {len(seq.groundtruth.objects)}" + (f": {top}" if top else ""))
     else:
         lines.append("objects      no groundtruth.json")
     d = drift_statistics(seq)
