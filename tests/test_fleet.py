@@ -79,6 +79,9 @@ def test_fleet_places_the_overlapping_maps_and_not_the_other_world(fleet_runs, l
         assert p["used"] == (p["j"] < 3), p
         assert (p["reason"] is None) == p["used"]
         assert p["folder"] == f"pairs/{p['i']}-{p['j']}" and (local_fleet / p["folder"] / "loc.json").is_file()
+        # a pair with the other world hands no transform on, in fleet.json and in its loc.json
+        loc = json.loads((local_fleet / p["folder"] / "loc.json").read_text())
+        assert (p["T_ab"] is None) == (p["status"] != "localized") == (loc["T_ab"] is None), p
     # the exports: every placed map's landmarks, coloured by map
     n = sum(len(r.map) for r in runs[:3])
     import trimesh

@@ -27,16 +27,47 @@ def test_localize_recovers_the_true_transform(viewer_pair):
     assert np.all(np.linalg.norm(ra.map.mu[la] - placed, axis=1) < params.localization.inlier_distance)
 
 
-def test_maps_that_do_not_overlap_are_not_localized(viewer_pair, make_sequence, tmp_path):
-    ra, _, _, params = viewer_pair
+@pytest.fixture(scope="module")
+def two_worlds(viewer_runs, make_sequence, tmp_path_factory):
+    """Map A of the viewer runs, a map of another world (world seed 7) and their match."""
+    root = tmp_path_factory.mktemp("two-worlds")
+    params = viewer_runs["params"]
     other = make_sequence(scene="highbay-1", camera="nadir", trajectory="lawnmower", frames=60, drift=0.0, world_seed=7)
-    run_map(other, tmp_path / "other", params, tracker="groundtruth", workers=1, progress=False)
-    run_match(ra.root, tmp_path / "other", tmp_path / "match", params, workers=2, progress=False)
-    rb = load_run(tmp_path / "other")
-    m = load_match(tmp_path / "match")
+    run_map(other, root / "other", params, tracker="groundtruth", workers=1, progress=False)
+    run_match(viewer_runs["nadir"], root / "other", root / "match", params, workers=2, progress=False)
+    return {"a": viewer_runs["nadir"], "b": root / "other", "match": root / "match", "params": params}
+
+
+def test_maps_that_do_not_overlap_are_not_localized(two_worlds):
+    params = two_worlds["params"]
+    ra, rb, m = load_run(two_worlds["a"]), load_run(two_worlds["b"]), load_match(two_worlds["match"])
     assert m.pairs.hypotheses(params.search.min_correspondences).sum() > 50  # plenty of (wrong) hypotheses
     loc = localize(m, ra.map.mu, rb.map.mu, ra.map.cov, rb.map.cov, params)
-    assert loc.status == "not_localized" and loc.T_ab is None
+    assert loc.status == "not_localized" and loc.T_ab is None and loc.candidate_T_ab is not None
+
+
+# an answer so demanding of its margin that two worlds' strongest cluster is ambiguous, not dismissed
+AMBIGUOUS = "localization:\n  min_supporting_pairs: 1\n  min_support: 0\n  min_margin: 1000000\nsubmaps:\n  max_landmarks: 15\n"
+
+
+def test_two_worlds_hand_on_no_transform(two_worlds, tmp_path, capsys):
+    """loc.json's T_ab is null unless localised; the strongest candidate is under candidate_T_ab."""
+    (tmp_path / "p.yaml").write_text(AMBIGUOUS, encoding="utf-8")
+    for extra in ([], ["--params", str(tmp_path / "p.yaml")]):
+        out = tmp_path / f"loc{len(extra)}"
+        assert main(["localize", str(two_worlds["a"]), str(two_worlds["b"]), "--match", str(two_worlds["match"]),
+                     "--out", str(out), "--quiet", *extra]) == 0
+        data = json.loads((out / "loc.json").read_text())
+        assert data["status"] == ("ambiguous" if extra else "not_localized"), data["status"]
+        assert data["T_ab"] is None and "roll_pitch_yaw_deg" not in data
+        assert np.asarray(data["candidate_T_ab"]).shape == (4, 4)
+        assert load_localization(out)["T_ab"] is None
+        assert "T_AB" not in capsys.readouterr().out
+    # a loc.json written before this rule hands its transform on as a candidate only
+    data["T_ab"] = data.pop("candidate_T_ab")
+    (out / "loc.json").write_text(json.dumps(data), encoding="utf-8")
+    read = load_localization(out)
+    assert read["T_ab"] is None and read["candidate_T_ab"] == data["T_ab"]
 
 
 def test_cli_localize_writes_loc_json_and_refuses_bad_matches(viewer_runs, tmp_path, capsys):

@@ -423,14 +423,16 @@ def localization_text(data: InspectorData, snap: Snapshot) -> str:
     names = {"localized": "localised", "ambiguous": "ambiguous", "not_localized": "not localised"}
     head = (f"**{mark}{names[loc.status]}** (confidence {loc.confidence:.2f}): support {loc.support:.0f} from "
             f"{len(loc.supporting_pairs)} submap pairs, the next answer {loc.second_support:.0f}")
-    if loc.T_ab is None:
+    # the answer's T_AB; an ambiguous one's strongest candidate, named so that it cannot pass for an answer
+    shown, name = (loc.T_ab, "T_AB") if loc.T_ab is not None else (loc.candidate_T_ab, "strongest candidate (no answer)")
+    if shown is None or loc.status == "not_localized":
         return head
     from vista_core.data.geometry import roll_pitch_yaw
-    r, p_, y = np.degrees(roll_pitch_yaw(loc.T_ab[:3, :3]))
-    t = loc.T_ab[:3, 3]
-    lines = [head, f"T_AB: yaw {y:.1f}°, roll {r:.1f}°, pitch {p_:.1f}°, t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) m"]
+    r, p_, y = np.degrees(roll_pitch_yaw(shown[:3, :3]))
+    t = shown[:3, 3]
+    lines = [head, f"{name}: yaw {y:.1f}°, roll {r:.1f}°, pitch {p_:.1f}°, t = ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) m"]
     if data.t_true is not None:
-        err = localization_error(loc.T_ab, data.t_true, data.maps[1].mu)
+        err = localization_error(shown, data.t_true, data.maps[1].mu)
         ok = "within" if succeeded(err, snap.params.evaluation) else "outside"
         lines.append(f"error against the truth: {err['translation_m']:.3f} m, yaw {err['yaw_deg']:.2f}° "
                      f"({ok} the success limits)")

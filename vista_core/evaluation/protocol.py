@@ -243,8 +243,8 @@ def evaluate_localization(match, run_a, run_b, params: VistaParams, t_true: np.n
     out = {"status": loc.status, "confidence": loc.confidence, "support": loc.support,
            "second_support": loc.second_support, "supporting_pairs": int(len(loc.supporting_pairs)),
            "associations": int(len(loc.associations)), "error": None, "success": False}
-    if loc.T_ab is not None:
-        err = localization_error(loc.T_ab, t_true, run_b.map.mu)
+    if loc.candidate_T_ab is not None:  # the error of the strongest candidate; a success only when it is the answer
+        err = localization_error(loc.candidate_T_ab, t_true, run_b.map.mu)
         out.update(error=err, success=loc.status == "localized" and succeeded(err, params.evaluation))
     return out
 

@@ -17,7 +17,9 @@ The search leaves one hypothesis per submap pair (|S| > S_max, roll and pitch wi
    1 - (second support / best support).
 
 ``LOC/loc.json`` holds: status, T_ab (4 x 4 nested list, row-major, B's odometry frame into
-A's, as in pairs.npz; null when not localised), confidence, support, second_support,
+A's, as in pairs.npz; null whenever the status is not ``localized``), candidate_T_ab (the
+strongest cluster's refined transform whatever the status, null without hypotheses: shown,
+never an answer), confidence, support, second_support,
 supporting_pairs ([i, j] submap pairs), associations ([landmark of A, landmark of B]) and
 the parameters.
 """
@@ -47,17 +49,18 @@ class LocalizationError(VistaError):
 @dataclass(frozen=True)
 class Localization:
     status: str
-    T_ab: np.ndarray | None          # B's odometry frame into A's
+    T_ab: np.ndarray | None          # B's odometry frame into A's; None unless the status is "localized"
     confidence: float
     support: float                   # sum of |S| over the winning cluster's pairs
     second_support: float            # the strongest answer that disagrees with it
     supporting_pairs: np.ndarray     # (K, 2) submap pairs (i, j)
     associations: np.ndarray         # (N, 2) landmark indices (A, B) used in the refinement
     n_hypotheses: int
+    candidate_T_ab: np.ndarray | None = None  # the strongest cluster's transform, whatever the status: not an answer
 
     def to_json(self, params: LocalizationParams | None = None) -> dict:
         out = {"status": self.status,
-               "T_ab": None if self.T_ab is None else [[float(x) for x in row] for row in self.T_ab],
+               "T_ab": _nested(self.T_ab), "candidate_T_ab": _nested(self.candidate_T_ab),
                "confidence": float(self.confidence), "support": float(self.support),
                "second_support": float(self.second_support),
                "supporting_pairs": self.supporting_pairs.astype(int).tolist(),
@@ -68,6 +71,10 @@ class Localization:
         if params is not None:
             out["params"] = params.to_dict()
         return out
+
+
+def _nested(T: np.ndarray | None) -> list[list[float]] | None:
+    return None if T is None else [[float(x) for x in row] for row in T]
 
 
 def _yaw(T: np.ndarray) -> np.ndarray:
@@ -137,8 +144,8 @@ def localize(match, mu_a: np.ndarray, mu_b: np.ndarray, cov_a: np.ndarray, cov_b
     status = "localized" if enough and margin_ok else ("ambiguous" if enough else "not_localized")
     confidence = 1.0 - second / total if total > 0 else 0.0
     pairs = np.stack([p.sub_a[rows], p.sub_b[rows]], 1).astype(np.int64)
-    return Localization(status, T_ref if status != "not_localized" else None, max(0.0, confidence), total, second,
-                        pairs, uniq[keep].astype(np.int64), len(hyp))
+    return Localization(status, T_ref if status == "localized" else None, max(0.0, confidence), total, second,
+                        pairs, uniq[keep].astype(np.int64), len(hyp), candidate_T_ab=T_ref)
 
 
 def localization_error(T_est: np.ndarray, T_true: np.ndarray, mu_b: np.ndarray) -> dict:
@@ -199,7 +206,10 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
 
 
 def load_localization(path: str | os.PathLike) -> dict:
-    """A loc.json (or the LOC folder holding it), checked for the keys other tools read."""
+    """A loc.json (or the LOC folder holding it), checked for the keys other tools read.
+
+    A file written before T_ab was null for every non-answer hands its transform on as
+    ``candidate_T_ab`` only: ``T_ab`` of the result is null unless the status is ``localized``."""
     from vista_core.data.files import json_matrix, read_json
     path = Path(path)
     if path.is_dir():
@@ -207,6 +217,10 @@ def load_localization(path: str | os.PathLike) -> dict:
     data = read_json(path, 1 << 26, lambda msg: LocalizationError(f"{path}: {msg}"))
     if not isinstance(data, dict) or data.get("status") not in STATUSES:
         raise LocalizationError(f"{path}: not a localisation (needs a status among {', '.join(STATUSES)})")
-    if data.get("T_ab") is not None and json_matrix(data["T_ab"]) is None:
-        raise LocalizationError(f"{path}: T_ab must be a 4 x 4 nested list of finite numbers or null")
+    for key in ("T_ab", "candidate_T_ab"):
+        if data.get(key) is not None and json_matrix(data[key]) is None:
+            raise LocalizationError(f"{path}: {key} must be a 4 x 4 nested list of finite numbers or null")
+    if data["status"] != "localized" and data.get("T_ab") is not None:
+        data = {**data, "T_ab": None, "candidate_T_ab": data.get("candidate_T_ab") or data["T_ab"]}
+        data.pop("roll_pitch_yaw_deg", None)
     return data

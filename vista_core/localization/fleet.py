@@ -482,7 +482,7 @@ def run_fleet(runs: list[str | os.PathLike], out: str | os.PathLike, params: Vis
                           "verdict": verdict, "used": verdict == "used", "reason": reason,
                           "support": float(a["support"]), "second_support": float(a["second_support"]),
                           "confidence": float(a["confidence"]), "supporting_pairs": len(a["supporting_pairs"]),
-                          "T_ab": a["T_ab"], "triangles": res.triangles.get(key),
+                          "T_ab": a["T_ab"], "candidate_T_ab": a.get("candidate_T_ab"), "triangles": res.triangles.get(key),
                           "residual": None if r is None else {"translation_m": r[0], "rotation_deg": r[1]},
                           **timings[pair_name(i, j)]})
     exports = export_landmarks([r.map for r in loaded], res.poses, colors, out)
