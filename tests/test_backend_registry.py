@@ -40,12 +40,13 @@ def bright(tmp_path, monkeypatch):
     """The README's backend as a module on sys.path, registered as segmenter "bright"; the registry restored after."""
     (tmp_path / f"{MODULE}.py").write_text(_readme_example(), encoding="utf-8")
     monkeypatch.syspath_prepend(str(tmp_path))
-    saved = dict(components.SEGMENTERS), dict(components.PROPAGATORS)
+    tables = (components.SEGMENTERS, components.PROPAGATORS, *P.BACKEND_SECTIONS.values())
+    saved = [dict(t) for t in tables]
     try:
         components.register("segmenter", "bright", f"{MODULE}:BrightSegmenter")
         yield importlib.import_module(MODULE)
     finally:
-        for table, before in zip((components.SEGMENTERS, components.PROPAGATORS), saved):
+        for table, before in zip(tables, saved):
             table.clear()
             table.update(before)
         sys.modules.pop(MODULE, None)
@@ -68,7 +69,8 @@ def test_a_registered_backend_gets_a_validated_parameter_section(bright, tmp_pat
     components.register("segmenter", "dim", f"{MODULE}:BrightSegmenter")
     with pytest.raises(P.ParameterError, match="backend 'dim' declares parameter section 'bright'"):
         P.VistaParams()
-    del components.SEGMENTERS["dim"]
+    components.unregister("dim")
+    assert "dim" not in components.SEGMENTERS and "dim" not in P.backend_sections()
 
 
 # grey levels of three squares on a dark floor: at threshold 170 the bright backend sees two

@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, ClassVar, Mapping
 
-from vista_core.frontend import registry as components
 from vista_core.errors import VistaError
 
 
@@ -135,9 +134,9 @@ class TrackingParams(ParamSection):
     prompt: str = param("mask", "", "", "how an object is handed to the propagator", choices=("mask", "box", "point"))
     min_track_area: int = param(10, "", "px", "a track ends when its mask shrinks below this", 1, 10**7)
     segmenter: str = param("classical", "", "", "segment-everything backend (its settings: the section of that name)",
-                           choices=lambda: tuple(components.SEGMENTERS))
+                           choices=lambda: tuple(BACKEND_SECTIONS["segmenter"]))
     propagator: str = param("flow", "", "", "mask propagation backend (its settings: the section of that name)",
-                            choices=lambda: tuple(components.PROPAGATORS))
+                            choices=lambda: tuple(BACKEND_SECTIONS["propagator"]))
 
 
 @dataclass(frozen=True)
@@ -296,14 +295,83 @@ RENAMED = {("tracking", "sam_encoder"): ("sam", "encoder"), ("tracking", "sam_de
            ("tracking", "sam2_models"): ("sam2", "models"), ("tracking", "snap_min_iou"): ("flow", "snap_min_iou")}
 
 
+# ----------------------------------------------------------------------------- the front-end backends' sections
+# Declared here, beside the stages', so that params needs no backend module; each backend class
+# carries its section as ``Class.Params`` (``vista_core.frontend.registry``).
+
+@dataclass(frozen=True)
+class ClassicalParams(ParamSection):
+    """The embedded segmenter's region growing (also the regions the flow propagator snaps to)."""
+
+    section: ClassVar[str] = "classical"
+    edge_threshold: float = param(30.0, "", "Lab units", "gradient magnitude (after smoothing) that separates regions", 1e-3, 1e4)
+    stability_spread: float = param(1.35, "", "ratio", "the looser edge threshold of the stability score is this multiple "
+                                                       "of the strict one", 1.0, 100.0)
+    smoothing_sigma: float = param(1.2, "", "px", "Gaussian smoothing before the gradient", 0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class SamParams(ParamSection):
+    """The SAM / SAM 2 segmenter (ONNX files; no weights ship with VISTA)."""
+
+    section: ClassVar[str] = "sam"
+    encoder: str = param("", "", "path", "the image encoder .onnx file")
+    decoder: str = param("", "", "path", "the prompt/mask decoder .onnx file (same model as the encoder)")
+    pred_iou_threshold: float = param(0.88, "", "IoU", "keep masks whose predicted IoU reaches this (SAM's automatic "
+                                                      "mask generator: 0.88)", 0.0, 1.0)
+    pred_iou_threshold_sam2: float = param(0.8, "", "IoU", "the same for SAM 2 image models (SAM 2's generator: 0.8)",
+                                           0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class FlowParams(ParamSection):
+    """The optical-flow propagator."""
+
+    section: ClassVar[str] = "flow"
+    snap_min_iou: float = param(0.5, "", "IoU", "a warped mask becomes the next frame's region it overlaps this much; "
+                                               "below it the track ends", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Sam2Params(ParamSection):
+    """The SAM 2 video propagator (ONNX files; no weights ship with VISTA)."""
+
+    section: ClassVar[str] = "sam2"
+    models: str = param("", "", "path", "folder with the image_encoder, memory_attention, memory_encoder and "
+                                        "mask_decoder .onnx files (sam2-onnx-cpp exports)")
+    max_recent: int = param(6, "", "frames", "recent frames kept in the memory bank besides the conditioning "
+                                             "frame (SAM 2: num_maskmem = 7)", 0, 64)
+
+
+# every registered backend's section class, by kind and backend name: the built-in ones, and those
+# that ``vista_core.frontend.registry.register`` adds at run time (before any VistaParams is built)
+BACKEND_SECTIONS: dict[str, dict[str, type[ParamSection]]] = {
+    "segmenter": {"classical": ClassicalParams, "sam": SamParams},
+    "propagator": {"flow": FlowParams, "sam2": Sam2Params},
+}
+
+
+def register_backend_section(kind: str, name: str, cls: type[ParamSection]) -> None:
+    """Give backend ``name`` (a ``"segmenter"`` or ``"propagator"``) its parameter section, checked when
+    parameters are next built."""
+    BACKEND_SECTIONS[kind][name] = cls
+
+
+def unregister_backend_section(name: str) -> None:
+    """Drop backend ``name``'s section (a backend registered at run time that is removed again)."""
+    for table in BACKEND_SECTIONS.values():
+        table.pop(name, None)
+
+
 def backend_sections() -> dict[str, type[ParamSection]]:
-    """The parameter sections of the registered front-end backends (each backend class's ``Params``)."""
+    """The parameter sections of the registered front-end backends, by backend name (segmenters first)."""
     out: dict[str, type[ParamSection]] = {}
-    for name, spec in {**components.SEGMENTERS, **components.PROPAGATORS}.items():
-        cls = components.load(spec).Params
-        if cls.section != name:
-            raise ParameterError(f"backend {name!r} declares parameter section {cls.section!r}; they must agree")
-        out[name] = cls
+    for table in BACKEND_SECTIONS.values():
+        for name, cls in table.items():
+            if getattr(cls, "section", None) != name:
+                raise ParameterError(f"backend {name!r} declares parameter section "
+                                     f"{getattr(cls, 'section', None)!r}; they must agree")
+            out[name] = cls
     return out
 
 

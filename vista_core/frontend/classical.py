@@ -11,25 +11,13 @@ boundary ring, which the edge detector took from them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 import cv2
 import numpy as np
 
 from vista_core.frontend.frames import Frame, Segmentation
-from vista_core.params import ParamSection, TrackingParams, VistaParams, param
-
-
-@dataclass(frozen=True)
-class ClassicalParams(ParamSection):
-    """The embedded segmenter's region growing (also the regions the flow propagator snaps to)."""
-
-    section: ClassVar[str] = "classical"
-    edge_threshold: float = param(30.0, "", "Lab units", "gradient magnitude (after smoothing) that separates regions", 1e-3, 1e4)
-    stability_spread: float = param(1.35, "", "ratio", "the looser edge threshold of the stability score is this multiple "
-                                                       "of the strict one", 1.0, 100.0)
-    smoothing_sigma: float = param(1.2, "", "px", "Gaussian smoothing before the gradient", 0.0, 100.0)
+from vista_core.params import ClassicalParams, TrackingParams, VistaParams
 
 
 def frame_edges(frame: Frame, prm: ClassicalParams) -> np.ndarray:

@@ -12,7 +12,6 @@ becomes the region under the moved point. The regions are the classical segmente
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 import cv2
@@ -21,16 +20,7 @@ import numpy as np
 from vista_core.frontend import classical
 from vista_core.frontend.frames import Frame
 from vista_core.frontend.tracks import mask_centroids
-from vista_core.params import ParamSection, TrackingParams, VistaParams, param
-
-
-@dataclass(frozen=True)
-class FlowParams(ParamSection):
-    """The optical-flow propagator."""
-
-    section: ClassVar[str] = "flow"
-    snap_min_iou: float = param(0.5, "", "IoU", "a warped mask becomes the next frame's region it overlaps this much; "
-                                               "below it the track ends", 0.0, 1.0)
+from vista_core.params import FlowParams, TrackingParams, VistaParams
 
 
 class FlowPropagator:

@@ -58,7 +58,7 @@ from vista_core.frontend.classical import grid_prompts
 from vista_core.frontend.frames import Frame, Segmentation
 from vista_core.frontend.onnx_models import (Layout, ModelError, Tensor, is_symbolic, normalise, open_bound, resize_rgb,
                                              rgb_uint8, static_dim)
-from vista_core.params import ParamSection, TrackingParams, VistaParams, param
+from vista_core.params import SamParams, TrackingParams, VistaParams
 
 PRED_IOU_THRESHOLD = {"sam1": 0.88, "sam2": 0.8}   # SamAutomaticMaskGenerator / SAM2AutomaticMaskGenerator
 STABILITY_OFFSET = 1.0
@@ -189,19 +189,6 @@ def mask_nms(masks: CroppedMasks, scores: np.ndarray, iou_threshold: float) -> n
         iou = inter / np.maximum(areas[cand] + areas[i] - inter, 1)
         alive[cand[iou > iou_threshold]] = False
     return np.asarray(keep, np.int64)
-
-
-@dataclass(frozen=True)
-class SamParams(ParamSection):
-    """The SAM / SAM 2 segmenter (ONNX files; no weights ship with VISTA)."""
-
-    section: ClassVar[str] = "sam"
-    encoder: str = param("", "", "path", "the image encoder .onnx file")
-    decoder: str = param("", "", "path", "the prompt/mask decoder .onnx file (same model as the encoder)")
-    pred_iou_threshold: float = param(0.88, "", "IoU", "keep masks whose predicted IoU reaches this (SAM's automatic "
-                                                      "mask generator: 0.88)", 0.0, 1.0)
-    pred_iou_threshold_sam2: float = param(0.8, "", "IoU", "the same for SAM 2 image models (SAM 2's generator: 0.8)",
-                                           0.0, 1.0)
 
 
 class SamSegmenter:

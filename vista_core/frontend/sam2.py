@@ -86,7 +86,7 @@ import numpy as np
 
 from vista_core.frontend.frames import Frame
 from vista_core.frontend.onnx_models import Layout, ModelError, Tensor, normalise, open_bound, resize_rgb, rgb_uint8, static_dim
-from vista_core.params import ParamSection, TrackingParams, VistaParams, param
+from vista_core.params import Sam2Params, TrackingParams, VistaParams
 
 PARAM = "sam2.models"
 ROLE_STEMS = {
@@ -97,7 +97,7 @@ ROLE_STEMS = {
 }
 SPECIALISED = ("_points", "_box", "_no_objptr", "_1frame", "_lite", "_objptr", "_init", "_propagate")
 MASK_OUT_SCALE, MASK_OUT_BIAS = 20.0, -10.0   # SAM 2: mask prompts used as output, sigmoid scale/bias for memory
-MAX_RECENT = 6                                  # SAM 2: num_maskmem = 7 (conditioning + 6 recent)
+MAX_RECENT = Sam2Params.max_recent              # SAM 2: num_maskmem = 7 (conditioning + 6 recent)
 SCORE_NAMES = ("object_score_logits", "object_score", "obj_score", "object_score_logit")
 
 ENCODER_LAYOUT = Layout(
@@ -191,17 +191,6 @@ class _Memory:
 class _Track:
     cond: _Memory
     recent: deque = field(default_factory=deque)   # newest first
-
-
-@dataclass(frozen=True)
-class Sam2Params(ParamSection):
-    """The SAM 2 video propagator (ONNX files; no weights ship with VISTA)."""
-
-    section: ClassVar[str] = "sam2"
-    models: str = param("", "", "path", "folder with the image_encoder, memory_attention, memory_encoder and "
-                                        "mask_decoder .onnx files (sam2-onnx-cpp exports)")
-    max_recent: int = param(MAX_RECENT, "", "frames", "recent frames kept in the memory bank besides the conditioning "
-                                                     "frame (SAM 2: num_maskmem = 7)", 0, 64)
 
 
 class Sam2Propagator:
