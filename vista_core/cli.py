@@ -7,14 +7,16 @@ import sys
 from pathlib import Path
 
 
-def _add_params_args(p: argparse.ArgumentParser) -> None:
+def add_params_args(p: argparse.ArgumentParser) -> None:
+    """``--preset`` and ``--params``, read by ``load_params``: for every command that takes parameters,
+    also those of other packages' CLIs (the viewer's ``view`` and ``demo``)."""
     p.add_argument("--preset", default=None, help="parameter preset: exp0, exp1 (default), forest")
     p.add_argument("--params", type=Path, default=None, help="YAML or TOML parameter file (over the preset)")
 
 
 def _add_stage_args(p: argparse.ArgumentParser) -> None:
     """Options shared by the stages that write a folder: parameters, pool size, overwrite, quiet."""
-    _add_params_args(p)
+    add_params_args(p)
     p.add_argument("--workers", type=int, default=0, help="processes (0 = all cores)")
     p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     p.add_argument("--quiet", action="store_true")
@@ -259,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("params", help="print, check or save the parameters")
-    _add_params_args(p)
+    add_params_args(p)
     p.add_argument("--format", default="table", choices=("table", "markdown", "yaml", "toml"))
     p.add_argument("--save", type=Path, default=None, help="write to a .yaml/.yml/.toml file")
     p.set_defaults(func=cmd_params)
@@ -285,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("match", type=Path)
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--plot", type=Path, default=None, help="precision-recall curve, PNG")
-    _add_params_args(p)
+    add_params_args(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("localize", help="where map B sits in map A: the submap pairs' transforms clustered and refined")
@@ -301,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", type=Path, nargs="+", metavar="RUN", help="two or more `vista map` folders")
     p.add_argument("--out", required=True, type=Path,
                    help="fleet folder: fleet.json, pairs/I-J/, landmarks.ply/.glb (an existing one resumes)")
-    _add_params_args(p)
+    add_params_args(p)
     p.add_argument("--workers", type=int, default=0, help="threads per search here (0 = all cores)")
     p.add_argument("--overwrite", action="store_true", help="search every pair again (also for another run list)")
     p.add_argument("--quiet", action="store_true")
@@ -321,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("track-quality", help="purity, id switches, fragmentation, coverage of a run's tracks")
     p.add_argument("run", type=Path)
     p.add_argument("--json", type=Path, default=None)
-    _add_params_args(p)
+    add_params_args(p)
     p.set_defaults(func=cmd_track_quality)
 
     # commands of other packages (the viewer's `view` and `demo`): the core does not import them

@@ -57,7 +57,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def register_view(sub) -> None:
-    from vista_core.cli import _add_params_args
+    from vista_core.cli import add_params_args as _add_params_args
     p = sub.add_parser("view", help="inspect runs and their match in the browser")
     p.add_argument("run_a", type=Path, metavar="RUN_A")
     p.add_argument("run_b", type=Path, nargs="?", default=None, metavar="RUN_B")
@@ -72,7 +72,7 @@ def register_view(sub) -> None:
 
 
 def register_demo(sub) -> None:
-    from vista_core.cli import _add_params_args
+    from vista_core.cli import add_params_args as _add_params_args
     p = sub.add_parser("demo", help="simulate, map, match and evaluate the default pair, then open the inspector")
     p.add_argument("--data", type=Path, default=Path("data"), help="where the demo's sequences and results are cached")
     p.add_argument("--fresh", action="store_true", help="make everything again even when cached")
