@@ -5,7 +5,7 @@ import json
 import pytest
 
 from vista_core.cli import main
-from vista_core.experiments.runner import wilson_interval
+from vista_core.experiments.pooling import wilson_interval
 
 pytestmark = pytest.mark.slow
 

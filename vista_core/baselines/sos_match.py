@@ -28,6 +28,10 @@ from vista_core.mapping.sizes import run_object_sizes
 from vista_core.matching import submaps as submaps_mod
 from vista_core.matching.search import SearchError, SearchResult, search
 from vista_core.params import ParamSection, VistaParams, param
+from vista_core import params as P
+from vista_core.evaluation.protocol import run_evaluate
+from vista_core.mapping.runs import load_run
+from vista_core.matching.match_files import save_run_match
 
 
 @dataclass(frozen=True)
@@ -91,23 +95,16 @@ def run_sos(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.Pa
 
     Returns match.json's content.
     """
-    from vista_core.mapping.runs import load_run
-    from vista_core.matching.match_files import save_match
-    from vista_core.params import to_dict
     if Path(out).exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use overwrite to replace it)")
     res = sos_search(load_run(run_a), load_run(run_b), params, sos, workers, progress)
-    extra = {"run_a": str(Path(run_a).resolve()), "run_b": str(Path(run_b).resolve()),
-             "params": to_dict(sos.search_params(params))}
-    save_match(res, out, extra, overwrite)
-    return {**extra, **res.info}
+    return save_run_match(res, run_a, run_b, sos.search_params(params), out, overwrite)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m vista_core.baselines.sos_match RUN_A RUN_B OUT [--params FILE] [--evaluate]``."""
     import argparse
     import json
-    from vista_core import params as P
     p = argparse.ArgumentParser(prog="python -m vista_core.baselines.sos_match", description=__doc__.split("\n")[0])
     p.add_argument("run_a")
     p.add_argument("run_b")
@@ -124,7 +121,6 @@ def main(argv: list[str] | None = None) -> int:
                    args.overwrite, args.workers, progress=True)
     print(f"{info['n_pairs']} pairs, {info['time_per_pair_ms']['mean']:.1f} ms per pair")
     if args.evaluate:
-        from vista_core.evaluation.protocol import run_evaluate
         res = run_evaluate(args.out, Path(args.out) / "evaluation.json", params=prm)
         print(json.dumps(res["recall_at_precision"]))
     return 0

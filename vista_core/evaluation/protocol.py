@@ -12,8 +12,12 @@ import numpy as np
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairSet, is_hypothesis, time_stats
 from vista_core.data.geometry import roll_pitch_yaw
 from vista_core.matching.registration import transform_error
-from vista_core.params import EvaluationParams, VistaParams
+from vista_core.params import EvaluationParams, VistaParams, from_dict
 from vista_core.errors import VistaError
+from vista_core.data.files import atomic_write_bytes, atomic_write_text
+from vista_core.localization.answer import localization_error, localize, succeeded
+from vista_core.mapping.runs import load_run
+from vista_core.matching.match_files import check_against_maps, load_match
 
 
 class EvaluationError(VistaError):
@@ -210,7 +214,6 @@ def pair_correct(pairs: PairSet, t_true: np.ndarray, prm: EvaluationParams) -> n
 def pair_labels(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm: EvaluationParams
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per submap pair of ``match``: footprint IoU, relevant (IoU > θ_o), correct (T_AB within the error limits)."""
-    from vista_core.matching.match_files import check_against_maps
     check_against_maps(match, len(mu_a), len(mu_b))  # its indices address these maps
     iou, relevant = pair_relevance(match, mu_a, mu_b, seq_a, seq_b, prm)
     return iou, relevant, pair_correct(match.pairs, true_transform(seq_a, seq_b), prm)
@@ -238,7 +241,6 @@ def summarize(pairs: PairSet, correct: np.ndarray, relevant: np.ndarray, s_max: 
 
 def evaluate_localization(match, run_a, run_b, params: VistaParams, t_true: np.ndarray) -> dict:
     """The map-level answer of a search result and its error against the truth (see ``vista_core.localization.answer``)."""
-    from vista_core.localization.answer import localization_error, localize, succeeded
     loc = localize(match, run_a.map.mu, run_b.map.mu, run_a.map.cov, run_b.map.cov, params)
     out = {"status": loc.status, "confidence": loc.confidence, "support": loc.support,
            "second_support": loc.second_support, "supporting_pairs": int(len(loc.supporting_pairs)),
@@ -255,7 +257,13 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams, params: VistaParams | N
     With ``params`` (the search's, with their localisation section) it also reports the map-level
     answer (``localization``): status, support, and its error against the truth.
     """
-    from vista_core.matching.match_files import check_against_maps
+    return evaluate_labelled(match, run_a, run_b, prm, params)[0]
+
+
+def evaluate_labelled(match, run_a, run_b, prm: EvaluationParams, params: VistaParams | None = None
+                      ) -> tuple[dict, dict[str, np.ndarray]]:
+    """``evaluate``'s JSON and the per-pair labels behind it: ``correct`` and ``relevant_PROTOCOL`` for
+    every relevance protocol (boolean arrays over ``match.pairs``)."""
     check_against_maps(match, len(run_a.map), len(run_b.map))  # before the sequences are read
     seq_a, seq_b = run_a.sequence(), run_b.sequence()
     for run, seq in ((run_a, seq_a), (run_b, seq_b)):
@@ -268,9 +276,11 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams, params: VistaParams | N
     p = match.pairs
     curve = pr_curve(p.size, p.pruned, correct, relevant)
     protocols = {}
+    labels = {"correct": correct}
     for protocol in RELEVANCE:
         rel = relevant if protocol == prm.relevance else \
             pair_relevance(match, run_a.map.mu, run_b.map.mu, seq_a, seq_b, prm, protocol)[1]
+        labels[f"relevant_{protocol}"] = rel
         c = curve if protocol == prm.relevance else pr_curve(p.size, p.pruned, correct, rel)
         protocols[protocol] = {"n_relevant": int(rel.sum()),
                                "recall_at_precision": {str(int(100 * lv)): recall_at_precision(c, lv)
@@ -291,7 +301,7 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams, params: VistaParams | N
     if params is not None:
         out["localization"] = evaluate_localization(match, run_a, run_b, params.replace(evaluation=prm.to_dict()),
                                                     true_transform(seq_a, seq_b))
-    return out
+    return out, labels
 
 
 def pr_points(curve: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -308,7 +318,6 @@ def plot_pr_curves(curves: dict[str, list[dict]], path: str | os.PathLike, title
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from vista_core.data.files import atomic_write_bytes
     fig, ax = plt.subplots(figsize=(5, 4), dpi=110)
     for label, curve in curves.items():
         rec, prec, s_max = pr_points(curve)
@@ -341,10 +350,6 @@ def plot_pr(result: dict, path: str | os.PathLike, title: str = "") -> None:
 def run_evaluate(match_path: str | os.PathLike, json_path=None, plot_path=None,
                  params: VistaParams | None = None) -> dict:
     """``vista evaluate``: evaluate MATCH against the ground truth of its two runs."""
-    from vista_core.data.files import atomic_write_text
-    from vista_core.mapping.runs import load_run
-    from vista_core.params import from_dict
-    from vista_core.matching.match_files import load_match
     match = load_match(match_path)
     prm = params if params is not None else from_dict(match.info.get("params", {}))
     run_a, run_b = load_run(match.info["run_a"]), load_run(match.info["run_b"])

@@ -212,6 +212,28 @@ def check_against_maps(match: SearchResult, n_landmarks_a: int, n_landmarks_b: i
             raise SearchError(f"{where}: submaps of map {name} name landmark {top}, the map has {n}")
 
 
+def search_runs(a, b, params: VistaParams, workers: int = 0, progress: bool | str = False,
+                cluster: PairExecutor | None = None,
+                submaps: tuple[submaps_mod.Submaps, submaps_mod.Submaps] | None = None) -> SearchResult:
+    """Search two loaded runs (``mapping.runs.load_run``) over their window submaps, or over ``submaps`` (A's, B's)."""
+    if submaps is None:
+        submaps = (submaps_mod.build(a.map.mu, params.submaps, a.camera_tilt_deg),
+                   submaps_mod.build(b.map.mu, params.submaps, b.camera_tilt_deg))
+    return search(a.map.mu, b.map.mu, *submaps, params, workers, progress, sizes=(a.map.sizes, b.map.sizes),
+                  cluster=cluster)
+
+
+def save_run_match(result: SearchResult, run_a: str | os.PathLike, run_b: str | os.PathLike, params: VistaParams,
+                   out: str | os.PathLike, overwrite: bool = False, extra: dict | None = None) -> dict:
+    """Write MATCH for a search of RUN_A x RUN_B made with ``params``; returns match.json's content.
+
+    ``extra`` joins match.json after the runs and the parameters (e.g. an experiment's method)."""
+    info = {"run_a": str(Path(run_a).resolve()), "run_b": str(Path(run_b).resolve()), "params": to_dict(params),
+            **(extra or {})}
+    save_match(result, out, info, overwrite)
+    return {**info, **result.info}
+
+
 def run_match(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.PathLike, params: VistaParams,
               overwrite: bool = False, workers: int = 0, progress: bool = True,
               cluster: PairExecutor | None = None) -> dict:
@@ -229,11 +251,6 @@ def run_match(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.
         if len(r.map) < need:
             raise SearchError(f"{r.root / 'map.vmap'}: map {name} has {len(r.map)} landmarks, fewer than the "
                               f"{need} a submap needs")
-    sa = submaps_mod.build(a.map.mu, params.submaps, a.camera_tilt_deg)
-    sb = submaps_mod.build(b.map.mu, params.submaps, b.camera_tilt_deg)
     label = f"matching {a.root.name} x {b.root.name}" if progress else False
-    res = search(a.map.mu, b.map.mu, sa, sb, params, workers, label, sizes=(a.map.sizes, b.map.sizes),
-                 cluster=cluster)
-    extra = {"run_a": str(Path(run_a).resolve()), "run_b": str(Path(run_b).resolve()), "params": to_dict(params)}
-    save_match(res, out, extra, overwrite)
-    return {**extra, **res.info}
+    res = search_runs(a, b, params, workers, label, cluster)
+    return save_run_match(res, run_a, run_b, params, out, overwrite)

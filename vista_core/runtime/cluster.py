@@ -234,7 +234,7 @@ def _warm() -> int:
     return os.getpid()
 
 
-def _cluster_failure(exc: BaseException, label: str) -> ClusterError | None:
+def cluster_failure(exc: BaseException, label: str) -> ClusterError | None:
     """A ClusterError for what the cluster did wrong; None for anything else (a task's own VistaError,
     a bug), which the caller re-raises as it is."""
     from concurrent.futures import CancelledError
@@ -344,7 +344,7 @@ class DaskExecutor:
             # in a list, so that a shared list or dict is never split; hash=False: no pass over large arrays
             ref = client.scatter([shared], broadcast=True, hash=False)[0]
         except OSError as exc:
-            raise _cluster_failure(exc, self.label) from None
+            raise cluster_failure(exc, self.label) from None
         token = uuid.uuid4().hex[:12]
         name = getattr(work, "__name__", "work").strip("_")
         futures = [client.submit(work, ref, job, key=f"vista-{name}-{token}-{k}") for k, job in enumerate(jobs)]
@@ -358,7 +358,7 @@ class DaskExecutor:
                 if on_done is not None:
                     on_done(k)
         except Exception as exc:
-            failure = _cluster_failure(exc, self.label)
+            failure = cluster_failure(exc, self.label)
             if failure is None:
                 raise
             raise failure from None
