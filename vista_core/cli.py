@@ -1,10 +1,19 @@
-"""The ``vista`` command line: one sub-command per pipeline stage."""
+"""The ``vista`` command line: one sub-command per pipeline stage.
+
+Each command imports its stage (and ``params``, whose dataclasses take longer to build than the
+rest of this module to import) inside its function, on purpose: the stages bring numpy, OpenCV,
+SciPy and gtsam, so ``import vista_core.cli`` stays light, ``vista --help`` and a command's first
+line come at once, and a command loads only its own stage. The parser's choices (scenes,
+seasons, trackers, experiments) are read when it is built, for the same reason.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
+
+from vista_core.errors import VistaError
 
 
 def add_params_args(p: argparse.ArgumentParser) -> None:
@@ -23,6 +32,7 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
 
 
 def load_params(args: argparse.Namespace):
+    """The parameters ``add_params_args``' options name: the preset (default exp1), then the file over it."""
     from vista_core import params as P
     base = P.preset(args.preset) if getattr(args, "preset", None) else P.VistaParams()
     if getattr(args, "params", None):
@@ -310,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_cluster_argument(p)
     p.set_defaults(func=cmd_fleet)
 
-    from vista_core.experiments.runner import EXPERIMENTS
+    from vista_core.experiments.registry import EXPERIMENTS
     p = sub.add_parser("experiment", help="run a named experiment end to end (resumable): tables, curves, JSON")
     p.add_argument("name", choices=tuple(EXPERIMENTS))
     p.add_argument("--out", type=Path, required=True)
@@ -341,8 +351,6 @@ def _one_line(exc: object) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from vista_core.errors import VistaError
-
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

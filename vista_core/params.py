@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Callable, ClassVar, Mapping
 
 from vista_core.errors import VistaError
+from vista_core.data.files import atomic_write_text, read_bytes
 
 
 class ParameterError(VistaError):
@@ -545,7 +546,6 @@ def _parse_yaml(text: str, path: Path) -> Any:
 
 def load(path: str | os.PathLike, base: VistaParams | None = None) -> VistaParams:
     """Read a YAML (.yaml/.yml) or TOML (.toml) file; fields it omits keep ``base``'s values."""
-    from vista_core.data.files import read_bytes
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".toml", ".yaml", ".yml"):
@@ -612,7 +612,6 @@ def save(params: VistaParams, path: str | os.PathLike) -> None:
     suffix = path.suffix.lower()
     if suffix not in (".toml", ".yaml", ".yml"):
         raise ParameterError(f"{path}: unknown parameter file type (use .yaml, .yml or .toml)")
-    from vista_core.data.files import atomic_write_text
     atomic_write_text(path, dumps(params, "toml" if suffix == ".toml" else "yaml"))
 
 

@@ -37,8 +37,13 @@ from typing import ClassVar
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.data.npz import Member
+from vista_core.data.npz import Member, read_npz
 from vista_core.params import EvaluationParams, ParamSection, param
+from vista_core.data.files import atomic_directory, atomic_write_bytes, atomic_write_text, parse_json
+from vista_core.data.sequence import load_sequence
+from vista_core.evaluation.protocol import _hull, footprint_iou, pr_curve, recall_at_precision
+from vista_core.matching.pairs import time_stats
+from vista_core.runtime.parallel import parallel_map, worker_count
 
 DESCRIPTOR_BYTES = 32
 PRECISION_LEVELS = (1.0, 0.9, 0.8, 0.5)
@@ -136,7 +141,6 @@ def keyframes_bytes(kf: Keyframes) -> bytes:
 
 
 def save_keyframes(kf: Keyframes, path: str | os.PathLike) -> None:
-    from vista_core.data.files import atomic_write_bytes
     atomic_write_bytes(path, keyframes_bytes(kf))
 
 
@@ -148,8 +152,6 @@ MAX_KEYFRAME_BYTES = 512 << 20
 
 def load_keyframes(path: str | os.PathLike) -> Keyframes:
     """A keyframe file (read by ``vista_core.data.npz.read_npz``, then checked); else an OrbError naming it."""
-    from vista_core.data.files import parse_json
-    from vista_core.data.npz import read_npz
     path = Path(path)
 
     def fail(msg: str) -> OrbError:
@@ -217,7 +219,6 @@ def _row(shared: tuple[Keyframes, Keyframes, OrbParams], ka: int) -> tuple[int, 
 def match_keyframes(kf_a: Keyframes, kf_b: Keyframes, prm: OrbParams, workers: int = 0,
                     progress: bool = False) -> dict[str, np.ndarray]:
     """Every keyframe of A against every keyframe of B (a process pool over A's keyframes when there are many pairs)."""
-    from vista_core.runtime.parallel import parallel_map, worker_count
     workers = worker_count(workers)
     if len(kf_a) * len(kf_b) < _POOL_MIN_PAIRS:
         workers = 1
@@ -256,7 +257,6 @@ def footprints(poses_world: np.ndarray, camera, max_range: float, per_side: int 
     and the point where it ends, dropped onto the ground, is used instead.
     """
     import cv2
-    from vista_core.evaluation.protocol import _hull
     px = border_pixels(camera.width, camera.height, per_side)
     if camera.distortion:
         und = cv2.undistortPoints(px.reshape(-1, 1, 2), camera.K, np.array(camera.distortion)).reshape(-1, 2)
@@ -284,15 +284,12 @@ def keyframe_footprints(sequence, frames: np.ndarray, prm: OrbParams) -> list[np
 def pair_labels(hulls_a: list[np.ndarray], hulls_b: list[np.ndarray], ka: np.ndarray, kb: np.ndarray,
                 prm: OrbParams, eval_prm: EvaluationParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per keyframe pair: footprint IoU, relevant (IoU > θ_o), correct (IoU > correct_overlap)."""
-    from vista_core.evaluation.protocol import footprint_iou
     iou = footprint_iou(hulls_a, hulls_b, ka, kb)
     return iou, iou > eval_prm.overlap_threshold, iou > prm.correct_overlap
 
 
 def summarize(score: np.ndarray, seconds: np.ndarray, relevant: np.ndarray, correct: np.ndarray) -> dict:
     """The evaluation keys VISTA's result has: curve over the inlier threshold, recall at precision, counts, time."""
-    from vista_core.evaluation.protocol import pr_curve, recall_at_precision
-    from vista_core.matching.pairs import time_stats
     curve = pr_curve(score, np.zeros(len(score), bool), correct, relevant)
     recall = {str(int(round(100 * lv))): recall_at_precision(curve, lv) for lv in PRECISION_LEVELS}
     return {"recall_at_precision": recall,
@@ -304,7 +301,6 @@ def summarize(score: np.ndarray, seconds: np.ndarray, relevant: np.ndarray, corr
 # ----------------------------------------------------------------------------- the entry point
 
 def _load_with_groundtruth(path: str | os.PathLike):
-    from vista_core.data.sequence import load_sequence
     seq = load_sequence(path)  # DatasetError naming the path when it is missing or bad
     if seq.groundtruth_poses is None:
         raise OrbError(f"{seq.root / 'groundtruth_poses.txt'}: missing; the evaluation needs ground-truth camera poses")
@@ -315,7 +311,6 @@ def run_orb(seq_a_path: str | os.PathLike, seq_b_path: str | os.PathLike, out_di
             prm: OrbParams, eval_prm: EvaluationParams, workers: int = 0, progress: bool = False,
             overwrite: bool = False) -> dict:
     """ORB + RANSAC between two sequences, evaluated; writes ``out_dir`` and returns result.json's content."""
-    from vista_core.data.files import atomic_directory, atomic_write_bytes, atomic_write_text
     if Path(out_dir).exists() and not overwrite:
         raise FileExistsError(f"{out_dir} already exists (use overwrite to replace it)")
     seq_a, seq_b = _load_with_groundtruth(seq_a_path), _load_with_groundtruth(seq_b_path)

@@ -33,8 +33,8 @@ from typing import Callable
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.data.geometry import make_pose, matrix_to_quat, quat_to_matrix
-from vista_core.data.files import path_state, read_bytes
+from vista_core.data.geometry import make_pose, matrix_to_quat, quat_to_matrix, roll_pitch_yaw, wrap_angle
+from vista_core.data.files import atomic_write_text, path_state, read_bytes
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 QUAT_NORM_TOLERANCE = 1e-2  # deviations below this are normalised, above it refused
@@ -733,7 +733,6 @@ def drift_statistics(seq: Sequence) -> dict | None:
     """Odometry error against ground truth, odometry placed in the world with T_world_odom."""
     if seq.groundtruth is None or seq.groundtruth_poses is None:
         return None
-    from vista_core.data.geometry import roll_pitch_yaw, wrap_angle
     est = seq.groundtruth.T_world_odom[None] @ seq.poses
     gt = seq.groundtruth_poses
     err = np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1)
@@ -790,12 +789,10 @@ def summary(seq: Sequence) -> str:
 # ----------------------------------------------------------------------------- writing
 
 def write_camera(path: Path, camera: Camera) -> None:
-    from vista_core.data.files import atomic_write_text
     atomic_write_text(path, json.dumps(camera.to_json(), indent=2) + "\n")
 
 
 def write_groundtruth(path: Path, T_world_odom: np.ndarray, objects: list[GroundTruthObject]) -> None:
-    from vista_core.data.files import atomic_write_text
     data = {"T_world_odom": [[float(x) for x in row] for row in T_world_odom],
             "objects": [{"id": o.id, "center": [round(float(x), 6) for x in o.center],
                          "size": [round(float(x), 6) for x in o.size], "label": o.label} for o in objects]}

@@ -15,7 +15,12 @@ from pathlib import Path
 
 from vista_core.params import VistaParams, to_dict
 from vista_core.data.provenance import search_code_digest
-from vista_core.mapping.landmark_map import map_digest
+from vista_core.mapping.landmark_map import MapFormatError, map_digest
+from vista_core.data.files import atomic_directory, atomic_write_text
+from vista_core.evaluation.protocol import run_evaluate
+from vista_core.mapping.runs import run_map
+from vista_core.matching.match_files import run_match
+from vista_core.simulation.simulate import SimulationConfig, simulate
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets" / "demo"
 SEQUENCES = (("nadir", "lawnmower"), ("oblique", "loop"))
@@ -47,7 +52,6 @@ def _log(msg: str, quiet: bool) -> None:
 
 def asset_match_usable(asset: Path, map_a: Path, map_b: Path, params: VistaParams) -> bool:
     """Whether the shipped search result was made from these exact maps, parameters and search code."""
-    from vista_core.mapping.landmark_map import MapFormatError
     try:
         meta = json.loads((asset / "inputs.json").read_text(encoding="utf-8"))
         digests = (map_digest(map_a), map_digest(map_b))
@@ -60,10 +64,6 @@ def asset_match_usable(asset: Path, map_a: Path, map_b: Path, params: VistaParam
 def prepare(data: str | Path = "data", params: VistaParams | None = None, fresh: bool = False,
             quiet: bool = False, workers: int = 0) -> DemoPaths:
     """Make (or reuse) the demo's sequences, runs, match and evaluation under ``data``."""
-    from vista_core.evaluation.protocol import run_evaluate
-    from vista_core.mapping.runs import run_map
-    from vista_core.matching.match_files import run_match
-    from vista_core.simulation.simulate import SimulationConfig, simulate
 
     params = params or VistaParams()
     paths = DemoPaths(Path(data))
@@ -108,7 +108,6 @@ def prepare(data: str | Path = "data", params: VistaParams | None = None, fresh:
 
 def _install_asset_match(paths: DemoPaths, quiet: bool) -> None:
     """Copy the shipped search result, pointing it at this machine's runs."""
-    from vista_core.data.files import atomic_directory, atomic_write_text
     src = ASSETS / "match"
     with atomic_directory(paths.match, overwrite=True) as tmp:
         for name in ("pairs.npz", "submaps.npz"):
@@ -122,7 +121,6 @@ def _install_asset_match(paths: DemoPaths, quiet: bool) -> None:
 
 def export_asset(paths: DemoPaths, params: VistaParams, out: Path = ASSETS) -> None:
     """Write the demo's search result to ``assets/demo`` with the digests of its inputs."""
-    from vista_core.data.files import atomic_directory, atomic_write_text
     with atomic_directory(out / "match", overwrite=True) as tmp:
         for name in ("pairs.npz", "submaps.npz", "match.json"):
             shutil.copyfile(paths.match / name, tmp / name)

@@ -21,6 +21,7 @@ from vista_core.frontend.frames import Frame, Segmentation
 from vista_core.frontend.tracks import Tracks, from_detections, mask_centroids
 from vista_core.errors import VistaError
 from vista_core.params import VistaParams
+from vista_core.runtime.progress import wrap
 
 MAX_TRACKS = 65535  # track label images are 16-bit
 
@@ -106,7 +107,6 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None, progress: bool
     frames = (sequence.image(i) for i in range(len(sequence)))
     it = tracker.run(frames)
     if progress:
-        from vista_core.runtime.progress import wrap
         it = wrap(it, len(sequence), f"tracking {sequence.root.name}", "frame")
     cols: list[list[np.ndarray]] = [[], [], [], []]
     for k, labels in it:

@@ -33,8 +33,9 @@ from typing import Callable
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.data.files import parse_json, short
+from vista_core.data.files import atomic_write_bytes, parse_json, short
 from vista_core.data.npz import Member, read_npz
+from vista_core.data.sequence import DatasetError
 
 # tracks of a few hundred thousand detections take a few MiB; 256 MiB is far beyond any sequence
 MAX_FILE_BYTES = 256 << 20
@@ -94,7 +95,6 @@ def from_detections(track: np.ndarray, frame: np.ndarray, uv: np.ndarray, area: 
 
 
 def save(tracks: Tracks, path: str | os.PathLike) -> None:
-    from vista_core.data.files import atomic_write_bytes
     buf = io.BytesIO()
     np.savez_compressed(buf, track_id=tracks.track_id, offsets=tracks.offsets, frame=tracks.frame, uv=tracks.uv,
                         area=tracks.area, source_id=tracks.source_id, meta=np.array(json.dumps(tracks.meta)))
@@ -205,7 +205,6 @@ def groundtruth_tracks(sequence, min_area: int = 30, progress: bool = False) -> 
     smaller than ``min_area`` pixels.
     """
     if sequence.mask_paths is None:
-        from vista_core.data.sequence import DatasetError
         raise DatasetError(sequence.root / "masks", "the groundtruth tracker needs masks/ (none in this sequence)")
     frames = range(len(sequence))
     if progress:

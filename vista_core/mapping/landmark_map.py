@@ -48,7 +48,8 @@ from typing import Callable
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.data.files import MAX_JSON_DEPTH, parse_json, read_bytes, short
+from vista_core.data.files import MAX_JSON_DEPTH, atomic_write_bytes, parse_json, read_bytes, short
+from vista_core.data.geometry import matrix_to_quat
 
 MAGIC = b"VISTAMAP"
 VERSION = 2
@@ -209,7 +210,6 @@ def from_bytes(data: bytes, path: str | os.PathLike = "<bytes>") -> LandmarkMap:
 
 def save(m: LandmarkMap, path: str | os.PathLike) -> int:
     """Write atomically; returns the file size in bytes."""
-    from vista_core.data.files import atomic_write_bytes
     data = to_bytes(m)
     atomic_write_bytes(path, data)
     return len(data)
@@ -227,7 +227,6 @@ def load(path: str | os.PathLike) -> LandmarkMap:
 def export_ply(m: LandmarkMap, path: str | os.PathLike) -> None:
     """Landmark positions as a PLY point cloud."""
     import trimesh
-    from vista_core.data.files import atomic_write_bytes
     cloud = trimesh.PointCloud(m.mu if len(m) else np.zeros((0, 3)))
     atomic_write_bytes(path, cloud.export(file_type="ply"))
 
@@ -248,7 +247,6 @@ def ellipsoid_mesh(mu: np.ndarray, cov: np.ndarray, k_sigma: float = 2.0, subdiv
 def ellipsoid_instances(cov: np.ndarray, k_sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     """Per landmark, the rotation (wxyz quaternion, (N, 4)) and per-axis radii ((N, 3), m) that
     turn a unit sphere into its k-sigma covariance ellipsoid."""
-    from vista_core.data.geometry import matrix_to_quat
     cov = np.asarray(cov, float).reshape(-1, 3, 3)
     if len(cov) == 0:
         return np.zeros((0, 4)), np.zeros((0, 3))
@@ -261,7 +259,6 @@ def ellipsoid_instances(cov: np.ndarray, k_sigma: float = 2.0) -> tuple[np.ndarr
 def export_ellipsoids_glb(m: LandmarkMap, path: str | os.PathLike, k_sigma: float = 2.0) -> None:
     """Covariance ellipsoids (k-sigma) as one GLB mesh."""
     import trimesh
-    from vista_core.data.files import atomic_write_bytes
     if len(m) == 0:
         data = trimesh.Scene().export(file_type="glb")
     else:

@@ -32,11 +32,12 @@ import numpy as np
 from vista_core.mapping import landmark_map
 from vista_core.frontend import tracks as tracks_mod
 from vista_core.data.sequence import DatasetError, Sequence, load_sequence
-from vista_core.data.files import path_state, read_bytes, read_json, short
+from vista_core.data.files import atomic_directory, atomic_write_text, path_state, read_bytes, read_json, short
 from vista_core.params import VistaParams, check_recorded, to_dict
 from vista_core.mapping.sizes import object_sizes
 from vista_core.mapping.triangulation import OK, triangulate_tracks
 from vista_core.errors import VistaError
+from vista_core.frontend.tracker import track_sequence
 
 # auto: the auto-segmentation tracker with the backends tracking.segmenter / .propagator name;
 # groundtruth: one track per object of the sequence's masks/
@@ -116,7 +117,6 @@ def make_tracks(seq: Sequence, tracker: str, params: VistaParams, masks_dir: Pat
     if tracker == "groundtruth":
         return tracks_mod.groundtruth_tracks(seq, params.tracking.min_track_area, progress), {}
     if tracker == "auto":
-        from vista_core.frontend.tracker import track_sequence
         if masks_dir is not None:
             masks_dir.mkdir(parents=True, exist_ok=True)
         return track_sequence(seq, params, masks_dir, progress)
@@ -148,7 +148,6 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
 def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaParams, tracker: str = "auto",
             overwrite: bool = False, workers: int = 0, progress: bool = True) -> dict:
     """``vista map``: write RUN from SEQUENCE; returns run.json's content."""
-    from vista_core.data.files import atomic_directory, atomic_write_text
     t0 = time.perf_counter()
     seq = load_sequence(sequence)
     if Path(out).exists() and not overwrite:
