@@ -1,7 +1,9 @@
 """The map-level answer (vista localize) and the evaluation's new figures, on small simulated maps."""
 
 import json
+import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,7 +80,13 @@ def test_cli_localize_writes_loc_json_and_refuses_bad_matches(viewer_runs, tmp_p
     for key in ("status", "T_ab", "confidence", "supporting_pairs", "associations"):
         assert key in data, key
     assert data["status"] == "localized" and np.asarray(data["T_ab"]).shape == (4, 4)
+    assert data["candidate_T_ab"] == data["T_ab"]
     assert load_localization(out)["status"] == "localized"
+    # the README's field list is the file's: every key named, and nothing named that the file lacks
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    listed = readme[readme.index("`LOC/loc.json`: `status`"):readme.index("every\nparameter.")]
+    named = set(re.findall(r"`(\w+)`", listed)) - {"localized", "ambiguous", "not_localized"}
+    assert named == set(data) - {"run_a", "run_b", "match", "s_max", "params"}, named ^ set(data)
     capsys.readouterr()
     # an empty match folder, and a match of other maps (A against itself), are refused in one line
     (tmp_path / "empty").mkdir()
