@@ -45,6 +45,16 @@ def test_save_load_round_trip(tmp_path, suffix):
     assert "γ" in path.read_text(encoding="utf-8")  # fields documented with the paper's symbols
 
 
+@pytest.mark.parametrize("suffix", [".yaml", ".toml"])
+@pytest.mark.parametrize("line_end", [b"\r\n", b"\r"])
+def test_crlf_and_old_mac_cr_line_ends_are_read(tmp_path, suffix, line_end):
+    p = P.preset("forest").replace(clipper={"sigma": 0.33})
+    path = tmp_path / f"p{suffix}"
+    P.save(p, path)
+    path.write_bytes(path.read_bytes().replace(b"\n", line_end))
+    assert P.load(path) == p
+
+
 def test_partial_file_keeps_base_values(tmp_path):
     path = tmp_path / "p.yaml"
     path.write_text("clipper:\n  min_pair_distance: 0.3\n", encoding="utf-8")

@@ -555,6 +555,7 @@ def load(path: str | os.PathLike, base: VistaParams | None = None) -> VistaParam
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ParameterError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    text = text.replace("\r\n", "\n").replace("\r", "\n")  # CRLF and old-Mac CR line ends (TOML allows neither lone CR)
     try:
         if suffix == ".toml":
             import tomllib
