@@ -1,4 +1,11 @@
-"""The ``vista`` command line: one sub-command per pipeline stage."""
+"""The ``vista`` command line: one sub-command per pipeline stage.
+
+Each command imports its stage (and ``params``, whose dataclasses take longer to build than the
+rest of this module to import) inside its function, on purpose: the stages bring numpy, OpenCV,
+SciPy and gtsam, so ``import vista_core.cli`` stays light, ``vista --help`` and a command's first
+line come at once, and a command loads only its own stage. The parser's choices (scenes,
+seasons, trackers, experiments) are read when it is built, for the same reason.
+"""
 
 from __future__ import annotations
 
@@ -6,21 +13,26 @@ import argparse
 import sys
 from pathlib import Path
 
+from vista_core.errors import VistaError
 
-def _add_params_args(p: argparse.ArgumentParser) -> None:
+
+def add_params_args(p: argparse.ArgumentParser) -> None:
+    """``--preset`` and ``--params``, read by ``load_params``: for every command that takes parameters,
+    also those of other packages' CLIs (the viewer's ``view`` and ``demo``)."""
     p.add_argument("--preset", default=None, help="parameter preset: exp0, exp1 (default), forest")
     p.add_argument("--params", type=Path, default=None, help="YAML or TOML parameter file (over the preset)")
 
 
 def _add_stage_args(p: argparse.ArgumentParser) -> None:
     """Options shared by the stages that write a folder: parameters, pool size, overwrite, quiet."""
-    _add_params_args(p)
+    add_params_args(p)
     p.add_argument("--workers", type=int, default=0, help="processes (0 = all cores)")
     p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     p.add_argument("--quiet", action="store_true")
 
 
 def load_params(args: argparse.Namespace):
+    """The parameters ``add_params_args``' options name: the preset (default exp1), then the file over it."""
     from vista_core import params as P
     base = P.preset(args.preset) if getattr(args, "preset", None) else P.VistaParams()
     if getattr(args, "params", None):
@@ -259,7 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("params", help="print, check or save the parameters")
-    _add_params_args(p)
+    add_params_args(p)
     p.add_argument("--format", default="table", choices=("table", "markdown", "yaml", "toml"))
     p.add_argument("--save", type=Path, default=None, help="write to a .yaml/.yml/.toml file")
     p.set_defaults(func=cmd_params)
@@ -285,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("match", type=Path)
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--plot", type=Path, default=None, help="precision-recall curve, PNG")
-    _add_params_args(p)
+    add_params_args(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("localize", help="where map B sits in map A: the submap pairs' transforms clustered and refined")
@@ -301,14 +313,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", type=Path, nargs="+", metavar="RUN", help="two or more `vista map` folders")
     p.add_argument("--out", required=True, type=Path,
                    help="fleet folder: fleet.json, pairs/I-J/, landmarks.ply/.glb (an existing one resumes)")
-    _add_params_args(p)
+    add_params_args(p)
     p.add_argument("--workers", type=int, default=0, help="threads per search here (0 = all cores)")
     p.add_argument("--overwrite", action="store_true", help="search every pair again (also for another run list)")
     p.add_argument("--quiet", action="store_true")
     add_cluster_argument(p)
     p.set_defaults(func=cmd_fleet)
 
-    from vista_core.experiments.runner import EXPERIMENTS
+    from vista_core.experiments.registry import EXPERIMENTS
     p = sub.add_parser("experiment", help="run a named experiment end to end (resumable): tables, curves, JSON")
     p.add_argument("name", choices=tuple(EXPERIMENTS))
     p.add_argument("--out", type=Path, required=True)
@@ -321,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("track-quality", help="purity, id switches, fragmentation, coverage of a run's tracks")
     p.add_argument("run", type=Path)
     p.add_argument("--json", type=Path, default=None)
-    _add_params_args(p)
+    add_params_args(p)
     p.set_defaults(func=cmd_track_quality)
 
     from vista_core.data.importers import add_import_parser
@@ -342,8 +354,6 @@ def _one_line(exc: object) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from vista_core.errors import VistaError
-
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

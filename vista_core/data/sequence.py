@@ -36,8 +36,8 @@ from typing import Callable
 import numpy as np
 
 from vista_core.errors import VistaError
-from vista_core.data.geometry import make_pose, matrix_to_quat, quat_to_matrix
-from vista_core.data.files import path_state, read_bytes
+from vista_core.data.geometry import make_pose, matrix_to_quat, quat_to_matrix, roll_pitch_yaw, wrap_angle
+from vista_core.data.files import atomic_write_text, path_state, read_bytes
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 QUAT_NORM_TOLERANCE = 1e-2  # deviations below this are normalised, above it refused
@@ -213,11 +213,14 @@ def _reader_error(path: Path) -> Callable[[str], DatasetError]:
 
 
 def _line_of(raw: bytes, offset: int) -> int:
-    return raw.count(b"\n", 0, offset) + 1
+    """The line of byte ``offset``, counting LF, CRLF and a lone CR (old Mac) each as one line end."""
+    return raw.count(b"\n", 0, offset) + raw.count(b"\r", 0, offset) - raw.count(b"\r\n", 0, offset) + 1
 
 
 def _read_text(path: Path, limit: int) -> str:
-    """The UTF-8 text of a regular file of at most ``limit`` bytes; a leading byte-order mark is dropped."""
+    """The UTF-8 text of a regular file of at most ``limit`` bytes, with LF line ends.
+
+    A leading byte-order mark is dropped; CRLF (Windows) and lone CR (old Mac) line ends become LF."""
     raw = read_bytes(path, limit, _reader_error(path))
     if raw[:2] in (codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE):
         raise DatasetError(path, "UTF-16 text is not supported (write UTF-8)", 1)
@@ -227,9 +230,10 @@ def _read_text(path: Path, limit: int) -> str:
     if nul >= 0:
         raise DatasetError(path, "NUL byte: binary data, not text", _line_of(raw, nul))
     try:
-        return raw.decode("utf-8")
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise DatasetError(path, f"not UTF-8 text (byte 0x{raw[exc.start]:02x})", _line_of(raw, exc.start)) from None
+    return text.replace("\r\n", "\n").replace("\r", "\n")
 
 
 def _json_int(text: str) -> int | float:
@@ -762,7 +766,6 @@ def drift_statistics(seq: Sequence) -> dict | None:
     """Odometry error against ground truth, odometry placed in the world with T_world_odom."""
     if seq.groundtruth is None or seq.groundtruth_poses is None:
         return None
-    from vista_core.data.geometry import roll_pitch_yaw, wrap_angle
     est = seq.groundtruth.T_world_odom[None] @ seq.poses
     gt = seq.groundtruth_poses
     err = np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1)
@@ -800,7 +803,7 @@ def summary(seq: Sequence) -> str:
         for o in seq.groundtruth.objects:
             labels[o.label] = labels.get(o.label, 0) + 1
         top = ", ".join(f"{k} {v}" for k, v in sorted(labels.items(), key=lambda kv: -kv[1]))
-        lines.append(f"objects      {len(seq.groundtruth.objects)}: {top}")
+        lines.append(f"objects      {len(seq.groundtruth.objects)}" + (f": {top}" if top else ""))
     else:
         lines.append("objects      no groundtruth.json")
     d = drift_statistics(seq)
@@ -824,12 +827,10 @@ def summary(seq: Sequence) -> str:
 # ----------------------------------------------------------------------------- writing
 
 def write_camera(path: Path, camera: Camera) -> None:
-    from vista_core.data.files import atomic_write_text
     atomic_write_text(path, json.dumps(camera.to_json(), indent=2) + "\n")
 
 
 def write_groundtruth(path: Path, T_world_odom: np.ndarray, objects: list[GroundTruthObject]) -> None:
-    from vista_core.data.files import atomic_write_text
     data = {"T_world_odom": [[float(x) for x in row] for row in T_world_odom],
             "objects": [{"id": o.id, "center": [round(float(x), 6) for x in o.center],
                          "size": [round(float(x), 6) for x in o.size], "label": o.label} for o in objects]}
