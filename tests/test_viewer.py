@@ -154,7 +154,7 @@ def test_recomputer_publishes_the_selected_pair_then_partial_then_complete_resul
         parts = [s for s in snaps if s.partial and s.progress is not None]
         part = parts[-1]  # the latest partial result, with most pairs done
         assert 0 < part.progress.done < part.progress.total
-        assert "partial:" in ST.status_text(part) and ST.results_text(data, part).startswith("**partial")
+        assert "re-matching:" in ST.status_text(part) and ST.results_text(data, part).startswith("**partial")
         assert part.summary["pr_curve"] and part.summary["hypotheses"] <= snaps[-1].summary["hypotheses"]
         final = snaps[-1]
         ref = search(data.maps[0].mu, data.maps[1].mu, final.result.submaps_a, final.result.submaps_b,
@@ -286,10 +286,13 @@ def test_app_shows_maps_tracks_and_results(viewer_runs, app_factory):
     # the map-level answer: its status and error in the results, B placed by it, its pairs' windows drawn
     loc = app.snapshot.localization
     assert loc is not None and loc.status == "localized"
-    assert "**localised**" in view.results.localization.content and "error against the truth" in \
-        view.results.localization.content
+    answer = view.header.answer.content
+    assert "**answer: localised**" in answer and "error against the truth" in answer
+    assert "associations from" in answer and "T_AB:" in answer and " m" in answer
     view.pairs.placement.value = "moved by the localisation"
-    assert np.allclose(view.placement_transform(), loc.T_ab)
+    assert np.allclose(view.placement_transform(), loc.T_ab) and view.pairs.placement_note.content == ""
+    assert not view.maps[0].support.visible  # the windows behind the answer only on request
+    view.pairs.support.value = True
     assert view.maps[0].support.visible and view.maps[1].support.visible
     view.pairs.support.value = False
     assert not view.maps[0].support.visible
@@ -298,11 +301,11 @@ def test_app_shows_maps_tracks_and_results(viewer_runs, app_factory):
 def test_threshold_change_recomputes_like_the_search(viewer_runs, app_factory):
     app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
     before = app.snapshot.hypotheses
-    view.thresholds.sliders["min_correspondences"][1].value = 2
+    view.thresholds.sliders["search.min_correspondences"].value = 2
     assert app.wait_idle(60)
     assert app.params.search.min_correspondences == 2
     assert app.snapshot.hypotheses >= before
-    view.thresholds.sliders["min_pair_distance"][1].value = 0.5
+    view.thresholds.sliders["clipper.min_pair_distance"].value = 0.5
     assert app.wait_idle(300)
     from vista_core.mapping.runs import load_run
     ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
@@ -317,23 +320,23 @@ def test_omega_sliders_hold_every_valid_percentile(viewer_runs, app_factory):
     app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"],
                             params=viewer_runs["params"].replace(submaps={"inlier_percentile": 10.0},
                                                                  clipper={"sigma": 0.001}))
-    for name in ("inlier_percentile", "inlier_percentile_oblique"):
-        h = view.thresholds.sliders[name][1]
+    for name in ("submaps.inlier_percentile", "submaps.inlier_percentile_oblique"):
+        h = view.thresholds.sliders[name]
         assert 0.0 <= h.min and h.max <= 100.0
-    assert view.thresholds.sliders["inlier_percentile"][1].value == 10.0
-    assert view.thresholds.sliders["sigma"][1].min <= 0.001
+    assert view.thresholds.sliders["submaps.inlier_percentile"].value == 10.0
+    assert view.thresholds.sliders["clipper.sigma"].min <= 0.001
 
 
 def test_bad_states_are_reported_not_fatal(viewer_runs, app_factory, tmp_path):
     app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
     sl = view.thresholds.sliders
-    sl["window_size"][1].value = 0.5
-    sl["max_landmarks"][1].value = 3
-    sl["inlier_percentile"][1].value = 50.0
+    sl["submaps.window_size"].value = 0.5
+    sl["submaps.max_landmarks"].value = 3
+    sl["submaps.inlier_percentile"].value = 50.0
     assert app.wait_idle(300)
     if app.snapshot.result is None:
         assert "no submap" in view.header.status.content
-    sl["min_correspondences"][1].value = 30  # no hypothesis at all
+    sl["search.min_correspondences"].value = 30  # no hypothesis at all
     assert app.wait_idle(300)
     assert app.snapshot.hypotheses in (None, 0)
     # one map only

@@ -80,7 +80,7 @@ def test_the_first_view_frames_both_maps(session):
     s, view = session
     cam = s.client.camera
     wait_until(lambda: _in_view(cam, view.data.maps[0].mu) > 0.98, 30, message="map A not in view")
-    b_world = view._world(view.data.maps[1], view.data.maps[1].mu)
+    b_world = view.world(view.data.maps[1], view.data.maps[1].mu)
     assert _in_view(cam, b_world) > 0.98
     img = render_scene(s.client, 300, 480)
     orange = np.all(np.abs(img[..., :3].astype(int) - (255, 140, 30)) < 60, axis=-1).sum()
@@ -93,8 +93,8 @@ def test_page_shows_the_threshold_controls_and_omega_stays_a_percentile(session)
     s, view = session
     for _, _, label, *_ in threshold_specs(True):
         assert gui_label(s.page, label).is_visible(), label
-    for name in ("inlier_percentile", "inlier_percentile_oblique"):
-        thumb = gui_control_by_handle(s.page, view.thresholds.sliders[name][1]).locator("[role=slider]")
+    for name in ("submaps.inlier_percentile", "submaps.inlier_percentile_oblique"):
+        thumb = gui_control_by_handle(s.page, view.thresholds.sliders[name]).locator("[role=slider]")
         assert float(thumb.get_attribute("aria-valuemax")) <= 100.0
         assert float(thumb.get_attribute("aria-valuemin")) >= 0.0
     assert gui_label(s.page, "Fit").count() or s.page.get_by_role("button", name="Fit").is_visible()
@@ -110,7 +110,7 @@ def test_selecting_a_pair_draws_its_correspondences_and_moves_the_camera(session
     wait_for_text(s.page, "associations:", timeout_s=30)
     wait_until(lambda: np.linalg.norm(np.asarray(s.client.camera.position) - before) > 0.1, 30,
                message="the camera did not move to the pair")
-    la, lb, *_ = view._pair_geometry()
+    la, lb, *_ = view.pair_geometry()
     wait_until(lambda: _in_view(s.client.camera, view.data.maps[0].mu[la]) == 1.0, 30)
     img = render_scene(s.client, 240, 320)
     assert not is_blank(img)
@@ -130,7 +130,7 @@ def test_two_browsers_keep_their_own_selection(app, browser, session):
         assert other_view.selected_pair != view.selected_pair
         select_dropdown(other.page, "Map B", "moved by the pair's T_AB", handle=other_view.pairs.placement)
         wait_until(lambda: other_view.pairs.placement.value == "moved by the pair's T_AB", 30)
-        assert view.pairs.placement.value == "beside A"
+        assert view.pairs.placement.value == "moved by the localisation"  # the first view's own, the default
     wait_until(lambda: other.client.client_id not in app.views, 30)
 
 
@@ -138,18 +138,18 @@ def test_gamma_change_shows_partial_results_then_the_full_search(session, app):
     s, view = session
     before = app.snapshot.hypotheses
     wait_until(lambda: _shown_hypotheses(s.page) == before, 60)
-    set_slider(s.page, GAMMA, 0.45, handle=view.thresholds.sliders["min_pair_distance"][1])
+    set_slider(s.page, GAMMA, 0.45, handle=view.thresholds.sliders["clipper.min_pair_distance"])
     wait_until(lambda: app.params.clipper.min_pair_distance == pytest.approx(0.45), 30)
     # while it runs: the marker, the progress, and partial figures already on the page
-    wait_for_text(s.page, re.compile(r"partial: [\d,]+/[\d,]+ pairs"), timeout_s=60)
+    wait_for_text(s.page, re.compile(r"re-matching: [\d,]+ of [\d,]+ submap pairs"), timeout_s=60)
     wait_for_text(s.page, re.compile(r"partial: hypotheses: \d+"), timeout_s=30)
     assert app.wait_idle(300)
     after = app.snapshot.hypotheses
     wait_until(lambda: _shown_hypotheses(s.page) == after, 60)
-    wait_until(lambda: s.page.get_by_text(re.compile(r"partial:")).count() == 0, 60,
+    wait_until(lambda: s.page.get_by_text(re.compile(r"partial:|re-matching")).count() == 0, 60,
                message="the partial marker stayed after the search finished")
     # and back: every pair comes from the cache
-    set_slider(s.page, GAMMA, 0.2, handle=view.thresholds.sliders["min_pair_distance"][1])
+    set_slider(s.page, GAMMA, 0.2, handle=view.thresholds.sliders["clipper.min_pair_distance"])
     assert app.wait_idle(120)
     assert app.snapshot.hypotheses == before
     assert app.snapshot.result.info["pairs_from_cache"] == app.snapshot.result.info["n_pairs"]

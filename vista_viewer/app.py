@@ -9,139 +9,131 @@ thresholds are shared: a change from any viewer re-runs the search once for all 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
-from vista_core.evaluation import protocol as evaluation
 from vista_core.errors import VistaError
-from vista_core.matching.pairs import MIN_TRANSFORM_SIZE
 from vista_core.params import VistaParams
 from vista_viewer import layers as L
 from vista_viewer import panels as P
 from vista_viewer import scene as S
 from vista_viewer import state as ST
+from vista_viewer.camera import CameraRig
+from vista_viewer.eta import RunningEta
+from vista_viewer.placement import Placement
+from vista_viewer.readout import Readout
+from vista_viewer.selection import PairSelection
+from vista_viewer.track_browser import TrackBrowser
 
 log = logging.getLogger("vista.viewer")
 
-CAMERA_MOVE_S = 0.6
-CAMERA_STEPS = 12
-
 
 class View:
-    """One viewer's panels and scene (a browser connection, or the server's own scope when headless)."""
+    """One viewer's panels and scene (a browser connection, or the server's own scope when headless).
 
-    def __init__(self, app: "ViewerApp", gui, scene, camera=None, atomic=None, name: str = "server"):
-        self.app, self.data, self.gui, self.scene, self.camera, self.name = app, app.data, gui, scene, camera, name
-        self._atomic = atomic if atomic is not None else _nullcontext
-        self.selected_pair: tuple[int, int] | None = None
-        self.snapshot: ST.Snapshot = app.recomputer.latest
+    Its parts: ``placement`` (where map B is drawn), ``selection`` (the selected pair and its
+    drawing), ``readout`` (status, progress, answer, results), ``track_browser`` (frames and
+    tracks) and ``camera_rig`` (framed camera moves); the view wires the panels to them and
+    brings them up to each new snapshot of the shared search.
+    """
+
+    def __init__(self, app: "ViewerApp", gui, scene, camera=None, atomic=None, name: str = "server",
+                 placement: str = P.BY_LOCALIZATION):
+        """``placement``: map B's first placement (the documented default: moved by the localisation)."""
+        self.app, self.data, self.gui, self.scene, self.name = app, app.data, gui, scene, name
+        self._atomic = atomic if atomic is not None else contextlib.nullcontext
+        self.snapshot: ST.Snapshot = app.shown
         self._lock = threading.RLock()
         self._syncing = False
-        self._camera_move = 0
+        self.closed = False
         data = self.data
-        k_sigma = 2.0
         self.header = P.add_header(gui, " vs ".join(m.name for m in data.maps))
         self.view_panel = P.add_view_panel(gui, data.pair)
         self.tracks = P.add_tracks_panel(gui, data)
         self.landmarks = P.add_landmarks_panel(gui, data)
-        self.pairs = P.add_pairs_panel(gui, data) if data.pair else None
+        self.pairs = P.add_pairs_panel(gui, data, placement) if data.pair else None
         self.thresholds = P.add_thresholds_panel(gui, app.params, data.pair, shared=True)
         self.results = P.add_results_panel(gui) if data.pair else None
         scene.set_up_direction("+z")
         # Nothing here receives a shadow (no ground; the ellipsoids opt out), but casting lights still render
         # shadow maps every frame: ~1.4x the frame time on software WebGL (benchmarks/viewer_browser.py).
         scene.configure_default_lights(True, cast_shadow=False)
-        self.maps = [L.MapLayer(scene, m, data.unit, k_sigma) for m in data.maps]
+        self.maps = [L.MapLayer(scene, m, data.unit, 2.0) for m in data.maps]
         self.pair_layer = L.PairLayer(scene) if data.pair else None
-        self.track_layer = L.TrackLayer(scene)
-        self._place_b()
+        self.track_layer = L.TrackLayer(scene, data.unit)
+        self.camera_rig = CameraRig(camera)
+        self.placement = Placement(self)
+        self.selection = PairSelection(self)
+        self.readout = Readout(self)
+        self.track_browser = TrackBrowser(self)
+        self.placement.apply()
         self._wire()
-        self.show_frame()
+        self.track_browser.show_frame()
         self.frame_on("both maps" if data.pair else "map A", smooth=False)
         self.show(self.snapshot)
 
     # ------------------------------------------------------------------ wiring
     def _wire(self) -> None:
-        t, lm = self.tracks, self.landmarks
-        t.frame.on_update(lambda _: self.show_frame())
-        t.map.on_update(lambda _: self._on_track_map())
-        t.track.on_update(lambda _: self._on_track())
-        lm.k_sigma.on_update(lambda _: self._on_k_sigma())
+        t, lm, tb = self.tracks, self.landmarks, self.track_browser
+        t.frame.on_update(lambda _: tb.show_frame())
+        t.map.on_update(lambda _: tb.on_map())
+        t.track.on_update(lambda _: tb.on_track())
+        lm.k_sigma.on_update(lambda _: tb.on_k_sigma())
         lm.ellipsoids.on_update(lambda _: [m.show_ellipsoids(lm.ellipsoids.value) for m in self.maps])
         lm.frustums.on_update(lambda _: [m.show_frustums(lm.frustums.value) for m in self.maps])
-        lm.windows.on_update(lambda _: self._draw_windows())
-        lm.all_windows.on_update(lambda _: self._draw_windows())
+        lm.windows.on_update(lambda _: self.selection.draw_windows())
+        lm.all_windows.on_update(lambda _: self.selection.draw_windows())
         self.view_panel.fit.on_click(lambda _: self.frame_on(self.view_panel.framing.value))
         self.view_panel.framing.on_update(lambda _: self.frame_on(self.view_panel.framing.value))
-        for name, (_, handle) in self.thresholds.sliders.items():
-            handle.on_update(lambda _e, n=name: self._on_threshold(n))
+        for handle in self.thresholds.sliders.values():
+            handle.on_update(lambda _e: self._on_threshold())
         if self.pairs is not None:
             self.pairs.pick.on_update(lambda _: self._on_pair())
             self.pairs.placement.on_update(lambda _: self._on_placement())
-            self.pairs.support.on_update(lambda _: self._draw_support())
+            self.pairs.support.on_update(lambda _: self.selection.draw_support())
+
+    @contextlib.contextmanager
+    def syncing(self) -> Iterator[None]:
+        """Set handles from the server side without their callbacks acting on it as a user's change."""
+        self._syncing = True
+        try:
+            yield
+        finally:
+            self._syncing = False
 
     # ------------------------------------------------------------------ snapshots
     def show(self, snap: ST.Snapshot) -> None:
-        """Bring this view up to ``snap``: status, results, pair list and details, windows, Ω colours."""
+        """Bring this view up to ``snap``: status, answer, results, pair list and details, windows, Ω colours."""
         with self._lock:
+            if self.closed:
+                return
             self.snapshot = snap
             with self._atomic():
-                self.header.status.content = ST.status_text(snap)
-                prog = snap.progress
-                self.header.progress.visible = bool(snap.partial)
-                if prog is not None:
-                    self.header.progress.value = 100.0 * prog.done / max(prog.total, 1)
-                if snap.result is not None:
-                    self.maps[0].set_inliers(snap.result.submaps_a.inliers)
-                    if len(self.maps) > 1:
-                        self.maps[1].set_inliers(snap.result.submaps_b.inliers)
-                if self.results is not None:
-                    self.results.localization.content = ST.localization_text(self.data, snap)
-                    self.results.text.content = ST.results_text(self.data, snap)
-                    plot = ST.pr_plot_data(snap)
-                    if plot is not None:
-                        self.results.plot.data = plot
+                self.readout.show(snap)
                 if self.pairs is not None:
-                    self._set_pair_options(ST.pair_options(snap))
-                self._draw_pair()
-                self._draw_windows()
-                self._draw_support()
-
-    def _set_pair_options(self, options: tuple[str, ...]) -> None:
-        pick = self.pairs.pick
-        wanted = (ST.NO_PAIR,) + options
-        if self.selected_pair is not None:
-            mine = [o for o in options if ST.parse_pair_label(o) == self.selected_pair]
-            if not mine:  # the selection stays listed, labelled by its latest result
-                snap = self.snapshot
-                k = snap.result.pairs.index(*self.selected_pair) if snap.result is not None else None
-                label = ST.pair_label(snap, k) if k is not None else f"A{self.selected_pair[0]} × B{self.selected_pair[1]}"
-                wanted = wanted + (label,)
-                mine = [label]
-        else:
-            mine = [ST.NO_PAIR]
-        if tuple(pick.options) != wanted:
-            self._syncing = True
-            try:
-                pick.options = wanted
-                pick.value = mine[0]
-            finally:
-                self._syncing = False
+                    self.selection.set_options(ST.pair_options(snap))
+                self.selection.draw()
+                self.selection.draw_windows()
+                self.selection.draw_support()
 
     # ------------------------------------------------------------------ thresholds (shared)
-    def _on_threshold(self, name: str) -> None:
+    def _on_threshold(self) -> None:
         if self._syncing:
             return
         values: dict[str, dict] = {}
-        for n, (section, handle) in self.thresholds.sliders.items():
-            cur = getattr(getattr(self.app.params, section), n)
+        for key, handle in self.thresholds.sliders.items():
+            section, name = key.split(".")
+            cur = getattr(getattr(self.app.params, section), name)
             v = handle.value
-            values.setdefault(section, {})[n] = int(round(v)) if isinstance(cur, int) else float(v)
+            values.setdefault(section, {})[name] = int(round(v)) if isinstance(cur, int) else float(v)
         try:
             params = self.app.params.replace(**values)
         except VistaError as exc:
@@ -151,18 +143,29 @@ class View:
 
     def sync_thresholds(self, params: VistaParams) -> None:
         """Show the shared thresholds (after another viewer changed them)."""
-        self._syncing = True
-        try:
-            for n, (section, handle) in self.thresholds.sliders.items():
-                v = getattr(getattr(params, section), n)
+        with self.syncing():
+            for key, handle in self.thresholds.sliders.items():
+                section, name = key.split(".")
+                v = getattr(getattr(params, section), name)
                 if handle.value != v:
                     handle.min, handle.max = min(handle.min, v), max(handle.max, v)
                     handle.value = v
-        finally:
-            self._syncing = False
         self.landmarks.text.content = ST.map_text(self.data, params)
 
-    # ------------------------------------------------------------------ pairs
+    def carry_selection(self, old: VistaParams, new: VistaParams) -> None:
+        """Keep the selected windows across a rebuild of the windows (or clear the selection, and say so)."""
+        if self.pairs is None:
+            return
+        with self._lock:
+            self.selection.carry(old, new)
+            if self.selection.pair is None:
+                self.selection.draw()   # the note now; a pair that moved is drawn with the next snapshot
+
+    # ------------------------------------------------------------------ pairs and placement
+    @property
+    def selected_pair(self) -> tuple[int, int] | None:
+        return self.selection.pair
+
     def _on_pair(self) -> None:
         if self._syncing:
             return
@@ -171,254 +174,68 @@ class View:
     def select_pair(self, pair: tuple[int, int] | None, frame: bool = True) -> None:
         """Select submap pair (i, j) (as the dropdown does), draw it and move the camera to it."""
         with self._lock:
-            self.selected_pair = pair
-            if self.pairs is not None and pair is not None and ST.parse_pair_label(self.pairs.pick.value) != pair:
-                self._set_pair_options(ST.pair_options(self.snapshot))
-            self._place_b()
-            self._draw_pair()
-            self._draw_windows()
+            self.selection.select(pair)
+            self.selection.draw()
+            self.selection.draw_windows()
         if frame and pair is not None:
             self.frame_on("selection")
 
+    def pair_geometry(self) -> S.PairGeometry | None:
+        """The selected pair's associated landmarks and windows in the current snapshot, or None."""
+        snap, sel = self.snapshot, self.selection
+        if sel.windows is not None and snap.params.submaps != sel.windows:
+            return None  # a snapshot of other windows than those the selection's numbers name
+        rematcher = self.app.recomputer.rematcher
+        return S.pair_geometry(snap, sel.pair, rematcher.submaps if rematcher else None)
+
     def _on_placement(self) -> None:
         with self._lock:
-            self._place_b()
-            self._draw_pair()
+            self.selection.draw()
         if self.pairs.placement.value != P.BESIDE:
             self.frame_on("both maps")
 
     def placement_transform(self) -> np.ndarray:
         """Where map B is drawn: beside A, moved by the localisation, by the selected pair's T_AB, or by ground truth."""
-        data = self.data
-        if not data.pair:
-            return np.eye(4)
-        choice = self.pairs.placement.value
-        snap = self.snapshot
-        if choice == P.BY_LOCALIZATION and snap.localization is not None and snap.localization.T_ab is not None:
-            return snap.localization.T_ab
-        if choice == P.BY_PAIR and self.selected_pair is not None and snap.result is not None:
-            k = snap.result.pairs.index(*self.selected_pair)
-            if k is not None and snap.result.pairs.size[k] >= MIN_TRANSFORM_SIZE:
-                return snap.result.pairs.T_ab[k]
-        if choice == P.BY_TRUTH and data.t_true is not None:
-            return data.t_true
-        return S.beside_transform(data.maps[0].mu, data.maps[1].mu, gap=2.0 * data.unit)
+        return self.placement.transform()
 
-    def _place_b(self) -> None:
-        if len(self.maps) > 1:
-            self.maps[1].place(self.placement_transform())
-
-    def _pair_geometry(self):
-        """The selected pair's landmark indices in A and B, and its windows, or None."""
-        snap, pair = self.snapshot, self.selected_pair
-        if pair is None:
-            return None
-        if snap.result is not None:
-            p = snap.result.pairs
-            k = p.index(*pair)
-            if k is None:
-                return None
-            la, lb = p.associations(k)
-            return la, lb, snap.result.submaps_a, snap.result.submaps_b
-        if snap.selected is not None and snap.selected[:2] == pair:
-            sa, sb = self.app.recomputer.rematcher.submaps(snap.params)
-            pr = snap.selected[2]
-            return sa.members[pair[0]][pr.assoc[:, 0]], sb.members[pair[1]][pr.assoc[:, 1]], sa, sb
-        return None
-
-    def _draw_pair(self) -> None:
-        if self.pairs is None:
-            return
-        self._place_b()
-        geo = self._pair_geometry()
-        if geo is None:
-            self.pair_layer.set(None, None)
-            for m in self.maps:
-                m.set_matched(None, None)
-                m.set_selected_window(None, 0.0)
-            self.pairs.text.content = "no pair selected" if self.selected_pair is None else \
-                ST.pair_details(self.data, self.snapshot, self.selected_pair)
-            return
-        la, lb, sa, sb = geo
-        a, b = self.data.maps
-        T = self.placement_transform()
-        segs = S.correspondence_segments(a.mu[la], b.mu[lb], T)
-        colors = np.tile(np.array(S.UNKNOWN, np.uint8), (len(segs), 1))
-        if self.data.t_true is not None and len(segs):
-            err = evaluation.association_errors(a.mu, b.mu, la, lb, self.data.t_true)
-            good = err < self.snapshot.params.evaluation.max_association_error
-            colors[good], colors[~good] = S.CORRECT, S.WRONG
-        self.pair_layer.set(segs, colors)
-        self.maps[0].set_matched(a.mu[la], colors)
-        self.maps[1].set_matched(b.mu[lb], colors)
-        i, j = self.selected_pair
-        self.maps[0].set_selected_window(sa.centers[i] if i < len(sa) else None, sa.window_size)
-        self.maps[1].set_selected_window(sb.centers[j] if j < len(sb) else None, sb.window_size)
-        self.pairs.text.content = ST.pair_details(self.data, self.snapshot, self.selected_pair)
-
-    def _draw_support(self) -> None:
-        """The windows of the submap pairs behind the localisation (both maps), when asked for."""
-        if self.pairs is None:
-            return
-        snap = self.snapshot
-        loc = snap.localization
-        on = self.pairs.support.value and loc is not None and snap.result is not None and len(loc.supporting_pairs)
-        for k, m in enumerate(self.maps):
-            if not on:
-                m.set_support(None, 0.0)
-                continue
-            subs = snap.result.submaps_a if k == 0 else snap.result.submaps_b
-            idx = np.unique(loc.supporting_pairs[:, k])
-            m.set_support(subs.centers[idx[idx < len(subs)]], subs.window_size)
-
-    def _draw_windows(self) -> None:
-        lm = self.landmarks
-        snap = self.snapshot
-        subs = None
-        if snap.result is not None:
-            subs = (snap.result.submaps_a, snap.result.submaps_b)
-        elif not self.data.pair:
-            subs = (self.app.single_submaps(snap.params),)
-        for k, m in enumerate(self.maps):
-            sm = subs[k] if subs is not None and k < len(subs) else None
-            m.set_windows(sm.centers if sm is not None else None, sm.window_size if sm is not None else 0.0,
-                          lm.all_windows.value)
-            if sm is not None and not self.data.pair:
-                m.set_inliers(sm.inliers)
-        show_selected = lm.windows.value or lm.all_windows.value or self.selected_pair is not None
-        for m in self.maps:
-            if not show_selected:
-                m.selected_window.visible = False
-
-    # ------------------------------------------------------------------ tracks
-    def _current_map(self) -> ST.MapData:
-        options = list(self.tracks.map.options)
-        k = options.index(self.tracks.map.value) if self.tracks.map.value in options else 0
-        return self.data.maps[k]
-
-    def _on_track_map(self) -> None:
-        m = self._current_map()
-        n = len(m.sequence) if m.sequence is not None else 1
-        self.tracks.frame.max = max(n - 1, 1)
-        self.tracks.frame.value = min(int(self.tracks.frame.value), n - 1)
-        self.show_frame()
-
-    def _selected_track(self) -> int | None:
-        v = self.tracks.track.value
-        return None if v in (P.NO_TRACK, "", None) else int(v)
-
-    def show_frame(self) -> None:
-        """The Tracks panel's frame: tinted masks, track ids, the camera in the scene."""
-        m = self._current_map()
-        k = int(self.tracks.frame.value)
-        if m.sequence is None:
-            self.tracks.text.content = f"map {m.key.upper()}: {m.problem}"
-            return
-        rgb = m.sequence.image(k)
-        labels = m.run.labels(k, m.sequence)
-        ids = np.zeros(0, np.int64) if labels is None else np.unique(labels)
-        ids = ids[ids > 0]
-        selected = self._selected_track()
-        options = (P.NO_TRACK,) + tuple(str(int(t)) for t in ids)
-        if selected is not None and str(selected) not in options:
-            options = options + (str(selected),)
-        path = None
-        if selected is not None and m.tracks is not None and selected in m.track_rows:
-            _, path = m.tracks.detections(m.track_rows[selected])
-        img = rgb if labels is None else S.mask_overlay(rgb, labels, selected=selected, path=path)
-        self.tracks.image.image = img
-        if tuple(self.tracks.track.options) != options:
-            self.tracks.track.options = options
-        self.maps[self.data.maps.index(m)].set_current_camera(m.sequence.poses[k], img[::4, ::4])
-        self.tracks.text.content = ST.track_text(m, k, len(ids), labels is not None, selected)
-
-    def _on_track(self) -> None:
-        self.show_frame()
-        m = self._current_map()
-        t = self._selected_track()
-        if t is None:
-            self.track_layer.clear()
-            return
-        self.track_layer.show(m, t, float(self.landmarks.k_sigma.value), self.data.unit)
-        pts = self.track_layer.points(m, t)
-        if len(pts):
-            self._move_camera(self._world(m, pts))
-
-    def _on_k_sigma(self) -> None:
-        for m in self.maps:
-            m.set_ellipsoid_scale(float(self.landmarks.k_sigma.value))
-        self.track_layer.set_k_sigma(float(self.landmarks.k_sigma.value))
+    def world(self, m: ST.MapData, pts: np.ndarray) -> np.ndarray:
+        """Map-frame points where they are drawn (B moves with its placement)."""
+        return self.placement.world(m.key, pts)
 
     # ------------------------------------------------------------------ camera
-    def _world(self, m: ST.MapData, pts: np.ndarray) -> np.ndarray:
-        """Map-frame points where they are drawn (B moves with its placement)."""
-        if m.key == "b":
-            return S.transform_points(self.placement_transform(), pts)
-        return np.asarray(pts, float)
-
     def framed_points(self, what: str) -> np.ndarray:
         """The world points a framing choice shows."""
         data = self.data
         if what == "map A" or not data.pair:
             return data.maps[0].mu
         if what == "map B":
-            return self._world(data.maps[1], data.maps[1].mu)
+            return self.world(data.maps[1], data.maps[1].mu)
         if what == "selection":
-            geo = self._pair_geometry()
+            geo = self.pair_geometry()
             if geo is not None:
-                la, lb, sa, sb = geo
-                i, j = self.selected_pair
+                i, j = self.selection.pair
+                sa, sb = geo.submaps_a, geo.submaps_b
                 half = sa.window_size / 2
                 corners = lambda c: np.array([[c[0] - half, c[1] - half, 0.0], [c[0] + half, c[1] + half, 0.0]])
-                pts = [data.maps[0].mu[la], corners(sa.centers[i]),
-                       self._world(data.maps[1], np.concatenate([data.maps[1].mu[lb], corners(sb.centers[j])]))]
+                pts = [data.maps[0].mu[geo.landmarks_a], corners(sa.centers[i]),
+                       self.world(data.maps[1], np.concatenate([data.maps[1].mu[geo.landmarks_b],
+                                                                corners(sb.centers[j])]))]
                 return np.concatenate(pts)
-            t = self._selected_track()
+            t = self.track_browser.selected_track()
             if t is not None:
-                m = self._current_map()
-                return self._world(m, self.track_layer.points(m, t))
-        return np.concatenate([data.maps[0].mu, self._world(data.maps[1], data.maps[1].mu)])
+                m = self.track_browser.current_map()
+                return self.world(m, self.track_layer.points(m, t))
+        return np.concatenate([data.maps[0].mu, self.world(data.maps[1], data.maps[1].mu)])
 
     def frame_on(self, what: str, smooth: bool = True) -> None:
         """Move the camera to frame both maps, one map, or the selection."""
-        self._move_camera(self.framed_points(what), smooth)
-
-    def _move_camera(self, points: np.ndarray, smooth: bool = True) -> None:
-        if self.camera is None:
-            return
-        target = L.framing(points)
-        if target is None:
-            return
-        pos1, look1 = target
-        self._camera_move += 1
-        move = self._camera_move
-        cam = self.camera
-        if not smooth:
-            cam.up_direction = (0.0, 0.0, 1.0)
-            cam.position, cam.look_at = pos1, look1
-            return
-        pos0, look0 = np.asarray(cam.position, float), np.asarray(cam.look_at, float)
-
-        def animate() -> None:
-            for s in range(1, CAMERA_STEPS + 1):
-                if move != self._camera_move:
-                    return  # a newer move took over
-                w = 0.5 - 0.5 * np.cos(np.pi * s / CAMERA_STEPS)
-                cam.position, cam.look_at = pos0 + w * (pos1 - pos0), look0 + w * (look1 - look0)
-                time.sleep(CAMERA_MOVE_S / CAMERA_STEPS)
-
-        threading.Thread(target=animate, name="vista-camera", daemon=True).start()
+        self.camera_rig.frame(self.framed_points(what), smooth)
 
     def close(self) -> None:
-        self.app.recomputer.unsubscribe(self.show)
-
-
-class _nullcontext:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
+        """The browser left: no more snapshots are shown here and any camera glide stops."""
+        with self._lock:
+            self.closed = True
+        self.camera_rig.stop()
 
 
 class ViewerApp:
@@ -438,9 +255,14 @@ class ViewerApp:
         self._single_submaps: dict = {}
         self.views: dict[int | str, View] = {}
         self._views_lock = threading.Lock()
-        self.server = viser.ViserServer(host=host, port=port, label="VISTA inspector", verbose=verbose)
+        self._eta = RunningEta()
+        self.shown: ST.Snapshot = self.recomputer.latest   # the latest snapshot, with the time left estimated here
+        with contextlib.nullcontext() if verbose else contextlib.redirect_stdout(io.StringIO()):
+            # viser prints its banner whatever ``verbose`` says; the CLI prints the URL itself
+            self.server = viser.ViserServer(host=host, port=port, label=P.PANEL_LABEL, verbose=verbose)
         self.server.gui.configure_theme(control_width="large")
         self.recomputer.subscribe(self._fan_out)
+        self.shown = self._with_eta(self.recomputer.latest)
         if per_client:
             self.server.on_client_connect(self._connect)
             self.server.on_client_disconnect(self._disconnect)
@@ -454,28 +276,44 @@ class ViewerApp:
     def _disconnect(self, client) -> None:
         with self._views_lock:
             view = self.views.pop(client.client_id, None)
+        if view is not None:
+            view.close()
 
-    def headless_view(self) -> View:
-        """A view on the server's own scope, for use without a browser (tests, scripts)."""
-        view = View(self, self.server.gui, self.server.scene, None, self.server.atomic, name="server")
+    def headless_view(self, placement: str = P.BESIDE) -> View:
+        """A view on the server's own scope, for use without a browser (tests, scripts, the export's tour,
+        which starts with map B beside A)."""
+        view = View(self, self.server.gui, self.server.scene, None, self.server.atomic, name="server",
+                    placement=placement)
         with self._views_lock:
             self.views["server"] = view
         return view
 
+    def _with_eta(self, snap: ST.Snapshot) -> ST.Snapshot:
+        """``snap`` with the search's time left from the running rate of work (``vista_viewer.eta``)."""
+        prog = snap.progress
+        if not snap.partial or prog is None or snap.result is None:
+            return snap
+        left = self._eta.observe(snap.generation, snap.result, prog.elapsed_s)
+        return replace(snap, progress=replace(prog, remaining_s=left))
+
     def _fan_out(self, snap: ST.Snapshot) -> None:
+        snap = self._with_eta(snap)
+        self.shown = snap
         with self._views_lock:
             views = list(self.views.values())
         for v in views:
             v.show(snap)
 
     def set_params(self, params: VistaParams, source: View | None = None) -> None:
-        """New shared thresholds (from one viewer): every viewer follows, the search reruns."""
-        self.params = params
+        """New shared thresholds (from one viewer): every viewer follows, each keeps its selected windows
+        where they still exist (or says why not), and the search reruns."""
+        old, self.params = self.params, params
         with self._views_lock:
             views = list(self.views.values())
         for v in views:
             if v is not source:
                 v.sync_thresholds(params)
+            v.carry_selection(old, params)
         if source is not None:
             source.landmarks.text.content = ST.map_text(self.data, params)
         self.recomputer.request(params, selected=source.selected_pair if source is not None else None)
@@ -508,6 +346,10 @@ class ViewerApp:
 
     def stop(self) -> None:
         self.recomputer.unsubscribe(self._fan_out)
+        with self._views_lock:
+            views, self.views = list(self.views.values()), {}
+        for v in views:
+            v.close()
         if self._own_recomputer:
             self.recomputer.stop()
         self.server.stop()

@@ -157,7 +157,7 @@ def record_tour(view: "View", server, tour: bool = True) -> tuple[bytes, float]:
     camera flying to the pair and circling it; without ``tour``, the still scene with B in place.
     Returns (the .viser bytes, the loop's length in s)."""
     data = view.data
-    has_pair = view.pairs is not None and view.selected_pair is not None and view._pair_geometry() is not None
+    has_pair = view.pairs is not None and view.selected_pair is not None and view.pair_geometry() is not None
     T0 = T1 = None
     if has_pair:
         T0 = view.placement_transform()                # beside A
@@ -177,7 +177,7 @@ def record_tour(view: "View", server, tour: bool = True) -> tuple[bytes, float]:
         return rec.serializer.serialize(), 0.0
     rec.sleep(HOLD_S)
     if has_pair:
-        la, lb, *_ = view._pair_geometry()
+        la, lb, *_ = view.pair_geometry()
         a, b = data.maps
         centre = b.mu.mean(axis=0)
         landed = L.framing(np.concatenate([a.mu, S.transform_points(T1, b.mu)]))

@@ -80,12 +80,6 @@ def maps_markdown(data: dict) -> str:
     return "\n".join(lines)
 
 
-def _segments(segs: np.ndarray) -> np.ndarray:
-    """viser wants at least one segment: an empty set becomes one degenerate segment at the origin."""
-    segs = np.asarray(segs, np.float32).reshape(-1, 2, 3)
-    return segs if len(segs) else np.zeros((1, 2, 3), np.float32)
-
-
 class FleetViewer:
     """A fleet on a viser server: one point cloud per placed map, the links by verdict, a panel of pairs."""
 
@@ -107,7 +101,7 @@ class FleetViewer:
                                                  np.tile(fs.colors[k], (len(pts), 1)), point_size=0.4 * fs.unit,
                                                  point_shape="circle")
         for verdict, segs in fs.links.items():
-            self.links[verdict] = scene.add_line_segments(f"/fleet/links/{verdict}", _segments(segs),
+            self.links[verdict] = scene.add_line_segments(f"/fleet/links/{verdict}", S.viser_segments(segs),
                                                           VERDICT_COLORS[verdict], thickness=3.0,
                                                           thickness_units="screen", visible=len(segs) > 0)
         gui.add_markdown(f"**VISTA fleet** · {fs.folder.name}")

@@ -10,7 +10,7 @@ One set of layers per view (each browser connection has its own). Names, one per
       windows                      submap windows (all, or only the selected pair's)
       matched, selected_window     the selected pair's landmarks and windows
       support_windows              the windows of the pairs behind the localisation
-      track/...                    the selected track: landmark, full ellipsoid, cameras, rays
+      track/...                    the selected track: landmark, full ellipsoid, cameras, rays (made once)
     /matches/lines                 the selected pair's associations, A to B as B is placed
 """
 
@@ -26,6 +26,7 @@ MAX_FRUSTUMS = 16
 GREY = (110, 110, 110)
 LOW_POLY = 0      # icosphere subdivisions for the many ellipsoids: 20 faces each
 FULL_POLY = 2     # for the selected neighbourhood: 320 faces each
+TRACK_CAMERAS = 12      # the cameras drawn for a selected track, at most
 MAX_ELLIPSOIDS = 20_000  # beyond this many landmarks, points only (a weak GPU would not cope)
 
 
@@ -33,12 +34,6 @@ def _sphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
     s = trimesh.creation.icosphere(subdivisions=subdivisions)
     return np.asarray(s.vertices, np.float32), np.asarray(s.faces, np.uint32)
-
-
-def _segments(segs: np.ndarray) -> np.ndarray:
-    """viser wants at least one segment: an empty set becomes one degenerate segment at the origin."""
-    segs = np.asarray(segs, np.float32).reshape(-1, 2, 3)
-    return segs if len(segs) else np.zeros((1, 2, 3), np.float32)
 
 
 class MapLayer:
@@ -68,7 +63,7 @@ class MapLayer:
         if m.sequence is not None:
             poses = m.sequence.poses
             self.trajectory = scene.add_line_segments(f"{self.root}/trajectory",
-                                                      _segments(S.polyline_segments(poses[:, :3, 3])),
+                                                      S.viser_segments(S.polyline_segments(poses[:, :3, 3])),
                                                       tuple(int(x) for x in self.color), thickness=2.0,
                                                       thickness_units="screen")
             cam = m.sequence.camera
@@ -81,13 +76,13 @@ class MapLayer:
                     thickness_units="screen", visible=show_frustums))
         z = (float(m.mu[:, 2].min()), float(m.mu[:, 2].max())) if len(m.mu) else (0.0, 0.0)
         self.z_range = z
-        self.windows = scene.add_line_segments(f"{self.root}/windows", _segments(np.zeros((0, 2, 3))),
+        self.windows = scene.add_line_segments(f"{self.root}/windows", S.viser_segments(np.zeros((0, 2, 3))),
                                                tuple(int(x) for x in self.color), thickness=1.0,
                                                thickness_units="screen", visible=False)
-        self.selected_window = scene.add_line_segments(f"{self.root}/selected_window", _segments(np.zeros((0, 2, 3))),
+        self.selected_window = scene.add_line_segments(f"{self.root}/selected_window", S.viser_segments(np.zeros((0, 2, 3))),
                                                        S.HIGHLIGHT, thickness=3.0, thickness_units="screen",
                                                        visible=False)
-        self.support = scene.add_line_segments(f"{self.root}/support_windows", _segments(np.zeros((0, 2, 3))),
+        self.support = scene.add_line_segments(f"{self.root}/support_windows", S.viser_segments(np.zeros((0, 2, 3))),
                                                S.SUPPORT, thickness=2.0, thickness_units="screen", visible=False)
         self.matched = scene.add_point_cloud(f"{self.root}/matched", np.zeros((1, 3), np.float32),
                                              np.zeros((1, 3), np.uint8), point_size=0.1 * unit,
@@ -128,7 +123,7 @@ class MapLayer:
         if not visible or centers is None or len(centers) == 0:
             self.windows.visible = False
             return
-        self.windows.points = _segments(S.window_boxes(centers, size, self.z_range))
+        self.windows.points = S.viser_segments(S.window_boxes(centers, size, self.z_range))
         self.windows.visible = True
 
     def set_support(self, centers: np.ndarray | None, size: float) -> None:
@@ -136,14 +131,14 @@ class MapLayer:
         if centers is None or len(centers) == 0:
             self.support.visible = False
             return
-        self.support.points = _segments(S.window_boxes(centers, size, self.z_range))
+        self.support.points = S.viser_segments(S.window_boxes(centers, size, self.z_range))
         self.support.visible = True
 
     def set_selected_window(self, center: np.ndarray | None, size: float) -> None:
         if center is None:
             self.selected_window.visible = False
             return
-        self.selected_window.points = _segments(S.window_boxes(np.asarray(center)[None], size, self.z_range))
+        self.selected_window.points = S.viser_segments(S.window_boxes(np.asarray(center)[None], size, self.z_range))
         self.selected_window.visible = True
 
     def set_matched(self, points: np.ndarray | None, colors: np.ndarray | None) -> None:
@@ -167,33 +162,81 @@ class MapLayer:
 
 
 class PairLayer:
-    """The selected pair's association lines (world frame: A's landmark to B's where B is placed)."""
+    """The selected pair's association lines (world frame: A's landmark to B's where B is placed), each in its
+    verdict's colour (created with per-vertex colours: see ``scene.segment_colors``)."""
 
     def __init__(self, scene):
-        self.lines = scene.add_line_segments("/matches/lines", _segments(np.zeros((0, 2, 3))), S.UNKNOWN,
-                                             thickness=3.0, thickness_units="screen", visible=False)
+        self.lines = scene.add_line_segments("/matches/lines", S.viser_segments(np.zeros((0, 2, 3))),
+                                             S.segment_colors(S.UNKNOWN, 1), thickness=3.0,
+                                             thickness_units="screen", visible=False)
 
     def set(self, segments: np.ndarray | None, colors: np.ndarray | None) -> None:
         if segments is None or len(segments) == 0:
             self.lines.visible = False
             return
         self.lines.points = np.asarray(segments, np.float32)
-        self.lines.colors = np.repeat(np.asarray(colors, np.uint8)[:, None, :], 2, axis=1)
+        self.lines.colors = S.segment_colors(colors, len(segments))
         self.lines.visible = True
+
+    def move(self, segments: np.ndarray) -> None:
+        """The same lines between moved end points (B placed elsewhere): only the points are sent."""
+        self.lines.points = np.asarray(segments, np.float32)
+
+
+class _TrackNodes:
+    """One map's nodes for a selected track, made once and then updated in place."""
+
+    def __init__(self, scene, m: MapData, unit: float):
+        root = f"/map_{m.key}/track"
+        one = np.zeros((1, 3), np.float32)
+        self.landmark = scene.add_point_cloud(f"{root}/landmark", one, np.array([S.HIGHLIGHT], np.uint8),
+                                              point_size=0.12 * unit, point_shape="circle", visible=False)
+        v, f = _sphere(FULL_POLY)
+        self.ellipsoid = scene.add_batched_meshes_simple(
+            f"{root}/ellipsoid", v, f, batched_wxyzs=np.array([[1.0, 0, 0, 0]], np.float32), batched_positions=one,
+            batched_scales=np.full((1, 3), 1e-4, np.float32), batched_colors=S.HIGHLIGHT, opacity=0.6, lod="off",
+            visible=False)
+        self.cameras = []
+        if m.sequence is not None:
+            cam = m.sequence.camera
+            fov = float(2 * np.arctan2(cam.height / 2, cam.fy))
+            self.cameras = [scene.add_camera_frustum(f"{root}/cameras/c{k:02d}", fov=fov, aspect=cam.width / cam.height,
+                                                     scale=0.12 * unit, color=S.HIGHLIGHT, thickness=1.5,
+                                                     thickness_units="screen", visible=False)
+                            for k in range(TRACK_CAMERAS)]
+        self.rays = scene.add_line_segments(f"{root}/rays", S.viser_segments(np.zeros((0, 2, 3))), S.HIGHLIGHT,
+                                            thickness=1.0, thickness_units="screen", visible=False)
+
+    def handles(self) -> list:
+        return [self.landmark, self.ellipsoid, *self.cameras, self.rays]
+
+    def hide(self) -> None:
+        for h in self.handles():
+            h.visible = False
 
 
 class TrackLayer:
-    """The selected track of one map: its landmark, its ellipsoid in full, the cameras that saw it, their rays."""
+    """The selected track of one map: its landmark, its ellipsoid in full, the cameras that saw it, their rays.
 
-    def __init__(self, scene):
-        self.scene = scene
-        self.handles: list = []
-        self._ellipsoid = None   # (handle, covariance (1, 3, 3)) of the shown landmark
+    Each map's nodes are made the first time one of its tracks is shown, then moved and shown or
+    hidden in place: picking another track sends poses and points, not new nodes."""
+
+    def __init__(self, scene, unit: float = 1.0):
+        self.scene, self.unit = scene, unit
+        self._nodes: dict[str, _TrackNodes] = {}
+        self._shown: str | None = None   # the key of the map whose track is shown
+        self._ellipsoid = None           # (handle, covariance (1, 3, 3)) of the shown landmark
+
+    @property
+    def handles(self) -> list:
+        """The visible nodes of the shown track."""
+        nodes = self._nodes.get(self._shown)
+        return [] if nodes is None else [h for h in nodes.handles() if h.visible]
 
     def clear(self) -> None:
-        for h in self.handles:
-            h.remove()
-        self.handles = []
+        for nodes in self._nodes.values():
+            nodes.hide()
+        self._shown = None
         self._ellipsoid = None
 
     def set_k_sigma(self, k_sigma: float) -> None:
@@ -203,39 +246,37 @@ class TrackLayer:
             _, radii = ellipsoid_instances(cov, k_sigma)
             handle.batched_scales = np.maximum(radii, 1e-4).astype(np.float32)
 
-    def show(self, m: MapData, track: int, k_sigma: float, unit: float) -> None:
-        self.clear()
+    def show(self, m: MapData, track: int, k_sigma: float) -> None:
         if m.tracks is None or track not in m.track_rows:
+            self.clear()
             return
-        root = f"/map_{m.key}/track"
+        if self._shown is not None and self._shown != m.key:
+            self._nodes[self._shown].hide()
+        nodes = self._nodes.get(m.key)
+        if nodes is None:
+            nodes = self._nodes[m.key] = _TrackNodes(self.scene, m, self.unit)
+        self._shown = m.key
         lm = m.landmark_of.get(track)
         frames, _ = m.tracks.detections(m.track_rows[track])
+        self._ellipsoid = None
         if lm is not None:
             p = m.mu[lm][None].astype(np.float32)
-            self.handles.append(self.scene.add_point_cloud(f"{root}/landmark", p, np.array([S.HIGHLIGHT], np.uint8),
-                                                           point_size=0.12 * unit, point_shape="circle"))
-            v, f = _sphere(FULL_POLY)
+            nodes.landmark.points = p
             wxyz, radii = ellipsoid_instances(m.run.map.cov[lm][None], k_sigma)
-            self.handles.append(self.scene.add_batched_meshes_simple(
-                f"{root}/ellipsoid", v, f, batched_wxyzs=wxyz.astype(np.float32), batched_positions=p,
-                batched_scales=np.maximum(radii, 1e-4).astype(np.float32), batched_colors=S.HIGHLIGHT,
-                opacity=0.6, lod="off"))
-            self._ellipsoid = (self.handles[-1], m.run.map.cov[lm][None])
-        if m.sequence is None:
-            return
-        cam = m.sequence.camera
-        seen = frames[S.subsample(len(frames), 12)]
-        for fr in seen:  # a dozen cameras at most
-            wxyz, pos = S.pose_wxyz_position(m.sequence.poses[fr])
-            self.handles.append(self.scene.add_camera_frustum(
-                f"{root}/cameras/f{int(fr):06d}", fov=float(2 * np.arctan2(cam.height / 2, cam.fy)),
-                aspect=cam.width / cam.height, scale=0.12 * unit, wxyz=wxyz, position=pos, color=S.HIGHLIGHT,
-                thickness=1.5, thickness_units="screen"))
-        if lm is not None:
+            nodes.ellipsoid.batched_positions = p
+            nodes.ellipsoid.batched_wxyzs = wxyz.astype(np.float32)
+            nodes.ellipsoid.batched_scales = np.maximum(radii, 1e-4).astype(np.float32)
+            self._ellipsoid = (nodes.ellipsoid, m.run.map.cov[lm][None])
+        nodes.landmark.visible = nodes.ellipsoid.visible = lm is not None
+        seen = frames[S.subsample(len(frames), TRACK_CAMERAS)] if m.sequence is not None else frames[:0]
+        for k, handle in enumerate(nodes.cameras):
+            if k < len(seen):
+                handle.wxyz, handle.position = S.pose_wxyz_position(m.sequence.poses[seen[k]])
+            handle.visible = k < len(seen)
+        if lm is not None and len(seen):
             centres = m.sequence.poses[seen, :3, 3]
-            rays = np.stack([centres, np.repeat(m.mu[lm][None], len(centres), 0)], 1)
-            self.handles.append(self.scene.add_line_segments(f"{root}/rays", rays.astype(np.float32), S.HIGHLIGHT,
-                                                             thickness=1.0, thickness_units="screen"))
+            nodes.rays.points = np.stack([centres, np.repeat(m.mu[lm][None], len(centres), 0)], 1).astype(np.float32)
+        nodes.rays.visible = lm is not None and len(seen) > 0
 
     def points(self, m: MapData, track: int) -> np.ndarray:
         """What framing the track shows: its landmark and the cameras that saw it (map frame)."""

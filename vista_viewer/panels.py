@@ -9,17 +9,30 @@ it starts with.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from vista_core.params import VistaParams, gui_label, live_thresholds
 from vista_viewer import state as ST
 
+if TYPE_CHECKING:
+    from viser import (GuiButtonHandle, GuiCheckboxHandle, GuiDropdownHandle, GuiImageHandle, GuiMarkdownHandle,
+                       GuiSliderHandle, GuiUplotHandle)
+    from viser._gui_handles import GuiProgressBarHandle
+
 BESIDE, BY_LOCALIZATION, BY_PAIR, BY_TRUTH = ("beside A", "moved by the localisation", "moved by the pair's T_AB",
                                               "ground truth")
 PLACEMENTS = (BESIDE, BY_LOCALIZATION, BY_PAIR, BY_TRUTH)
 NO_TRACK = "(none)"
+PANEL_LABEL = "VISTA inspector"
+PR_TITLE = "precision / recall over S_max"
 FRAMINGS = ("both maps", "map A", "map B", "selection")
+
+
+def slider_key(section: str, name: str) -> str:
+    """How the Thresholds panel keys a slider: "section.field" (two sections may share a field name)."""
+    return f"{section}.{name}"
 
 
 def threshold_specs(pair: bool) -> list[tuple[str, str, str, float, float, float]]:
@@ -35,20 +48,24 @@ def threshold_specs(pair: bool) -> list[tuple[str, str, str, float, float, float
 
 @dataclass
 class Header:
-    status: object
-    progress: object
+    """Above every folder, so it is the first screenful: how current the figures are, and the answer."""
+
+    status: GuiMarkdownHandle
+    progress: GuiProgressBarHandle
+    answer: GuiMarkdownHandle       # the map-level answer: status, T_AB, confidence, support (empty with one map)
 
 
 def add_header(gui, names: str) -> Header:
     gui.add_markdown(f"**VISTA** · {names}")
-    return Header(gui.add_markdown("starting…"), gui.add_progress_bar(0.0, visible=False, animated=True))
+    return Header(gui.add_markdown("starting…"), gui.add_progress_bar(0.0, visible=False, animated=True),
+                  gui.add_markdown(""))
 
 
 @dataclass
 class ViewPanel:
-    framing: object
-    fit: object
-    legend: object
+    framing: GuiDropdownHandle
+    fit: GuiButtonHandle
+    legend: GuiMarkdownHandle
 
 
 def add_view_panel(gui, pair: bool) -> ViewPanel:
@@ -62,11 +79,11 @@ def add_view_panel(gui, pair: bool) -> ViewPanel:
 
 @dataclass
 class TracksPanel:
-    map: object
-    frame: object
-    image: object
-    track: object
-    text: object
+    map: GuiDropdownHandle
+    frame: GuiSliderHandle
+    image: GuiImageHandle
+    track: GuiDropdownHandle
+    text: GuiMarkdownHandle
 
 
 def add_tracks_panel(gui, data: ST.InspectorData) -> TracksPanel:
@@ -83,12 +100,12 @@ def add_tracks_panel(gui, data: ST.InspectorData) -> TracksPanel:
 
 @dataclass
 class LandmarksPanel:
-    k_sigma: object
-    ellipsoids: object
-    windows: object
-    all_windows: object
-    frustums: object
-    text: object
+    k_sigma: GuiSliderHandle
+    ellipsoids: GuiCheckboxHandle
+    windows: GuiCheckboxHandle
+    all_windows: GuiCheckboxHandle
+    frustums: GuiCheckboxHandle
+    text: GuiMarkdownHandle
 
 
 def add_landmarks_panel(gui, data: ST.InspectorData) -> LandmarksPanel:
@@ -104,26 +121,29 @@ def add_landmarks_panel(gui, data: ST.InspectorData) -> LandmarksPanel:
 
 @dataclass
 class PairsPanel:
-    pick: object
-    placement: object
-    support: object
-    text: object
+    pick: GuiDropdownHandle
+    placement: GuiDropdownHandle
+    placement_note: GuiMarkdownHandle   # why map B is not where the choice says (empty when it is)
+    support: GuiCheckboxHandle
+    text: GuiMarkdownHandle
 
 
-def add_pairs_panel(gui, data: ST.InspectorData) -> PairsPanel:
+def add_pairs_panel(gui, data: ST.InspectorData, placement: str = BY_LOCALIZATION) -> PairsPanel:
     with gui.add_folder("Correspondences"):
         pick = gui.add_dropdown("Submap pair", (ST.NO_PAIR,))
         options = PLACEMENTS if data.t_true is not None else PLACEMENTS[:3]
-        placement = gui.add_dropdown("Map B", options, initial_value=BESIDE)
-        support = gui.add_checkbox("Localisation's pairs", True, hint="the windows of the pairs behind the answer")
+        choice = gui.add_dropdown("Map B", options, initial_value=placement)
+        note = gui.add_markdown("")
+        support = gui.add_checkbox("Localisation's pairs", False,
+                                   hint="the windows of the submap pairs behind the answer, in teal")
         text = gui.add_markdown("no pair selected")
-    return PairsPanel(pick, placement, support, text)
+    return PairsPanel(pick, choice, note, support, text)
 
 
 @dataclass
 class ThresholdsPanel:
-    note: object
-    sliders: dict = field(default_factory=dict)   # field name -> (section, handle)
+    note: GuiMarkdownHandle
+    sliders: dict[str, GuiSliderHandle] = field(default_factory=dict)   # "section.field" -> slider
 
 
 def add_thresholds_panel(gui, params: VistaParams, pair: bool, shared: bool) -> ThresholdsPanel:
@@ -134,21 +154,19 @@ def add_thresholds_panel(gui, params: VistaParams, pair: bool, shared: bool) -> 
         for section, name, label, lo, hi, step in threshold_specs(pair):
             value = getattr(getattr(params, section), name)
             lo, hi = min(lo, value), max(hi, value)  # every valid value fits its slider
-            sliders[name] = (section, gui.add_slider(label, min=lo, max=hi, step=step, initial_value=value))
+            sliders[slider_key(section, name)] = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=value)
     return ThresholdsPanel(note, sliders)
 
 
 @dataclass
 class ResultsPanel:
-    localization: object
-    text: object
-    plot: object
-    definitions: object
+    text: GuiMarkdownHandle
+    plot: GuiUplotHandle
+    definitions: GuiMarkdownHandle
 
 
 def add_results_panel(gui) -> ResultsPanel:
     with gui.add_folder("Results"):
-        localization = gui.add_markdown("")
         text = gui.add_markdown("computing…")
         plot = gui.add_uplot(
             (np.array([0.0, 1.0]), np.array([np.nan, np.nan]), np.array([np.nan, np.nan])),
@@ -156,8 +174,8 @@ def add_results_panel(gui) -> ResultsPanel:
              {"label": "precision", "stroke": "rgb(255,140,30)", "width": 2, "points": {"show": True, "size": 4}},
              {"label": "current S_max", "stroke": "rgb(255,0,200)", "width": 0,
               "points": {"show": True, "size": 11, "fill": "rgb(255,0,200)"}}),
-            title="precision / recall over S_max", aspect=1.3, legend={"show": False},
+            title=PR_TITLE, aspect=1.3, legend={"show": False},
             axes=({"label": "recall"}, {"label": "precision"}),
             scales={"x": {"time": False, "range": (0.0, 1.0)}, "y": {"range": (0.0, 1.02)}})
         definitions = gui.add_markdown(f"<small>{ST.PR_DEFINITIONS}</small>")
-    return ResultsPanel(localization, text, plot, definitions)
+    return ResultsPanel(text, plot, definitions)

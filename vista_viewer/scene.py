@@ -1,12 +1,20 @@
-"""What the inspector draws, as plain arrays: colours, overlays, wireframes, line segments.
+"""What the inspector draws, as plain arrays: colours, overlays, wireframes, line segments, and the
+selected pair's geometry (its associations and windows, and the same windows after a rebuild).
 
 Pure functions, testable without a server or a browser.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Callable, NamedTuple
+
 import cv2
 import numpy as np
+
+if TYPE_CHECKING:
+    from vista_core.matching.submaps import Submaps
+    from vista_core.params import VistaParams
+    from vista_viewer.state import Snapshot
 
 MAP_COLORS = {"a": (255, 140, 30), "b": (40, 150, 255)}
 CORRECT = (40, 200, 80)
@@ -117,3 +125,82 @@ def pose_wxyz_position(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     from vista_core.data.geometry import matrix_to_quat
     q = matrix_to_quat(np.asarray(T)[..., :3, :3])
     return q[..., [3, 0, 1, 2]], np.asarray(T)[..., :3, 3]
+
+
+def viser_segments(segs: np.ndarray) -> np.ndarray:
+    """Line segments as viser takes them ((N, 2, 3) float32); viser wants at least one, so an empty set
+    becomes one degenerate segment at the origin."""
+    segs = np.asarray(segs, np.float32).reshape(-1, 2, 3)
+    return segs if len(segs) else np.zeros((1, 2, 3), np.float32)
+
+
+def segment_colors(colors: np.ndarray | tuple[int, int, int], n: int) -> np.ndarray:
+    """Per-vertex colours of ``n`` segments ((n, 2, 3) uint8) from one colour or one per segment ((n, 3)).
+
+    viser 1.1.1's client only honours per-vertex colours on a line node that was created with them
+    (a node made with one colour keeps a shader without vertex colours and draws later ones grey),
+    so every line node whose colours change is created and updated with this shape."""
+    c = np.asarray(colors, np.uint8)
+    c = np.broadcast_to(c.reshape(-1, 3), (n, 3)) if c.size == 3 else c.reshape(n, 3)
+    return np.repeat(c[:, None, :], 2, axis=1)
+
+
+# ----------------------------------------------------------------------------- the selected pair
+
+class PairGeometry(NamedTuple):
+    """The selected pair's associated landmarks (indices into A's and B's maps) and the windows they come from."""
+
+    landmarks_a: np.ndarray
+    landmarks_b: np.ndarray
+    submaps_a: "Submaps"
+    submaps_b: "Submaps"
+    T_ab: np.ndarray | None     # the pair's transform (None below MIN_TRANSFORM_SIZE associations)
+
+
+def pair_geometry(snap: "Snapshot", pair: tuple[int, int] | None,
+                  submaps_for: "Callable[[VistaParams], tuple[Submaps, Submaps]]") -> PairGeometry | None:
+    """Pair (i, j) of ``snap``: its associations and windows, or None when the snapshot has no such pair.
+
+    While a search runs, the freshly re-matched selection (``snap.selected``) is used, with the
+    windows of the snapshot's own thresholds (``submaps_for(params)``); otherwise the result's pair.
+    """
+    from vista_core.matching.pairs import MIN_TRANSFORM_SIZE
+    if pair is None:
+        return None
+    i, j = pair
+    if snap.selected is not None and snap.selected[:2] == pair and (snap.partial or snap.result is None):
+        sa, sb = submaps_for(snap.params)
+        pr = snap.selected[2]
+        if i >= len(sa) or j >= len(sb):
+            return None
+        T = pr.T_ab if pr.size >= MIN_TRANSFORM_SIZE else None
+        return PairGeometry(sa.members[i][pr.assoc[:, 0]], sb.members[j][pr.assoc[:, 1]], sa, sb, T)
+    if snap.result is None:
+        return None
+    p = snap.result.pairs
+    k = p.index(i, j)
+    if k is None:
+        return None
+    la, lb = p.associations(k)
+    T = p.T_ab[k] if p.size[k] >= MIN_TRANSFORM_SIZE else None
+    return PairGeometry(la, lb, snap.result.submaps_a, snap.result.submaps_b, T)
+
+
+def same_window(old: "Submaps", new: "Submaps", k: int) -> int | None:
+    """The window of ``new`` with exactly the landmarks of window ``k`` of ``old``, or None."""
+    if k >= len(old):
+        return None
+    members = np.asarray(old.members[k])
+    if k < len(new) and np.array_equal(new.members[k], members):
+        return k
+    for n, m in enumerate(new.members):
+        if len(m) == len(members) and np.array_equal(m, members):
+            return n
+    return None
+
+
+def carried_pair(old: "tuple[Submaps, Submaps]", new: "tuple[Submaps, Submaps]",
+                 pair: tuple[int, int]) -> tuple[int, int] | None:
+    """Pair (i, j) of the old windows in the new ones, by their members; None when either window is gone."""
+    i, j = same_window(old[0], new[0], pair[0]), same_window(old[1], new[1], pair[1])
+    return None if i is None or j is None else (i, j)

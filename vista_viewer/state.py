@@ -373,10 +373,28 @@ def status_text(snap: Snapshot) -> str:
     if snap.partial:
         prog = snap.progress
         if prog is None:
-            return f"**partial** · {snap.status}"
-        left = "" if prog.remaining_s is None else f", about {_duration(prog.remaining_s)} left"
-        return f"**partial: {prog.done:,}/{prog.total:,} pairs{left}** ({prog.cached:,} from the cache)"
+            return f"**re-matching** · {snap.status}"
+        left = "estimating the time left" if prog.remaining_s is None else f"about {_duration(prog.remaining_s)} left"
+        cached = f", {prog.cached:,} from the cache" if prog.cached else ""
+        return (f"**re-matching: {prog.done:,} of {prog.total:,} submap pairs ({_percent(prog)}{cached}), {left}** · "
+                f"every figure below is partial, from the pairs done so far")
+    total = snap.timing.get("total_s")
+    if snap.result is not None and total is not None:
+        return f"up to date: every figure is for the thresholds shown (the last change took {total:.2f} s to recompute)"
     return snap.status
+
+
+def panel_label(snap: Snapshot) -> str:
+    """The panel's title, which stays in view however far the panel is scrolled: the re-match's progress."""
+    prog = snap.progress
+    if not snap.partial or prog is None:
+        return "VISTA inspector" if not snap.partial else "VISTA · re-matching"
+    left = "" if prog.remaining_s is None else f" · about {_duration(prog.remaining_s)} left"
+    return f"VISTA · re-matching {_percent(prog)}{left}"
+
+
+def _percent(prog: Progress) -> str:
+    return f"{100.0 * prog.done / max(prog.total, 1):.0f} %"
 
 
 def _duration(s: float) -> str:
@@ -406,6 +424,9 @@ def results_text(data: InspectorData, snap: Snapshot) -> str:
     return "\n\n".join(lines)
 
 
+PR_KEY = ("orange line: precision and recall at each S_max (|S| > S_max makes a hypothesis) · "
+          "magenta dot: the current S_max")
+
 PR_DEFINITIONS = ("precision: correct transforms among the hypotheses · recall: relevant pairs (hull IoU > θ_o) "
                   "with a correct transform, among all relevant pairs; a correct hypothesis need not be a relevant pair")
 
@@ -418,11 +439,20 @@ def localization_text(data: InspectorData, snap: Snapshot) -> str:
     """The map-level answer in a line or two: status, confidence, support, T_AB, and its error against the truth."""
     loc = snap.localization
     if loc is None:
-        return ""
-    mark = "partial: " if snap.partial else ""
+        return "**answer**: none yet (the search is running)" if snap.partial else ""
     names = {"localized": "localised", "ambiguous": "ambiguous", "not_localized": "not localised"}
-    head = (f"**{mark}{names[loc.status]}** (confidence {loc.confidence:.2f}): support {loc.support:.0f} from "
-            f"{len(loc.supporting_pairs)} submap pairs, the next answer {loc.second_support:.0f}")
+    support = (f"support {loc.support:.0f} associations from {len(loc.supporting_pairs)} submap pairs, the next "
+               f"answer {loc.second_support:.0f}")
+    if snap.partial:
+        prog = snap.progress
+        done = "" if prog is None else f" ({prog.done:,} of {prog.total:,} pairs done)"
+        if loc.status == "not_localized":
+            head = f"**answer: not decided yet**, the search is running{done}; so far {support}"
+        else:
+            head = (f"**answer so far: {names[loc.status]}**, may change, the search is running{done}: "
+                    f"confidence {loc.confidence:.2f}, {support}")
+    else:
+        head = f"**answer: {names[loc.status]}** · confidence {loc.confidence:.2f} (0 to 1) · {support}"
     if loc.T_ab is None:
         return head
     from vista_core.data.geometry import roll_pitch_yaw
@@ -487,12 +517,25 @@ def pair_details(data: InspectorData, snap: Snapshot, pair: tuple[int, int]) -> 
             lines.append(f"error against the truth: {trans:.2f} m, yaw {rot[2]:.1f}°, roll {rot[0]:.1f}°, "
                          f"pitch {rot[1]:.1f}°")
             if snap.labels is not None:
-                verdict = "correct" if snap.labels[2][k] else "wrong"
-                relevant = "relevant" if snap.labels[1][k] else "not a relevant pair"
-                lines.append(f"verdict: **{verdict}** transform ({relevant}, footprint IoU {snap.labels[0][k]:.2f})")
+                lines.append(verdict_text(snap, k))
     if snap.partial:
         lines.append("*(partial: the whole search is still running)*")
     return "\n\n".join(lines)
+
+
+def verdict_text(snap: Snapshot, k: int) -> str:
+    """Pair k's verdict against the truth, in words that need no knowledge of the evaluation protocol."""
+    iou, relevant, correct = (x[k] for x in snap.labels)
+    ev = snap.params.evaluation
+    verdict = ("**correct**: its T_AB is within the success limits of the true one" if correct else
+               "**wrong**: its T_AB is outside the success limits of the true one")
+    if relevant:
+        overlap = (f"its windows overlap (footprint IoU {iou:.2f} > θ_o = {ev.overlap_threshold:g}), so this is a pair "
+                   f"that should be found: it counts for recall")
+    else:
+        overlap = (f"its windows overlap little (footprint IoU {iou:.2f} ≤ θ_o = {ev.overlap_threshold:g}), so the "
+                   f"evaluation does not expect this pair to be found: it counts for precision only, not for recall")
+    return f"verdict: {verdict}; {overlap}"
 
 
 def map_text(data: InspectorData, params: VistaParams) -> str:
