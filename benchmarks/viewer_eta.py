@@ -61,7 +61,8 @@ def main() -> None:
             for name, est in (("pairs", pairs), ("work", work)):
                 if est is not None:
                     ratios[name].append(est / left)
-    out = {"match": args.match, "n_pairs": len(seconds), "threads": args.threads, "replayed_search_s": round(total_s, 1)}
+    out = {"match": args.match, "n_pairs": len(seconds), "threads": args.threads,
+           "replayed_search_s": round(total_s, 1)}
     for name, r in ratios.items():
         r = np.array(r)
         out[name] = {"min": round(float(r.min()), 3), "p5": round(float(np.percentile(r, 5)), 3),

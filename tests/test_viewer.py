@@ -254,8 +254,9 @@ def app_factory():
         app.stop()
 
 
-def test_app_shows_maps_tracks_and_results(viewer_runs, app_factory):
+def test_app_shows_maps_tracks_and_results(viewer_runs, app_factory, capsys):
     app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    assert "viser" not in capsys.readouterr().out   # viser's banner only with --verbose
     assert view.maps[0].points.visible and view.maps[1].points.visible
     assert view.maps[0].ellipsoids is not None and view.maps[0].trajectory is not None
     assert not view.maps[0].windows.visible  # windows are off until asked for
@@ -382,3 +383,94 @@ def test_demo_reuses_a_shipped_match_only_for_identical_inputs(viewer_runs, tmp_
     map_b.write_bytes(b"damaged")
     assert not demo.asset_match_usable(asset, map_a, map_b, params)
     assert not demo.asset_match_usable(tmp_path / "nowhere", map_a, map_b, params)
+
+
+# ----------------------------------------------------------------------------- this round's inspector items
+
+def test_segment_colors_are_per_vertex_from_one_colour_or_one_per_segment():
+    one = S.segment_colors(S.UNKNOWN, 4)
+    assert one.shape == (4, 2, 3) and one.dtype == np.uint8 and np.all(one == S.UNKNOWN)
+    per = S.segment_colors(np.array([S.CORRECT, S.WRONG], np.uint8), 2)
+    assert np.array_equal(per[1, 0], S.WRONG) and np.array_equal(per[0, 1], S.CORRECT)
+    assert S.viser_segments(np.zeros((0, 2, 3))).shape == (1, 2, 3)
+
+
+def test_carried_pair_follows_windows_by_their_landmarks():
+    def subs(*members):
+        return SM.Submaps(np.zeros((len(members), 2)), tuple(np.array(m, np.int64) for m in members), 2.0,
+                          np.ones(10, bool))
+    old_a, old_b = subs([0, 1, 2], [3, 4], [5, 6, 7]), subs([1, 2], [8, 9])
+    new_a, new_b = subs([3, 4], [5, 6, 7]), subs([1, 2], [8, 9])      # A's first window is gone, the rest renumbered
+    assert S.carried_pair((old_a, old_b), (new_a, new_b), (2, 1)) == (1, 1)
+    assert S.carried_pair((old_a, old_b), (new_a, new_b), (1, 0)) == (0, 0)
+    assert S.carried_pair((old_a, old_b), (new_a, new_b), (0, 0)) is None
+    assert S.carried_pair((old_a, old_b), (subs([5, 6]), new_b), (2, 0)) is None   # a window lost a landmark
+
+
+def test_running_eta_follows_the_work_not_the_pair_count():
+    from vista_viewer.eta import RunningEta
+    # 1,000 cheap pairs first, then 1,000 pairs a hundred times dearer: the work rate is steady, the pair rate is not
+    cost = np.concatenate([np.full(1000, 1.0), np.full(1000, 100.0)])
+    seconds = cost * 1e-3
+    finish = np.cumsum(seconds)
+    total = finish[-1]
+    eta = RunningEta(window_s=30.0)
+    ratios = []
+    for t in np.arange(0.25, total, 0.5):
+        left = eta.update(7, t, float(cost[finish <= t].sum()), float(cost.sum()))
+        if left is not None and total - t > 5:
+            ratios.append(left / (total - t))
+    assert ratios and 0.8 < min(ratios) and max(ratios) < 1.25
+    assert eta.update(8, 0.1, 5.0, 10.0) is None   # a new search starts afresh
+
+
+def test_the_answer_placement_and_selection_across_a_window_rebuild(viewer_runs, app_factory):
+    from dataclasses import replace
+    from vista_core.matching.rematch import Progress
+    from vista_viewer import panels as P
+    from vista_viewer import state as ST
+    from vista_viewer.app import View
+    app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    snap = app.snapshot
+    assert view.pairs.placement.value == P.BESIDE   # the headless view, for the export's tour
+    # the answer: status, confidence, support with its unit, T_AB with units; "up to date" says what it means
+    answer = ST.localization_text(app.data, snap)
+    assert answer.startswith("**answer: localised**") and "associations" in answer and "° " in answer
+    assert "the last change took" in ST.status_text(snap)
+    # while a re-match runs: wording that is no verdict, the progress in the panel's title, the plot marked
+    prog = Progress(120, 400, 0, 3.0, 60.0)
+    running = replace(snap, partial=True, progress=prog, localization=replace(snap.localization,
+                                                                              status="not_localized", T_ab=None))
+    text = ST.localization_text(app.data, running)
+    assert "not localised" not in text and "not decided yet" in text
+    assert ST.panel_label(running) == "VISTA · re-matching 30 % · about 60 s left"
+    view.pairs.placement.value = P.BY_LOCALIZATION
+    view.show(running)
+    assert view.results.plot.title.startswith("PARTIAL")
+    assert "no answer yet: the search is running" in view.pairs.placement_note.content
+    view.show(snap)
+    assert view.pairs.placement_note.content == "" and not view.results.plot.title.startswith("PARTIAL")
+    # a window rebuild: the selection follows its windows where they exist, else it is cleared with a note
+    rematcher = app.recomputer.rematcher
+    before = rematcher.submaps(snap.params)
+    moved = snap.params.replace(submaps={"inlier_percentile": 50.0})
+    after = rematcher.submaps(moved)
+    pairs = [ST.parse_pair_label(o) for o in view.pairs.pick.options[1:]]
+    gone = next(p for p in pairs if S.carried_pair(before, after, p) is None)
+    view.select_pair(gone, frame=False)
+    app.set_params(moved, source=view)
+    assert view.selected_pair is None and view.pairs.pick.value == ST.NO_PAIR
+    assert f"the selection A{gone[0]} × B{gone[1]} was cleared" in view.pairs.text.content
+    app.set_params(snap.params, source=view)
+    assert app.wait_idle(300)
+    kept = next((p for p in pairs if S.carried_pair(before, after, p) is not None), None)
+    if kept is not None:
+        view.select_pair(kept, frame=False)
+        app.set_params(moved, source=view)
+        assert view.selected_pair == S.carried_pair(before, after, kept)
+    # a browser's view starts with B moved by the localisation (last: it takes over the server scope's nodes)
+    app.set_params(snap.params, source=view)
+    assert app.wait_idle(300)
+    browser_like = View(app, app.server.gui, app.server.scene, name="browser-like")
+    assert browser_like.pairs.placement.value == P.BY_LOCALIZATION
+    assert np.allclose(browser_like.placement_transform(), app.snapshot.localization.T_ab)

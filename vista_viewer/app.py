@@ -195,7 +195,7 @@ class View:
             self.frame_on("both maps")
 
     def placement_transform(self) -> np.ndarray:
-        """Where map B is drawn: beside A, moved by the localisation, by the selected pair's T_AB, or by ground truth."""
+        """Where map B is drawn: beside A, moved by the localisation, by the selected pair's T_AB, or by the truth."""
         return self.placement.transform()
 
     def world(self, m: ST.MapData, pts: np.ndarray) -> np.ndarray:
@@ -256,6 +256,7 @@ class ViewerApp:
         self.views: dict[int | str, View] = {}
         self._views_lock = threading.Lock()
         self._eta = RunningEta()
+        self._verbose = verbose
         self.shown: ST.Snapshot = self.recomputer.latest   # the latest snapshot, with the time left estimated here
         with contextlib.nullcontext() if verbose else contextlib.redirect_stdout(io.StringIO()):
             # viser prints its banner whatever ``verbose`` says; the CLI prints the URL itself
@@ -352,7 +353,8 @@ class ViewerApp:
             v.close()
         if self._own_recomputer:
             self.recomputer.stop()
-        self.server.stop()
+        with contextlib.nullcontext() if self._verbose else contextlib.redirect_stdout(io.StringIO()):
+            self.server.stop()   # viser says "Server stopped" whatever ``verbose`` says
 
 
 def serve(run_a, run_b=None, match=None, params: VistaParams | None = None, host: str = "127.0.0.1",

@@ -79,7 +79,8 @@ class MapLayer:
         self.windows = scene.add_line_segments(f"{self.root}/windows", S.viser_segments(np.zeros((0, 2, 3))),
                                                tuple(int(x) for x in self.color), thickness=1.0,
                                                thickness_units="screen", visible=False)
-        self.selected_window = scene.add_line_segments(f"{self.root}/selected_window", S.viser_segments(np.zeros((0, 2, 3))),
+        self.selected_window = scene.add_line_segments(f"{self.root}/selected_window",
+                                                       S.viser_segments(np.zeros((0, 2, 3))),
                                                        S.HIGHLIGHT, thickness=3.0, thickness_units="screen",
                                                        visible=False)
         self.support = scene.add_line_segments(f"{self.root}/support_windows", S.viser_segments(np.zeros((0, 2, 3))),

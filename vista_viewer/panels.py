@@ -177,5 +177,5 @@ def add_results_panel(gui) -> ResultsPanel:
             title=PR_TITLE, aspect=1.3, legend={"show": False},
             axes=({"label": "recall"}, {"label": "precision"}),
             scales={"x": {"time": False, "range": (0.0, 1.0)}, "y": {"range": (0.0, 1.02)}})
-        definitions = gui.add_markdown(f"<small>{ST.PR_DEFINITIONS}</small>")
+        definitions = gui.add_markdown(f"<small>{ST.PR_KEY}</small>\n\n<small>{ST.PR_DEFINITIONS}</small>")
     return ResultsPanel(text, plot, definitions)

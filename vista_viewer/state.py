@@ -431,7 +431,7 @@ PR_DEFINITIONS = ("precision: correct transforms among the hypotheses · recall:
                   "with a correct transform, among all relevant pairs; a correct hypothesis need not be a relevant pair")
 
 LEGEND = ("**Colours** · orange: map A · blue: map B · grey: left out by Ω · magenta: selected · "
-          "teal: windows of the pairs behind the localisation · "
+          "teal (on request, Correspondences › Localisation's pairs): windows of the pairs behind the answer · "
           "green / red: a correct / wrong association (within 0.3 m under the true T_AB) · yellow: not judged yet")
 
 
@@ -530,8 +530,8 @@ def verdict_text(snap: Snapshot, k: int) -> str:
     verdict = ("**correct**: its T_AB is within the success limits of the true one" if correct else
                "**wrong**: its T_AB is outside the success limits of the true one")
     if relevant:
-        overlap = (f"its windows overlap (footprint IoU {iou:.2f} > θ_o = {ev.overlap_threshold:g}), so this is a pair "
-                   f"that should be found: it counts for recall")
+        overlap = (f"its windows overlap (footprint IoU {iou:.2f} > θ_o = {ev.overlap_threshold:g}), so this is a "
+                   f"pair that should be found: it counts for recall")
     else:
         overlap = (f"its windows overlap little (footprint IoU {iou:.2f} ≤ θ_o = {ev.overlap_threshold:g}), so the "
                    f"evaluation does not expect this pair to be found: it counts for precision only, not for recall")
