@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import time
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from tests.browser import (
     is_blank,
     launch_chromium,
     free_port,
+    gui_text,
     open_viser_page,
     read_text,
     render_scene,
@@ -140,11 +142,29 @@ def test_gamma_change_shows_partial_results_then_the_full_search(session, app):
     wait_until(lambda: _shown_hypotheses(s.page) == before, 60)
     set_slider(s.page, GAMMA, 0.45, handle=view.thresholds.sliders["clipper.min_pair_distance"])
     wait_until(lambda: app.params.clipper.min_pair_distance == pytest.approx(0.45), 30)
-    # while it runs: the marker, the progress, and partial figures already on the page
+    # while it runs: the progress, the PR plot marked partial, the progress in the panel's title in view with
+    # the panel scrolled to its end, and partial figures already on the page (the search takes seconds here)
     wait_for_text(s.page, re.compile(r"re-matching: [\d,]+ of [\d,]+ submap pairs"), timeout_s=60)
     wait_for_text(s.page, re.compile(r"partial: hypotheses: \d+"), timeout_s=30)
+    s.page.evaluate("""() => document.querySelectorAll('[data-testid="floating-panel"] *')
+                           .forEach(e => { if (e.scrollHeight > e.clientHeight) e.scrollTop = e.scrollHeight; })""")
+    titles = lambda: " | ".join(s.page.locator(".u-title").all_text_contents())  # noqa: E731
+    handle = s.page.locator('[data-testid="floating-panel-handle"]').first
+    seen: dict[str, object] = {}
+
+    def marks() -> bool:
+        if "PARTIAL" in titles():
+            seen["plot"] = titles()
+        if re.search(r"re-matching \d+ %", handle.inner_text()):
+            box = handle.bounding_box()
+            assert box is not None and 0 <= box["y"] and box["y"] + box["height"] <= 1000, box
+            seen["title"] = handle.inner_text()
+        return len(seen) == 2
+
+    wait_until(marks, 60, message="a partial mark is missing (plot title or panel title)")
     assert app.wait_idle(300)
     after = app.snapshot.hypotheses
+    wait_until(lambda: "PARTIAL" not in titles(), 30, message="the partial mark stayed on the PR plot")
     wait_until(lambda: _shown_hypotheses(s.page) == after, 60)
     wait_until(lambda: s.page.get_by_text(re.compile(r"partial:|re-matching")).count() == 0, 60,
                message="the partial marker stayed after the search finished")
@@ -153,3 +173,96 @@ def test_gamma_change_shows_partial_results_then_the_full_search(session, app):
     assert app.wait_idle(120)
     assert app.snapshot.hypotheses == before
     assert app.snapshot.result.info["pairs_from_cache"] == app.snapshot.result.info["n_pairs"]
+
+
+def _hue_pixels(img: np.ndarray, channel: int, margin: int = 40) -> int:
+    """Pixels whose ``channel`` (0 red, 1 green) exceeds both others by ``margin``: the line's hue, whatever
+    distance fog or antialiasing blends into it (light grey (224, 224, 224) has none)."""
+    rgb = img[..., :3].astype(int)
+    others = np.delete(rgb, channel, axis=-1).max(axis=-1)
+    return int((rgb[..., channel] - others > margin).sum())
+
+
+def test_association_lines_render_green_and_red_from_the_pixels(session):
+    """Read from the rendered pixels, not the scene description: viser 1.1.1 drew lines whose colours came
+    after their creation in light grey (224, 224, 224)."""
+    from vista_core.evaluation.protocol import association_errors
+    from vista_viewer import state as ST
+    s, view = session
+    a, b = view.data.maps
+    limit = view.snapshot.params.evaluation.max_association_error
+    # B beside A, so every line spans the gap (placed by the answer, a correct association is a dot)
+    select_dropdown(s.page, "Map B", "beside A", handle=view.pairs.placement)
+    wait_until(lambda: view.pairs.placement.value == "beside A", 30)
+    seen: dict[str, int] = {}
+    tried = []
+    for option in list(view.pairs.pick.options[1:]):   # a pair of correct and one of wrong associations
+        pair = ST.parse_pair_label(option)
+        select_dropdown(s.page, "Submap pair", option, handle=view.pairs.pick)
+        wait_until(lambda: view.selected_pair == pair, 30)
+        geo = view.pair_geometry()
+        tried.append((option, None if geo is None else len(geo.landmarks_a)))
+        if geo is None or len(geo.landmarks_a) == 0:
+            continue
+        good = association_errors(a.mu, b.mu, geo.landmarks_a, geo.landmarks_b, view.data.t_true) < limit
+        wanted = {n for n, ok in (("green", good.any()), ("red", (~good).any())) if ok and n not in seen}
+        if not wanted:
+            continue
+        wait_until(lambda: view.pair_layer.lines.visible, 30)
+        for m in view.maps:  # only the lines on screen: the matched landmarks carry the same colours
+            m.frame.visible = False
+        try:
+            time.sleep(1.5)  # the camera's glide to the pair
+            img = render_scene(s.client, 360, 480)
+        finally:
+            for m in view.maps:
+                m.frame.visible = True
+        counts = {"red": _hue_pixels(img, 0), "green": _hue_pixels(img, 1)}
+        for name in wanted:
+            assert counts[name] > 30, (option, counts)
+            seen[name] = counts[name]
+        if not good.all():
+            assert counts["red"] > 30
+        if good.all():
+            assert counts["red"] == 0, (option, counts)   # correct lines only: nothing red on screen
+        if len(seen) == 2:
+            break
+    select_dropdown(s.page, "Map B", "moved by the localisation", handle=view.pairs.placement)
+    assert set(seen) == {"green", "red"}, (seen, tried)
+
+
+def test_the_answer_is_visible_without_scrolling_at_1280x720(app, browser):
+    with open_viser_page(app.server, wait_for=GAMMA, timeout_s=90, browser=browser, viewport=(1280, 720)) as s:
+        for text in (re.compile(r"answer: localised"), re.compile(r"confidence \d\.\d\d"),
+                     re.compile(r"support \d+ associations"), re.compile(r"T_AB: yaw .*\) m")):
+            el = gui_text(s.page, text)
+            el.wait_for(state="visible", timeout=30_000)
+            box = el.bounding_box()
+            assert box is not None and box["y"] >= 0 and box["y"] + box["height"] <= 720, (text.pattern, box)
+        scrolled = s.page.evaluate("""() => Array.from(document.querySelectorAll('[data-testid="floating-panel"] *'))
+                                          .some(e => e.scrollTop > 0)""")
+        assert not scrolled
+
+
+def test_a_selection_is_cleared_with_a_message_when_omega_moves_its_windows(session, app):
+    from vista_viewer import scene as S
+    from vista_viewer import state as ST
+    from vista_viewer.panels import threshold_specs
+    s, view = session
+    assert app.wait_idle(300)
+    params = app.params
+    rematcher = app.recomputer.rematcher
+    before = rematcher.submaps(params)
+    omega = next(x for x in (50.0, 60.0, 70.0, 40.0) if x != params.submaps.inlier_percentile)
+    after = rematcher.submaps(params.replace(submaps={"inlier_percentile": omega}))
+    option = next(o for o in view.pairs.pick.options[1:]
+                  if S.carried_pair(before, after, ST.parse_pair_label(o)) is None)
+    select_dropdown(s.page, "Submap pair", option, handle=view.pairs.pick)
+    pair = ST.parse_pair_label(option)
+    wait_until(lambda: view.selected_pair == pair, 30)
+    label = next(lbl for sec, name, lbl, *_ in threshold_specs(True) if name == "inlier_percentile")
+    set_slider(s.page, label, omega, handle=view.thresholds.sliders["submaps.inlier_percentile"])
+    wait_until(lambda: app.params.submaps.inlier_percentile == pytest.approx(omega), 30)
+    wait_until(lambda: view.selected_pair is None, 30, message="the selection survived windows that are gone")
+    wait_for_text(s.page, f"the selection A{pair[0]} × B{pair[1]} was cleared", timeout_s=30)
+    assert view.pairs.pick.value == ST.NO_PAIR

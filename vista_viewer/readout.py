@@ -21,6 +21,12 @@ def pr_title(snap: ST.Snapshot) -> str:
     return f"PARTIAL{done} · {P.PR_TITLE}"
 
 
+def _set(markdown, text: str) -> None:
+    """Send a markdown block only when its text changed."""
+    if markdown.content != text:
+        markdown.content = text
+
+
 class Readout:
     """How current the figures are, the answer, hypotheses and precision-recall, for one view."""
 
@@ -31,7 +37,7 @@ class Readout:
     def show(self, snap: ST.Snapshot) -> None:
         v = self.view
         header = v.header
-        header.status.content = ST.status_text(snap)
+        _set(header.status, ST.status_text(snap))
         prog = snap.progress
         header.progress.visible = bool(snap.partial)
         if prog is not None:
@@ -46,8 +52,8 @@ class Readout:
                 v.maps[1].set_inliers(snap.result.submaps_b.inliers)
         if v.results is None:
             return
-        header.answer.content = ST.localization_text(v.data, snap)
-        v.results.text.content = ST.results_text(v.data, snap)
+        _set(header.answer, ST.localization_text(v.data, snap))
+        _set(v.results.text, ST.results_text(v.data, snap))
         plot = ST.pr_plot_data(snap)
         if plot is not None:
             v.results.plot.data = plot

@@ -53,12 +53,17 @@ class PairSelection:
                 pick.value = mine[0]
 
     def select(self, pair: tuple[int, int] | None, note: str = "", windows=None) -> None:
-        """Select (i, j) of the windows of ``windows`` (a ``SubmapParams``; default: the shown snapshot's)."""
+        """Select (i, j) of the windows of ``windows`` (a ``SubmapParams``; default: the shown snapshot's).
+
+        The dropdown follows at once when ``windows`` are the shown snapshot's, else with the next one
+        (the shown labels name the old windows)."""
         v = self.view
         self.pair, self.note = pair, note
-        self.windows = windows if windows is not None else v.snapshot.params.submaps
-        if v.pairs is not None and ST.parse_pair_label(v.pairs.pick.value) != pair:
-            self.set_options(ST.pair_options(v.snapshot))
+        shown = v.snapshot.params.submaps
+        self.windows = windows if windows is not None else shown
+        if v.pairs is not None and ST.parse_pair_label(v.pairs.pick.value) != pair and \
+                (pair is None or self.windows == shown):
+            self.set_options(ST.pair_options(v.snapshot) if self.windows == shown else ())
 
     # ------------------------------------------------------------------ across a rebuild of the windows
     def carry(self, old: "VistaParams", new: "VistaParams") -> None:
