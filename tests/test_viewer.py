@@ -474,3 +474,8 @@ def test_the_answer_placement_and_selection_across_a_window_rebuild(viewer_runs,
     browser_like = View(app, app.server.gui, app.server.scene, name="browser-like")
     assert browser_like.pairs.placement.value == P.BY_LOCALIZATION
     assert np.allclose(browser_like.placement_transform(), app.snapshot.localization.T_ab)
+    # a view that closed (its browser left) shows nothing more, and the app closes every view when it stops
+    browser_like.close()
+    content = browser_like.header.status.content
+    browser_like.show(replace(app.snapshot, status="changed", problem="a problem"))
+    assert browser_like.closed and browser_like.header.status.content == content
