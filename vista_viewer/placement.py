@@ -1,7 +1,8 @@
 """Where one viewer draws map B: beside A, moved by the localisation, by the selected pair's T_AB, or by the truth.
 
 A choice that cannot be honoured now (no answer yet, during a re-match; a pair too small for a
-transform) leaves B beside A and says why under the dropdown.
+transform) leaves B beside A and says why under the dropdown; an answer that may still change
+(the search is running) says so.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ class Placement:
         self.view = view
 
     def transform_and_reason(self) -> tuple[np.ndarray, str]:
-        """(the transform B is drawn with, why it is not the chosen one: "" when it is)."""
+        """(the transform B is drawn with, a note when it is not the chosen one or may still change, else "")."""
         v = self.view
         data = v.data
         if not data.pair:
@@ -35,7 +36,8 @@ class Placement:
         if choice == P.BY_LOCALIZATION:
             loc = snap.localization
             if loc is not None and loc.T_ab is not None:
-                return loc.T_ab, ""
+                return loc.T_ab, ("*map B is placed by the answer so far: the search is running, it may change*"
+                                  if snap.partial else "")
             if snap.partial:
                 why = "no answer yet: the search is running"
             elif loc is None:
