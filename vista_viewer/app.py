@@ -21,6 +21,7 @@ from vista_core.evaluation import protocol as evaluation
 from vista_core.errors import VistaError
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE
 from vista_core.params import VistaParams
+from vista_viewer import access
 from vista_viewer import layers as L
 from vista_viewer import panels as P
 from vista_viewer import scene as S
@@ -35,8 +36,11 @@ CAMERA_STEPS = 12
 class View:
     """One viewer's panels and scene (a browser connection, or the server's own scope when headless)."""
 
-    def __init__(self, app: "ViewerApp", gui, scene, camera=None, atomic=None, name: str = "server"):
+    def __init__(self, app: "ViewerApp", gui, scene, camera=None, atomic=None, name: str = "server",
+                 controls: bool = True, address: str | None = None):
+        """``controls`` False: the shared thresholds are read-only for this viewer (a remote one, see ``access``)."""
         self.app, self.data, self.gui, self.scene, self.camera, self.name = app, app.data, gui, scene, camera, name
+        self.controls, self.address = controls, address
         self._atomic = atomic if atomic is not None else _nullcontext
         self.selected_pair: tuple[int, int] | None = None
         self.snapshot: ST.Snapshot = app.recomputer.latest
@@ -51,6 +55,8 @@ class View:
         self.landmarks = P.add_landmarks_panel(gui, data)
         self.pairs = P.add_pairs_panel(gui, data) if data.pair else None
         self.thresholds = P.add_thresholds_panel(gui, app.params, data.pair, shared=True)
+        if not controls:
+            access.make_read_only(self.thresholds.sliders, self.thresholds.note, address)
         self.results = P.add_results_panel(gui) if data.pair else None
         scene.set_up_direction("+z")
         # Nothing here receives a shadow (no ground; the ellipsoids opt out), but casting lights still render
@@ -137,6 +143,9 @@ class View:
     def _on_threshold(self, name: str) -> None:
         if self._syncing:
             return
+        if not self.controls:
+            self._refuse_threshold()
+            return
         values: dict[str, dict] = {}
         for n, (section, handle) in self.thresholds.sliders.items():
             cur = getattr(getattr(self.app.params, section), n)
@@ -148,6 +157,12 @@ class View:
             self.header.status.content = f"⚠ {exc}"
             return
         self.app.set_params(params, source=self)
+
+    def _refuse_threshold(self) -> None:
+        """A read-only viewer's slider moved (whatever its browser sent): put the shared values back."""
+        log.warning("refused a threshold change from read-only viewer %s (%s)", self.name, self.address)
+        self.sync_thresholds(self.app.params)
+        access.make_read_only(self.thresholds.sliders, self.thresholds.note, self.address)
 
     def sync_thresholds(self, params: VistaParams) -> None:
         """Show the shared thresholds (after another viewer changed them)."""
@@ -427,9 +442,12 @@ class ViewerApp:
     def __init__(self, run_a: str | Path | None = None, run_b: str | Path | None = None, match: str | Path | None = None,
                  params: VistaParams | None = None, host: str = "127.0.0.1", port: int = 8080,
                  workers: int = 0, verbose: bool = False, per_client: bool = True, partial_every_s: float = 1.0,
-                 data: ST.InspectorData | None = None, recomputer: ST.Recomputer | None = None):
+                 data: ST.InspectorData | None = None, recomputer: ST.Recomputer | None = None,
+                 remote_control: bool = False):
         """``data`` (already loaded) replaces the run paths; ``recomputer`` shares another app's results
-        (an export's client-less server shows what a running inspector computed, without computing it again)."""
+        (an export's client-less server shows what a running inspector computed, without computing it again);
+        ``remote_control``: viewers on other machines may move the thresholds too (otherwise read-only)."""
+        self.remote_control = remote_control
         import viser
         self.data = data if data is not None else ST.load_data(run_a, run_b, match, params)
         self.params = recomputer.latest.params if recomputer is not None else self.data.params
@@ -447,7 +465,9 @@ class ViewerApp:
 
     # ------------------------------------------------------------------ views
     def _connect(self, client) -> None:
-        view = View(self, client.gui, client.scene, client.camera, client.atomic, name=f"client {client.client_id}")
+        address, proxied = access.client_address(self.server, client)
+        view = View(self, client.gui, client.scene, client.camera, client.atomic, name=f"client {client.client_id}",
+                    controls=access.may_control(address, proxied, self.remote_control), address=address)
         with self._views_lock:
             self.views[client.client_id] = view
 
@@ -514,9 +534,9 @@ class ViewerApp:
 
 
 def serve(run_a, run_b=None, match=None, params: VistaParams | None = None, host: str = "127.0.0.1",
-          port: int = 8080, workers: int = 0, verbose: bool = False) -> None:
+          port: int = 8080, workers: int = 0, verbose: bool = False, remote_control: bool = False) -> None:
     """Start the inspector and block until interrupted."""
-    app = ViewerApp(run_a, run_b, match, params, host, port, workers, verbose=verbose)
+    app = ViewerApp(run_a, run_b, match, params, host, port, workers, verbose=verbose, remote_control=remote_control)
     serve_until_interrupted("inspector", app.url, app.stop)
 
 

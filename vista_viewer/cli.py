@@ -11,11 +11,23 @@ def _server_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--workers", type=int, default=0, help="threads for re-matching (0 = all cores)")
     p.add_argument("--verbose", action="store_true", help="show viser's own banner and logs")
+    p.add_argument("--remote-control", action="store_true",
+                   help="with --host beyond loopback: let viewers on other machines move the shared thresholds "
+                        "(each move re-runs the search for all); without it they are read-only")
+
+
+def _announce_exposure(args: argparse.Namespace, controls: bool = True) -> None:
+    """One line when the server is reachable from other machines (``controls`` False: a view without thresholds)."""
+    from vista_viewer.access import exposure_note
+    note = exposure_note(args.host, args.port, args.remote_control if controls else None)
+    if note is not None:
+        print(note, flush=True)
 
 
 def cmd_view(args: argparse.Namespace) -> int:
     if args.run_b is None and args.match is None and (args.run_a / "fleet.json").is_file():  # a FLEET folder
         from vista_viewer.fleet_view import serve_fleet
+        _announce_exposure(args, controls=False)
         return serve_fleet(args.run_a, args.host, args.port, verbose=args.verbose) or 0
     print(f"[view] loading {' and '.join(str(r) for r in (args.run_a, args.run_b) if r)}"
           + (f" with the match {args.match}" if args.match else ""), flush=True)
@@ -24,7 +36,9 @@ def cmd_view(args: argparse.Namespace) -> int:
     if args.export is not None:
         return export(args, params)
     from vista_viewer.app import serve
-    serve(args.run_a, args.run_b, args.match, params, args.host, args.port, args.workers, verbose=args.verbose)
+    _announce_exposure(args)
+    serve(args.run_a, args.run_b, args.match, params, args.host, args.port, args.workers, verbose=args.verbose,
+          remote_control=args.remote_control)
     return 0
 
 
@@ -51,8 +65,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.no_view:
         return 0
     from vista_viewer.app import serve
+    _announce_exposure(args)
     serve(paths.run("nadir"), paths.run("oblique"), paths.match, None, args.host, args.port, args.workers,
-          verbose=args.verbose)
+          verbose=args.verbose, remote_control=args.remote_control)
     return 0
 
 
