@@ -53,7 +53,8 @@ def export(args: argparse.Namespace, params) -> int:
     shown = f"pair A{done.pair[0]} × B{done.pair[1]}" if done.pair else "no pair"
     print(f"[view] exported {shown}, a {done.duration_s:.0f} s loop ({done.recording_bytes / 1e6:.1f} MB) to "
           f"{args.export}", flush=True)
-    print(f"[view] serve it: {done.serve_command()}  then open {done.url()}", flush=True)
+    opened = f"open {args.export / 'index.html'} in a browser, or " if done.embedded else ""
+    print(f"[view] {opened}serve it: {done.serve_command()}  then open {done.url()}", flush=True)
     return 0
 
 
