@@ -1,16 +1,15 @@
-"""CLIPPER against the reference C++ implementation's outputs in ../shared/clipper-reference."""
+"""CLIPPER against the reference C++ implementation's outputs in tests/data/clipper-reference."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
 from vista_core.matching import clipper
-from tests.conftest import SHARED
 
-REF = SHARED / "clipper-reference"
-needs_reference = pytest.mark.skipif(not REF.is_dir(), reason="../shared/clipper-reference is not here")
+REF = Path(__file__).resolve().parent / "data" / "clipper-reference"  # PROVENANCE.md, LICENSE.md there
 
 ROUNDINGS = {"NONZERO": "nonzero", "DSD": "dsd", "DSD_HEU": "dsd_heu"}
 
@@ -51,7 +50,6 @@ def _check_runs(d, M, C, backend="auto"):
         assert res.iterations == int(d[f"out_{tag}_ifinal"])
 
 
-@needs_reference
 @BACKENDS
 @pytest.mark.parametrize("name", ["pts_n20_s0", "pts_n50_s0"])
 def test_point_cloud_cases_match_the_reference(name, backend):
@@ -70,7 +68,6 @@ def test_point_cloud_cases_match_the_reference(name, backend):
     assert set(res.selected.tolist()) == set(d["gt_idx"].tolist())
 
 
-@needs_reference
 def test_weighted_matrix_case_matches_the_reference():
     d = _load("matrix20_dsdtest")
     _check_runs(d, d["M"], d["C"])
@@ -80,7 +77,6 @@ def test_weighted_matrix_case_matches_the_reference():
     assert a.selected.tolist() == b.selected.tolist()
 
 
-@needs_reference
 @BACKENDS
 def test_unit_case_matches_the_reference(backend):
     d = _load("unittest_4x3")

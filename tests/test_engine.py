@@ -3,11 +3,11 @@
 import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.conftest import SHARED
 from vista_core.evaluation.protocol import pair_labels, pr_curve, recall_at_precision, summarize
 from vista_core.matching import clipper
 from vista_core.matching import submaps as SM
@@ -16,7 +16,7 @@ from vista_core.matching.pairs import PairSet
 from vista_core.matching.search import match_submaps, search
 from vista_core.params import VistaParams
 
-REF = SHARED / "clipper-reference"
+REF = Path(__file__).resolve().parent / "data" / "clipper-reference"
 
 
 def _same(a, b) -> bool:
@@ -24,7 +24,6 @@ def _same(a, b) -> bool:
             and np.array_equal(a.T_ab, b.T_ab) and a.pruned == b.pruned)
 
 
-@pytest.mark.skipif(not REF.is_dir(), reason="../shared/clipper-reference is not here")
 @pytest.mark.parametrize("name", ["pts_n20_s0", "pts_n50_s0"])
 @pytest.mark.parametrize("rounding", ["dsd_heu", "nonzero"])
 def test_compiled_path_matches_the_numpy_path_and_the_reference(name, rounding):
