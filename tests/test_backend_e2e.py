@@ -122,7 +122,8 @@ def test_evaluate_refuses_runs_without_ground_truth(make_sequence, tmp_path, cap
     keep = np.all(np.abs(run.map.mu[:, :2] - np.median(run.map.mu[:, :2], 0)) < 1.0, axis=1)
     LM.save(run.map.subset(keep), tmp_path / "r" / "map.vmap")  # a small map: a short search
     (seq / "groundtruth.json").unlink()
-    assert main(["match", str(tmp_path / "r"), str(tmp_path / "r"), "--out", str(tmp_path / "m"), "--quiet"]) == 0
+    assert main(["match", str(tmp_path / "r"), str(tmp_path / "r"), "--out", str(tmp_path / "m"), "--quiet",
+                 "--allow-self"]) == 0  # deliberately A x A: a search with matches, no ground truth
     assert main(["evaluate", str(tmp_path / "m"), "--json", str(tmp_path / "e.json")]) == 2
     err = capsys.readouterr().err
     assert "groundtruth.json" in err and "missing" in err

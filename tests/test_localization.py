@@ -109,3 +109,42 @@ def test_evaluate_reports_the_localisation_and_every_protocol(viewer_runs):
     # tighter limits than the answer meets turn the same answer into a failure
     tight = viewer_runs["params"].replace(evaluation={"max_localization_translation_error": 1e-4})
     assert not run_evaluate(viewer_runs["match"], params=tight)["localization"]["success"]
+
+
+def test_a_map_against_itself_is_refused_in_one_line_unless_allowed(viewer_runs, tmp_path, monkeypatch, capsys):
+    from vista_core.mapping import landmark_map as LM
+    a, b, match = viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"]
+    monkeypatch.chdir(a.parent)
+    (tmp_path / "link").symlink_to(a)
+    copy = tmp_path / "copy"  # a second run of the same sequence and parameters
+    shutil.copytree(a, copy)
+    moved = tmp_path / "moved"  # the same landmarks, run.json naming another sequence
+    shutil.copytree(a, moved)
+    info = json.loads((moved / "run.json").read_text())
+    (moved / "run.json").write_text(json.dumps({**info, "sequence": str(tmp_path / "elsewhere")}))
+    cases = {(str(a), str(a)): "the same run folder", (f"./{a.name}/", str(a)): "the same run folder",
+             (str(a), str(tmp_path / "link")): "the same run folder",
+             (str(copy), str(a)): "two runs of the same sequence", (str(a), str(moved)): "identical landmarks"}
+    for (ra, rb), why in cases.items():
+        for cmd in (["match", ra, rb, "--out", str(tmp_path / "m")],
+                    ["localize", ra, rb, "--out", str(tmp_path / "l")],
+                    ["localize", ra, rb, "--match", str(match), "--out", str(tmp_path / "l")]):
+            assert main(cmd) == 2, cmd
+            out, err = capsys.readouterr()
+            assert out == "" and len(err.strip().splitlines()) == 1 and why in err and "--allow-self" in err, (cmd, err)
+            assert not (tmp_path / "m").exists() and not (tmp_path / "l").exists()
+    # --allow-self lets it through to the next check (this match is of A x B, not A x A)
+    assert main(["localize", str(a), str(a), "--match", str(match), "--out", str(tmp_path / "l"), "--allow-self"]) == 2
+    err = capsys.readouterr().err
+    assert "landmarks" in err and "itself" not in err
+    # another run of the sequence (other parameters, other landmarks) is not the same map; A x B never was
+    other = tmp_path / "other"
+    shutil.copytree(a, other)
+    info = json.loads((other / "run.json").read_text())
+    info["params"]["mapping"]["min_detections"] += 1
+    (other / "run.json").write_text(json.dumps(info))
+    m = LM.load(other / "map.vmap")
+    LM.save(m.subset(np.arange(len(m)) > 0), other / "map.vmap")
+    assert main(["localize", str(other), str(b), "--match", str(match), "--out", str(tmp_path / "l")]) == 2
+    assert "itself" not in capsys.readouterr().err
+    assert main(["localize", str(a), str(b), "--match", str(match), "--out", str(tmp_path / "l"), "--quiet"]) == 0

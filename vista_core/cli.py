@@ -20,6 +20,12 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true")
 
 
+def _add_allow_self(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--allow-self", action="store_true",
+                   help="accept RUN_A and RUN_B holding one map (the same folder, a copy, or the same sequence and "
+                        "parameters); refused otherwise")
+
+
 def load_params(args: argparse.Namespace):
     from vista_core import params as P
     base = P.preset(args.preset) if getattr(args, "preset", None) else P.VistaParams()
@@ -91,7 +97,19 @@ def cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def _refuse_self(args: argparse.Namespace) -> None:
+    """A map against itself, unless ``--allow-self``: a RunError (exit 2) before any search starts."""
+    if args.allow_self:
+        return
+    from vista_core.mapping.runs import RunError, load_run, same_map
+    why = same_map(load_run(args.run_a), load_run(args.run_b))
+    if why is not None:
+        raise RunError(f"{args.run_a} and {args.run_b} are {why}: a map against itself matches everywhere "
+                       f"(--allow-self if that is meant)")
+
+
 def cmd_match(args: argparse.Namespace) -> int:
+    _refuse_self(args)
     _announce(args, f"{args.run_a} x {args.run_b} -> {args.out}")
     from vista_core.runtime.cluster import executor_for
     from vista_core.mapping.runs import load_run
@@ -110,6 +128,7 @@ def cmd_match(args: argparse.Namespace) -> int:
 
 
 def cmd_localize(args: argparse.Namespace) -> int:
+    _refuse_self(args)
     _announce(args, f"{args.run_b} in {args.run_a} -> {args.out}")
     from vista_core.localization.answer import run_localize
     if args.match is not None and args.cluster.kind != "local":
@@ -278,6 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_b", type=Path)
     p.add_argument("--out", required=True, type=Path)
     _add_stage_args(p)
+    _add_allow_self(p)
     add_cluster_argument(p)
     p.set_defaults(func=cmd_match)
 
@@ -294,6 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--match", type=Path, default=None, help="a `vista match` folder of RUN_A x RUN_B (else it is searched)")
     p.add_argument("--out", required=True, type=Path, help="folder for loc.json (and match/ when searched)")
     _add_stage_args(p)
+    _add_allow_self(p)
     add_cluster_argument(p)
     p.set_defaults(func=cmd_localize)
 

@@ -67,12 +67,15 @@ class Run:
         """Frames of the sequence the run was made from, when run.json says."""
         return self.info.get("frames")
 
+    @property
+    def sequence_path(self) -> Path:
+        """Where run.json says the sequence is (a relative path is taken from the run folder)."""
+        path = Path(self.info["sequence"])
+        return path if path.is_absolute() else (self.root / path).resolve()
+
     def sequence(self) -> Sequence:
         """The sequence the run was made from; a DatasetError if it is gone or no longer has the run's frames."""
-        path = Path(self.info["sequence"])
-        if not path.is_absolute():
-            path = (self.root / path).resolve()
-        seq = load_sequence(path)
+        seq = load_sequence(self.sequence_path)
         if self.frames is not None and len(seq) != self.frames:
             raise DatasetError(seq.root, f"has {len(seq)} frames; the run {self.root} was made from {self.frames}")
         return seq
@@ -200,6 +203,29 @@ def _check_info(info: object, where: Path) -> dict:
         raise fail("tracker must be a string")
     check_recorded(info, fail)
     return info
+
+
+def _same_path(a: Path, b: Path) -> bool:
+    """One file or folder, by any spelling, symbolic or hard link (the same device and inode)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them is gone: compare the spellings
+        return os.path.normpath(os.path.abspath(a)) == os.path.normpath(os.path.abspath(b))
+
+
+def same_map(a: Run, b: Run) -> str | None:
+    """Why runs ``a`` and ``b`` hold one map, or None: the same folder by any path, two runs of one
+    sequence with the same tracker and parameters, or identical landmarks (a copied folder)."""
+    if _same_path(a.root, b.root):
+        return "the same run folder"
+    if (_same_path(a.sequence_path, b.sequence_path) and a.info.get("tracker") == b.info.get("tracker")
+            and a.info.get("params") == b.info.get("params")):
+        return f"two runs of the same sequence {short(a.sequence_path)} with the same tracker and parameters"
+    ma, mb = a.map, b.map
+    if len(ma) == len(mb) and all(np.array_equal(x, y) for x, y in
+                                  ((ma.ids, mb.ids), (ma.mu, mb.mu), (ma.cov, mb.cov), (ma.track, mb.track))):
+        return "the same map (identical landmarks)"
+    return None
 
 
 def load_run(root: str | os.PathLike) -> Run:
