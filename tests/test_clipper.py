@@ -152,3 +152,23 @@ def test_compiled_sum_is_numpys_pairwise_sum():
     for n in (0, 1, 7, 8, 9, 127, 128, 129, 200, 1000, 2500, 10007):
         a = rng.uniform(0, 1, n) * 10.0 ** rng.uniform(-8, 8, n)
         assert _pairwise_sum(a, 0, n) == a.sum(), n
+
+
+def test_a_cold_kernel_cache_is_announced_once(tmp_path):
+    # a fresh numba cache (as after an install): importing the kernels says they compile; once one
+    # kernel's compiled code is on disk the next import is silent
+    import os
+    import subprocess
+    import sys
+    from vista_core.matching.clipper_jit import COLD_CACHE_NOTICE
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    code = ("import numpy as np; from vista_core.matching import clipper_jit as J; "
+            "print(J._block_sum(np.ones(3), 0, 3))")
+
+    def run():
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+
+    first, second = run(), run()
+    assert first.stdout.strip() == second.stdout.strip() == "3.0"
+    assert COLD_CACHE_NOTICE in first.stderr.splitlines()
+    assert COLD_CACHE_NOTICE not in second.stderr

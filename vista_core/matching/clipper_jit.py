@@ -4,13 +4,20 @@ The same steps as ``clipper._solve_upper`` (and the reference C++): sums use num
 pairwise summation and products walk the columns in the same order, so the iterates agree
 with the numpy path; what changes is that ~400 iterations per solve no longer pay
 Python's overhead. Imported lazily: numba's import and the first compile take seconds
-(the compiled code is cached on disk).
+(the compiled code is cached on disk). When that cache is cold (a fresh install, or this file
+changed), importing the module says so in one line on stderr, since the first search then
+spends tens of seconds compiling.
 """
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from numba import njit
+from numba.core.dispatcher import Dispatcher
+
+COLD_CACHE_NOTICE = "compiling the search kernels (first run after an install only: tens of seconds)"
 
 
 @njit(cache=True, nogil=True)
@@ -536,3 +543,20 @@ def kcore_keep(p, q, n):
     core = core_numbers(indptr, indices)
     best = heuristic_clique_size(indptr, indices, core)
     return core >= best - 1
+
+
+def cache_is_cold() -> bool:
+    """Whether numba's on-disk cache holds no up-to-date code for any kernel (a fresh install, another
+    numba, or this file changed: each invalidates them all), so the first search compiles them."""
+    for obj in list(globals().values()):
+        if isinstance(obj, Dispatcher):
+            try:
+                if obj._cache._cache_file._load_index():  # empty when missing, from another numba, or stale
+                    return False
+            except (AttributeError, OSError, EOFError, ValueError):  # numba's internals moved: say nothing
+                return False
+    return True
+
+
+if cache_is_cold():
+    print(COLD_CACHE_NOTICE, file=sys.stderr, flush=True)
