@@ -353,29 +353,51 @@ def test_bad_states_are_reported_not_fatal(viewer_runs, app_factory, tmp_path):
     assert nogt.snapshot.hypotheses is not None
 
 
-def test_demo_reuses_a_shipped_match_only_for_identical_inputs(viewer_runs, tmp_path):
+def test_demo_serves_the_shipped_runs_and_match_without_a_search(viewer_runs, app_factory, tmp_path, monkeypatch):
     from vista_core.experiments import demo
-    paths = demo.DemoPaths(tmp_path / "data")
-    shutil.copytree(viewer_runs["nadir"], paths.run("nadir"))
-    shutil.copytree(viewer_runs["oblique"], paths.run("oblique"))
-    shutil.copytree(viewer_runs["match"], paths.match)
+    from vista_core.mapping.runs import load_run
     params = viewer_runs["params"]
-    demo.export_asset(paths, params, out=tmp_path / "assets")
-    asset = tmp_path / "assets" / "match"
-    map_a, map_b = paths.run("nadir") / "map.vmap", paths.run("oblique") / "map.vmap"
-    assert demo.asset_match_usable(asset, map_a, map_b, params)
-    assert not demo.asset_match_usable(asset, map_b, map_a, params)
-    assert not demo.asset_match_usable(asset, map_a, map_b, params.replace(clipper={"sigma": 0.06}))
-    # the header names the sequence's path: moving the data elsewhere keeps the asset usable
-    from vista_core.mapping import landmark_map as LM
-    m = LM.load(map_a)
-    LM.save(LM.LandmarkMap(m.ids, m.mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame,
-                           {**m.meta, "sequence": "/elsewhere"}, m.size), map_a)
-    assert demo.asset_match_usable(asset, map_a, map_b, params)
-    mu = m.mu.copy()
-    mu[0, 0] += 0.01
-    LM.save(LM.LandmarkMap(m.ids, mu, m.cov, m.n_obs, m.track, m.first_frame, m.last_frame, m.meta, m.size), map_a)
-    assert not demo.asset_match_usable(asset, map_a, map_b, params)
-    map_b.write_bytes(b"damaged")
-    assert not demo.asset_match_usable(asset, map_a, map_b, params)
-    assert not demo.asset_match_usable(tmp_path / "nowhere", map_a, map_b, params)
+    made = demo.DemoPaths(tmp_path / "made")  # the demo as made on another machine, shipped as assets
+    for camera in ("nadir", "oblique"):
+        shutil.copytree(viewer_runs[camera], made.run(camera))
+    shutil.copytree(viewer_runs["match"], made.match)
+    assets = demo.export_demo(made, params, out=tmp_path / "assets")
+    shipped = [p for p in assets.rglob("*") if p.is_file()]
+    assert not any("masks" in p.parts for p in shipped) and sum(p.stat().st_size for p in shipped) < 2_000_000
+    paths = demo.DemoPaths(tmp_path / "data")
+    paths.data.mkdir()
+    for camera in ("nadir", "oblique"):  # the sequences rendered here (the demo renders them when missing)
+        paths.sequence(camera).symlink_to(load_run(viewer_runs[camera]).sequence_path)
+
+    def rebuild(*args, **kwargs):
+        raise AssertionError("the shipped demo is served as it is: nothing is simulated, mapped or searched")
+
+    monkeypatch.setattr("vista_core.simulation.simulate.simulate", rebuild)
+    monkeypatch.setattr("vista_core.mapping.runs.run_map", rebuild)
+    monkeypatch.setattr("vista_core.matching.match_files.run_match", rebuild)
+    got = demo.prepare(paths.data, params, quiet=True, assets=assets)
+    assert json.loads((got.match / "match.json").read_text())["from_assets"]
+    name = got.run("oblique").name
+    assert (got.run("oblique") / "map.vmap").read_bytes() == (assets / "runs" / name / "map.vmap").read_bytes()
+    evaluated = json.loads(got.evaluation.read_text())  # against the ground truth of the sequences here
+    assert evaluated["n_pairs"] == json.loads((assets / "match" / "match.json").read_text())["n_pairs"] > 0
+    # the inspector on it: every pair's answer is the shipped one, none is searched, ground truth is there
+    app, view = app_factory(got.run("nadir"), got.run("oblique"), got.match)
+    info = app.snapshot.result.info
+    assert info["pairs_from_cache"] == info["n_pairs"] > 0 and not info["partial"]
+    assert "recall at 100 / 90 / 80 % precision" in view.results.text.content
+    # a second prepare keeps it; other parameters are not served
+    assert demo.prepare(paths.data, params, quiet=True, assets=assets) == got
+    assert demo.shipped_demo(assets, params) is None
+    assert "other parameters" in demo.shipped_demo(assets, params.replace(clipper={"sigma": 0.06}))
+    # runs made on this machine are the user's: kept, and the rest is built from them
+    own = demo.DemoPaths(tmp_path / "own")
+    shutil.copytree(viewer_runs["nadir"], own.run("nadir"))
+    for camera in ("nadir", "oblique"):
+        own.sequence(camera).symlink_to(load_run(viewer_runs[camera]).sequence_path)
+    with pytest.raises(AssertionError, match="nothing is simulated, mapped or searched"):
+        demo.prepare(own.data, params, quiet=True, assets=assets)  # maps the oblique run here
+    assert not own.match.exists()
+    (assets / "match" / "pairs.npz").unlink()
+    assert "pairs.npz: missing" in demo.shipped_demo(assets, params)
+    assert "demo.json" in demo.shipped_demo(tmp_path / "nowhere", params)

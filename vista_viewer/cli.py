@@ -73,9 +73,12 @@ def register_view(sub) -> None:
 
 def register_demo(sub) -> None:
     from vista_core.cli import _add_params_args
-    p = sub.add_parser("demo", help="simulate, map, match and evaluate the default pair, then open the inspector")
+    p = sub.add_parser("demo", help="the default pair in the inspector: the shipped runs and match (assets/demo) on "
+                                    "sequences rendered here; --fresh builds them all here")
     p.add_argument("--data", type=Path, default=Path("data"), help="where the demo's sequences and results are cached")
-    p.add_argument("--fresh", action="store_true", help="make everything again even when cached")
+    p.add_argument("--fresh", action="store_true",
+                   help="make everything again from the simulator (track, map and search here, minutes), even when "
+                        "cached, instead of serving the shipped runs and match")
     p.add_argument("--no-view", action="store_true", help="prepare everything, do not start the inspector")
     _add_params_args(p)
     _server_args(p)
