@@ -147,6 +147,9 @@ def _build(paths: DemoPaths, params: VistaParams, quiet: bool, workers: int) -> 
 def _install_shipped(paths: DemoPaths, assets: Path, quiet: bool) -> None:
     """Copy the shipped runs and match under ``paths`` (those already there are kept)."""
     from vista_core.data.files import atomic_directory, atomic_write_text
+    if all((paths.run(c) / "run.json").exists() for c, _ in SEQUENCES) and (paths.match / "match.json").exists():
+        _log(f"[demo] runs and match: the shipped demo, cached under {paths.data}", quiet)
+        return
     for camera, _ in SEQUENCES:
         run = paths.run(camera)
         if (run / "run.json").exists():
