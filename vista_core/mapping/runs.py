@@ -215,11 +215,11 @@ def _same_path(a: Path, b: Path) -> bool:
 
 def same_map(a: Run, b: Run) -> str | None:
     """Why runs ``a`` and ``b`` hold one map, or None: the same folder by any path, two runs of one
-    sequence with the same tracker and parameters, or identical landmarks (a copied folder)."""
+    sequence with the same tracker and recorded parameters, or identical landmarks (a copied folder)."""
     if _same_path(a.root, b.root):
         return "the same run folder"
-    if (_same_path(a.sequence_path, b.sequence_path) and a.info.get("tracker") == b.info.get("tracker")
-            and a.info.get("params") == b.info.get("params")):
+    if (a.info.get("params") is not None and a.info.get("params") == b.info.get("params")
+            and a.info.get("tracker") == b.info.get("tracker") and _same_path(a.sequence_path, b.sequence_path)):
         return f"two runs of the same sequence {short(a.sequence_path)} with the same tracker and parameters"
     ma, mb = a.map, b.map
     if len(ma) == len(mb) and all(np.array_equal(x, y) for x, y in
