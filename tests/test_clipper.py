@@ -1,16 +1,15 @@
-"""CLIPPER against the reference C++ implementation's outputs in ../shared/clipper-reference."""
+"""CLIPPER against the reference C++ implementation's outputs in tests/data/clipper-reference."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
 from vista_core.matching import clipper
-from tests.conftest import SHARED
 
-REF = SHARED / "clipper-reference"
-needs_reference = pytest.mark.skipif(not REF.is_dir(), reason="../shared/clipper-reference is not here")
+REF = Path(__file__).resolve().parent / "data" / "clipper-reference"  # PROVENANCE.md, LICENSE.md there
 
 ROUNDINGS = {"NONZERO": "nonzero", "DSD": "dsd", "DSD_HEU": "dsd_heu"}
 
@@ -51,7 +50,6 @@ def _check_runs(d, M, C, backend="auto"):
         assert res.iterations == int(d[f"out_{tag}_ifinal"])
 
 
-@needs_reference
 @BACKENDS
 @pytest.mark.parametrize("name", ["pts_n20_s0", "pts_n50_s0"])
 def test_point_cloud_cases_match_the_reference(name, backend):
@@ -70,7 +68,6 @@ def test_point_cloud_cases_match_the_reference(name, backend):
     assert set(res.selected.tolist()) == set(d["gt_idx"].tolist())
 
 
-@needs_reference
 def test_weighted_matrix_case_matches_the_reference():
     d = _load("matrix20_dsdtest")
     _check_runs(d, d["M"], d["C"])
@@ -80,7 +77,6 @@ def test_weighted_matrix_case_matches_the_reference():
     assert a.selected.tolist() == b.selected.tolist()
 
 
-@needs_reference
 @BACKENDS
 def test_unit_case_matches_the_reference(backend):
     d = _load("unittest_4x3")
@@ -156,3 +152,23 @@ def test_compiled_sum_is_numpys_pairwise_sum():
     for n in (0, 1, 7, 8, 9, 127, 128, 129, 200, 1000, 2500, 10007):
         a = rng.uniform(0, 1, n) * 10.0 ** rng.uniform(-8, 8, n)
         assert _pairwise_sum(a, 0, n) == a.sum(), n
+
+
+def test_a_cold_kernel_cache_is_announced_once(tmp_path):
+    # a fresh numba cache (as after an install): importing the kernels says they compile; once one
+    # kernel's compiled code is on disk the next import is silent
+    import os
+    import subprocess
+    import sys
+    from vista_core.matching.clipper_jit import COLD_CACHE_NOTICE
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    code = ("import numpy as np; from vista_core.matching import clipper_jit as J; "
+            "print(J._block_sum(np.ones(3), 0, 3))")
+
+    def run():
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+
+    first, second = run(), run()
+    assert first.stdout.strip() == second.stdout.strip() == "3.0"
+    assert COLD_CACHE_NOTICE in first.stderr.splitlines()
+    assert COLD_CACHE_NOTICE not in second.stderr
