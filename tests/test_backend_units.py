@@ -11,7 +11,8 @@ from vista_core.data.geometry import make_pose, rot_z
 from vista_core.params import MappingParams, ParameterError, SubmapParams, VistaParams
 from vista_core.matching.registration import arun, transform_error
 from vista_core.matching.search import match_submaps
-from vista_core.mapping.triangulation import (BEHIND, DEGENERATE, OK, REPROJECTION, TOO_FEW, dlt, triangulate_track)
+from vista_core.mapping.triangulation import (BEHIND, DEGENERATE, LOW_PARALLAX, OK, REPROJECTION, TOO_FEW, dlt,
+                                              triangulate_track)
 from vista_core.simulation.trajectories import camera_rotation
 
 
@@ -162,7 +163,7 @@ def test_triangulation_discards_bad_tracks():
     uv = _project(poses, x)
     assert triangulate_track(poses[:2], K, uv[:2], prm)[0] == TOO_FEW
     still = np.repeat(poses[:1], 6, axis=0)
-    assert triangulate_track(still, K, np.repeat(uv[:1], 6, axis=0), prm)[0] == DEGENERATE
+    assert triangulate_track(still, K, np.repeat(uv[:1], 6, axis=0), prm)[0] in (DEGENERATE, LOW_PARALLAX)
     # a moving object: detections that fit no static point
     moving = uv + np.linspace(0, 120, len(uv))[:, None] * np.array([[1.0, 0.3]])
     assert triangulate_track(poses, K, moving, prm)[0] in (REPROJECTION, BEHIND)

@@ -88,6 +88,13 @@ def cmd_map(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: {info['landmarks']} landmarks from {info['tracks']} tracks "
           f"(discarded: {reasons}); map {info['map_bytes']} bytes ({info['map_bytes_per_landmark']:.1f} per landmark); "
           f"{info['triangulation_ms_per_track']:.2f} ms per track; {info['total_s']:.1f} s")
+    tri = info.get("triangulation")
+    if tri:
+        par, sig = tri["kept_parallax_deg"], tri["kept_pixel_sigma"]
+        print(f"kept {tri['kept']} of {tri['tracks']} tracks ({100 * tri['kept_share']:.1f} %); noise "
+              f"{tri['noise_model']}: sequence σ {tri['sequence_pixel_sigma']:.2f} px"
+              + (f", kept tracks' σ median {sig['median']:.2f} px" if sig else "")
+              + (f"; parallax of kept tracks median {par['median']:.1f}° (p10 {par['p10']:.1f}°)" if par else ""))
     return 0
 
 

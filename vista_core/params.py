@@ -146,8 +146,19 @@ class MappingParams(ParamSection):
 
     section: ClassVar[str] = "mapping"
     min_detections: int = param(3, "n_min", "detections", "fewest detections a track needs to be triangulated", 2, 10**6)
-    pixel_sigma: float = param(2.0, "", "px", "standard deviation of a centroid detection", 1e-3, 1e3)
-    min_parallax: float = param(2.0, "", "deg", "smallest ray angle spread; below it a track is degenerate", 0.0, 90.0)
+    pixel_sigma: float = param(2.0, "σ_px", "px", "standard deviation of a centroid detection: the noise itself "
+                                                "(noise_model fixed), else its floor, which stands for what the "
+                                                "residuals cannot show (pose error, the centroid's bias)", 1e-3, 1e3)
+    min_parallax: float = param(2.0, "β_min", "deg", "smallest parallax: the largest angle two camera centres "
+                                                    "subtend at the triangulated point; below it a track is dropped "
+                                                    "as low_parallax", 0.0, 90.0)
+    noise_model: str = param("track", "", "", "centroid noise of a track: fixed, σ_px; sequence, a robust figure from "
+                                              "all tracks' reprojection residuals (σ_seq, at least σ_px); track, the "
+                                              "track's own residuals shrunk towards σ_seq with ν_0 pseudo-degrees of "
+                                              "freedom (at least σ_px)", choices=("fixed", "sequence", "track"))
+    noise_prior_dof: float = param(6.0, "ν_0", "degrees of freedom", "noise_model track: weight of σ_seq in a "
+                                                                     "track's σ (a track of n detections brings "
+                                                                     "2n - 3)", 0.0, 1e6)
     chi2_quantile: float = param(0.999, "", "probability", "chi-square gate on the reprojection error", 0.5, 1.0 - 1e-12)
     max_iterations: int = param(50, "", "iterations", "Levenberg-Marquardt iteration limit", 1, 10**5)
 

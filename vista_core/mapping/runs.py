@@ -3,7 +3,9 @@
 ::
 
     RUN/
-      run.json             what was made from what: sequence, tracker, parameters, counts, timings
+      run.json             what was made from what: sequence, tracker, parameters, counts, timings;
+                           ``triangulation``: tracks kept and dropped by reason, the noise model's
+                           σ_seq and the kept tracks' σ and parallax (p10, median, p90)
       tracks.npz           the tracks (see vista_core.frontend.tracks)
       map.vmap             the landmark map (see vista_core.mapping.landmark_map)
       map.ply              landmark positions, for other tools
@@ -139,7 +141,7 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
     sizes = object_sizes(tri.position[idx], track_ids, tracks, seq.poses, seq.camera) if len(idx) else np.zeros(0)
     lm = landmark_map.LandmarkMap(np.arange(1, len(idx) + 1, dtype=np.uint32), tri.position[idx],
                                   tri.covariance[idx], lengths[idx], track_ids, first, last, meta, sizes)
-    stats = {"tracks": len(tracks), "landmarks": len(lm), "discarded": tri.counts(),
+    stats = {"tracks": len(tracks), "landmarks": len(lm), "discarded": tri.counts(), "triangulation": tri.summary(),
              "triangulation_s": round(tri.seconds, 3),
              "triangulation_ms_per_track": round(1000 * tri.seconds / max(1, len(tracks)), 3)}
     return lm, stats

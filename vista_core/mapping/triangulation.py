@@ -2,9 +2,18 @@
 
 Each track with at least n_min detections is its own small problem: the camera poses
 (from odometry) are held fixed, the unknown is the object's 3D position. Tracks are
-discarded, with the reason counted, when their rays barely diverge (degenerate), when the
-point ends up behind a camera, when Levenberg-Marquardt does not converge, or when the
-reprojection error fails a chi-square gate (dynamic or badly tracked objects).
+discarded, with the reason counted, when the linear solution fails (degenerate), when the
+camera centres subtend too small an angle at the point (low_parallax: the true geometry,
+not the spread of the noisy rays), when the point ends up behind a camera, when
+Levenberg-Marquardt does not converge, or when the reprojection error fails a chi-square
+gate (dynamic or badly tracked objects).
+
+The centroid noise σ is fixed (``pixel_sigma``) or estimated from the data: σ_seq, a robust
+per-sequence figure from every converged track's residuals (median of SSR / median(χ²_dof)),
+and per track σ² = (SSR + ν_0 σ_seq²) / (2n - 3 + ν_0), each at least σ_px: the residuals show
+the centroid's scatter, not the pose error or the centroid's bias, so the data may only raise σ. The solution does not depend on σ
+(isotropic noise, fixed cameras); the covariance scales with σ², and the chi-square gate
+tests a track's residuals against σ_seq.
 """
 
 from __future__ import annotations
@@ -17,20 +26,43 @@ from vista_core.data.sequence import Camera
 from vista_core.runtime.parallel import parallel_map
 from vista_core.params import MappingParams
 
-OK, TOO_FEW, DEGENERATE, BEHIND, NOT_CONVERGED, REPROJECTION = range(6)
-REASONS = ("ok", "too_few_detections", "degenerate", "behind_camera", "not_converged", "reprojection_error")
+OK, TOO_FEW, DEGENERATE, BEHIND, NOT_CONVERGED, REPROJECTION, LOW_PARALLAX = range(7)
+REASONS = ("ok", "too_few_detections", "degenerate", "behind_camera", "not_converged", "reprojection_error",
+           "low_parallax")
+# subsample long tracks to this many cameras for the pairwise parallax
+PARALLAX_CAMERAS = 60
 
 
 @dataclass(frozen=True)
 class TriangulationResult:
-    status: np.ndarray      # (T,) int8, one of OK .. REPROJECTION
-    position: np.ndarray    # (T, 3) odometry frame (NaN when discarded)
-    covariance: np.ndarray  # (T, 3, 3)
-    chi2: np.ndarray        # (T,) reprojection chi-square at the solution
+    status: np.ndarray        # (T,) int8, one of REASONS' indices
+    position: np.ndarray      # (T, 3) odometry frame (NaN when discarded before a solution)
+    covariance: np.ndarray    # (T, 3, 3) at the track's σ
+    chi2: np.ndarray          # (T,) reprojection chi-square at the solution, against σ_seq
+    parallax: np.ndarray      # (T,) deg, the camera centres' largest angle at the solution (NaN without one)
+    pixel_sigma: np.ndarray   # (T,) px, the track's σ (NaN without a solution)
+    sequence_sigma: float     # px, σ_seq (σ_px when noise_model is fixed)
+    noise_model: str
     seconds: float
 
     def counts(self) -> dict[str, int]:
         return {name: int((self.status == k).sum()) for k, name in enumerate(REASONS)}
+
+    def summary(self) -> dict:
+        """What was kept, what was dropped and why, the noise and the parallax (run.json's ``triangulation``)."""
+        counts = self.counts()
+        n = len(self.status)
+        ok = self.status == OK
+
+        def quantiles(v: np.ndarray) -> dict | None:
+            v = v[np.isfinite(v)]
+            return None if len(v) == 0 else {q: round(float(np.percentile(v, p)), 3)
+                                              for q, p in (("p10", 10), ("median", 50), ("p90", 90))}
+        return {"tracks": n, "kept": counts["ok"], "kept_share": round(counts["ok"] / n, 4) if n else 0.0,
+                "dropped": {k: v for k, v in counts.items() if k != "ok"},
+                "noise_model": self.noise_model, "sequence_pixel_sigma": round(float(self.sequence_sigma), 4),
+                "kept_pixel_sigma": quantiles(self.pixel_sigma[ok]),
+                "kept_parallax_deg": quantiles(self.parallax[ok])}
 
 
 def undistort(camera: Camera, uv: np.ndarray) -> np.ndarray:
@@ -42,12 +74,16 @@ def undistort(camera: Camera, uv: np.ndarray) -> np.ndarray:
     return pts.reshape(-1, 2)
 
 
-def _max_ray_angle(rays: np.ndarray) -> float:
-    """Largest angle (deg) between any two unit rays; subsampled for long tracks."""
-    if len(rays) > 60:
-        rays = rays[np.linspace(0, len(rays) - 1, 60).astype(int)]
-    c = np.clip(rays @ rays.T, -1.0, 1.0)
-    return float(np.degrees(np.arccos(c.min())))
+def subtended_angle(centres: np.ndarray, x: np.ndarray) -> float:
+    """β: the largest angle (deg) that two of the camera centres (N, 3) subtend at point ``x``; long tracks subsampled."""
+    if len(centres) > PARALLAX_CAMERAS:
+        centres = centres[np.linspace(0, len(centres) - 1, PARALLAX_CAMERAS).astype(int)]
+    d = centres - x
+    norm = np.linalg.norm(d, axis=1)
+    if not np.all(np.isfinite(norm)) or np.any(norm <= 0):
+        return 0.0
+    d = d / norm[:, None]
+    return float(np.degrees(np.arccos(np.clip(d @ d.T, -1.0, 1.0).min())))
 
 
 def dlt(poses: np.ndarray, K: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -71,14 +107,12 @@ def triangulate_track(poses: np.ndarray, K: np.ndarray, uv: np.ndarray, prm: Map
     n = len(uv)
     if n < prm.min_detections:
         return TOO_FEW, nan3, nan33, np.nan
-    kinv = np.linalg.inv(K)
-    rays = (poses[:, :3, :3] @ (kinv @ np.column_stack([uv, np.ones(n)]).T).T[..., None])[..., 0]
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    if _max_ray_angle(rays) < prm.min_parallax:
-        return DEGENERATE, nan3, nan33, np.nan
     x0 = dlt(poses, K, uv)
     if not np.all(np.isfinite(x0)):
         return DEGENERATE, nan3, nan33, np.nan
+    centres = poses[:, :3, 3]
+    if subtended_angle(centres, x0) < prm.min_parallax:
+        return LOW_PARALLAX, nan3, nan33, np.nan
     t_cw = np.linalg.inv(poses)
 
     def depths(x):
@@ -111,6 +145,8 @@ def triangulate_track(poses: np.ndarray, K: np.ndarray, uv: np.ndarray, prm: Map
         return NOT_CONVERGED, nan3, nan33, np.nan
     if np.any(depths(x) <= 0):
         return BEHIND, nan3, nan33, np.nan
+    if subtended_angle(centres, x) < prm.min_parallax:
+        return LOW_PARALLAX, x, cov, np.nan
     chi2 = 2.0 * graph.error(result)  # gtsam's error is half the squared Mahalanobis norm
     if chi2 > chi2_dist.ppf(prm.chi2_quantile, 2 * n - 3):
         return REPROJECTION, x, cov, chi2
@@ -142,4 +178,49 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     pos = np.array([r[1] for r in out], float).reshape(n, 3)
     cov = np.array([r[2] for r in out], float).reshape(n, 3, 3)
     chi2 = np.array([r[3] for r in out], float).reshape(n)
-    return TriangulationResult(status, pos, cov, chi2, time.perf_counter() - t0)
+    dof = np.array([2 * len(j[0]) - 3 for j in jobs], float).reshape(n)
+    parallax = np.full(n, np.nan)
+    for t in np.flatnonzero(np.isfinite(pos[:, 0])):
+        parallax[t] = subtended_angle(poses[jobs[t][0], :3, 3], pos[t])
+    status, cov, chi2, sigma, seq_sigma = calibrate_noise(status, cov, chi2, dof, prm)
+    return TriangulationResult(status, pos, cov, chi2, parallax, sigma, seq_sigma, prm.noise_model,
+                               time.perf_counter() - t0)
+
+
+def sequence_sigma(ssr: np.ndarray, dof: np.ndarray) -> float:
+    """σ_seq (px): a robust per-sequence centroid noise, median over tracks of SSR / median(χ²_dof), square-rooted."""
+    from scipy.stats import chi2 as chi2_dist
+    ok = np.isfinite(ssr) & (dof > 0)
+    if not ok.any():
+        return float("nan")
+    return float(np.sqrt(np.median(ssr[ok] / chi2_dist.median(dof[ok]))))
+
+
+def calibrate_noise(status: np.ndarray, cov: np.ndarray, chi2: np.ndarray, dof: np.ndarray, prm: MappingParams
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """Status, covariance, chi-square and σ per track after the noise model; ``cov`` and ``chi2`` come at σ_px.
+
+    fixed: as solved. sequence and track: σ_seq from the residuals of the tracks that reached a
+    solution (ok or reprojection_error at σ_px), the chi-square gate re-run against σ_seq, the
+    covariance scaled to σ_seq² or the track's shrunk σ² (see the module docstring).
+    """
+    from scipy.stats import chi2 as chi2_dist
+    solved = (status == OK) | (status == REPROJECTION)
+    ssr = chi2 * prm.pixel_sigma ** 2                     # px², the track's sum of squared residuals
+    if prm.noise_model == "fixed" or not solved.any():
+        sigma = np.where(solved, prm.pixel_sigma, np.nan)
+        return status, cov, chi2, sigma, float(prm.pixel_sigma)
+    seq = max(sequence_sigma(ssr[solved], dof[solved]), prm.pixel_sigma)
+    if prm.noise_model == "sequence":
+        sigma = np.full(len(status), seq)
+    else:
+        nu = prm.noise_prior_dof
+        sigma = np.sqrt((ssr + nu * seq ** 2) / np.maximum(dof + nu, 1e-12))
+    sigma = np.where(solved, np.maximum(sigma, prm.pixel_sigma), np.nan)
+    chi2_seq = ssr / seq ** 2
+    gate = chi2_dist.ppf(prm.chi2_quantile, np.maximum(dof, 1))
+    new_status = status.copy()
+    new_status[solved] = np.where(chi2_seq[solved] > gate[solved], REPROJECTION, OK)
+    scale = (sigma / prm.pixel_sigma) ** 2
+    new_cov = cov * np.where(solved, scale, 1.0)[:, None, None]
+    return new_status, new_cov, np.where(solved, chi2_seq, chi2), sigma, seq
