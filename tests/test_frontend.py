@@ -110,3 +110,22 @@ def test_cli_map_with_the_classical_tracker_and_track_quality(make_sequence, tmp
     assert main(["track-quality", str(tmp_path / "r"), "--json", str(tmp_path / "q.json")]) == 0
     out = capsys.readouterr().out
     assert "purity" in out and (tmp_path / "q.json").exists()
+
+
+def test_sparse_stills_are_bridged_by_the_pose_warp(make_sequence):
+    """Frames ~250 px apart: flow alone ends nearly every track after one frame; the pose warp carries them."""
+    seq = load_sequence(make_sequence(scene="highbay-1", camera="nadir", frames=24))
+    frames = range(10)
+
+    def run(stills: str):
+        tracker = Tracker(VistaParams(tracking=TrackingParams(stills=stills)))
+        labels = [lab.copy() for _, lab in tracker.run((seq.image(i) for i in frames), seq.poses, seq.camera.K)]
+        ids, counts = np.unique(np.concatenate([np.unique(lab[lab > 0]) for lab in labels]), return_counts=True)
+        q = track_quality(zip(labels, (seq.mask(i) for i in frames)))
+        return int((counts >= 3).sum()), q["purity"], tracker.timing["pose_warped_frames"]
+
+    flow_only, _, warped_none = run("never")
+    bridged, purity, warped = run("auto")
+    assert warped_none == 0 and warped == len(frames) - 1
+    assert bridged >= 30 and bridged >= 5 * max(flow_only, 1)
+    assert purity >= 0.9

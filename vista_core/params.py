@@ -138,6 +138,12 @@ class TrackingParams(ParamSection):
                            choices=lambda: tuple(components.SEGMENTERS))
     propagator: str = param("flow", "", "", "mask propagation backend (its settings: the section of that name)",
                             choices=lambda: tuple(components.PROPAGATORS))
+    stills: str = param("auto", "", "", "sparse stills: carry masks between frames far apart with the known relative "
+                                        "pose (a ground-plane warp, then the flow propagator): auto, when the warp "
+                                        "moves the image more than stills_min_motion; always; never (optical flow only)",
+                        choices=("auto", "always", "never"))
+    stills_min_motion: float = param(40.0, "", "px", "stills auto: the pose warp's median image motion above which "
+                                                     "two frames count as far apart", 0.0, 1e6)
 
 
 @dataclass(frozen=True)

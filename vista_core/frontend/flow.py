@@ -66,6 +66,14 @@ class FlowPropagator:
         self._prev_gray = frame.gray
         return self.propagate(labels, flow, regions_next)
 
+    def step_warped(self, frame: Frame, labels: np.ndarray, H: np.ndarray) -> np.ndarray:
+        """``step`` after moving the previous frame and its masks by homography ``H`` (previous -> next pixels)."""
+        from vista_core.frontend.stills import warp_gray, warp_labels
+        if self._prev_gray is None:
+            raise RuntimeError("FlowPropagator.step_warped before start")
+        self._prev_gray = warp_gray(self._prev_gray, H)
+        return self.step(frame, warp_labels(labels, H))
+
     def flow_back(self, gray_next: np.ndarray, gray_prev: np.ndarray) -> np.ndarray:
         """For each pixel of the next frame, where it was in the previous one (H, W, 2)."""
         return self.dis.calc(gray_next, gray_prev, None)

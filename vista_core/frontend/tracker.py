@@ -6,7 +6,9 @@ masks become the tracks carried through the group; whenever tracked masks cover 
 unsegmented area are added; existing tracks are never reassigned. Duplicates across
 groups are left to the correspondence search, as in the paper. The backends are chosen by
 name (``vista_core.frontend.backends``); by default the embedded, weight-free ``classical``
-segmenter and ``flow`` propagator.
+segmenter and ``flow`` propagator. Given the camera poses, frames far apart (sparse stills,
+``tracking.stills``) are bridged by a ground-plane warp from the relative pose before the flow
+propagator carries the masks the rest of the way (``vista_core.frontend.stills``).
 """
 
 from __future__ import annotations
@@ -33,10 +35,13 @@ class Tracker:
     """Runs the paper's procedure over a sequence; yields per-frame track label images."""
 
     def __init__(self, params: VistaParams, segmenter: Segmenter | None = None, propagator: Propagator | None = None):
+        self.params = params
         self.prm = params.tracking
         self.segmenter = segmenter if segmenter is not None else make_segmenter(params)
         self.propagator = propagator if propagator is not None else make_propagator(params)
-        self.timing = {"segmentation_s": 0.0, "propagation_s": 0.0, "frames": 0}
+        self.timing = {"segmentation_s": 0.0, "propagation_s": 0.0, "frames": 0, "pose_warped_frames": 0}
+        self._stills = None
+        self._plane_depth_ratio: float | None = None
 
     def _segment(self, frame: Frame) -> Segmentation:
         t0 = time.perf_counter()
@@ -44,11 +49,42 @@ class Tracker:
         self.timing["segmentation_s"] += time.perf_counter() - t0
         return s
 
-    def run(self, frames):
-        """``frames``: an iterable of RGB images. Yields (index, track label image) per frame."""
+    def _far_apart(self, K: np.ndarray, T_prev: np.ndarray, T_next: np.ndarray, prev: Frame, frame: Frame):
+        """The plane warp between two frames if they count as far apart (``tracking.stills``), else None."""
+        from vista_core.frontend import stills
+        prm = self.prm
+        if prm.stills == "never":
+            return None
+        baseline = float(np.linalg.norm(T_next[:3, 3] - T_prev[:3, 3]))
+        if prm.stills == "auto" and self._plane_depth_ratio is not None:
+            # the plane depth of an earlier pair decides most frames of a video without a search
+            H = stills.plane_homography(K, T_prev, T_next, self._plane_depth_ratio * max(baseline, 1e-6), frame.shape)
+            if H is not None and stills.image_motion(H, frame.shape) < 0.5 * prm.stills_min_motion:
+                return None
+        warp = stills.fit_plane_warp(K, T_prev, T_next, prev.gray, frame.gray)
+        if warp is None:
+            return None
+        self._plane_depth_ratio = warp.depth / max(baseline, 1e-6)
+        return warp if (prm.stills == "always" or warp.motion_px > prm.stills_min_motion) else None
+
+    def _step_warped(self, prev: Frame, frame: Frame, labels: np.ndarray, H: np.ndarray) -> np.ndarray:
+        from vista_core.frontend.flow import FlowPropagator
+        if isinstance(self.propagator, FlowPropagator):
+            return self.propagator.step_warped(frame, labels, H)
+        if self._stills is None:
+            self._stills = FlowPropagator.from_params(self.params)
+        self._stills.start(prev, labels)
+        out = _drop_collapsed(self._stills.step_warped(frame, labels, H), self.prm.min_track_area)
+        self.propagator.add(frame, out)
+        return out
+
+    def run(self, frames, poses: np.ndarray | None = None, K: np.ndarray | None = None):
+        """``frames``: an iterable of RGB images; ``poses`` (camera-to-odometry) and ``K``, when given, let frames far
+        apart be bridged by the pose warp. Yields (index, track label image) per frame."""
         prm = self.prm
         next_id = 1
         labels = None
+        prev: Frame | None = None
         for k, rgb in enumerate(frames):
             frame = Frame(rgb)
             if k % prm.group_size == 0 or labels is None:
@@ -58,7 +94,13 @@ class Tracker:
                 self.propagator.start(frame, labels)
             else:
                 t0 = time.perf_counter()
-                labels = self.propagator.step(frame, labels)
+                warp = self._far_apart(K, poses[k - 1], poses[k], prev, frame) \
+                    if poses is not None and K is not None and prev is not None else None
+                if warp is not None:
+                    labels = self._step_warped(prev, frame, labels, warp.H)
+                    self.timing["pose_warped_frames"] += 1
+                else:
+                    labels = self.propagator.step(frame, labels)
                 labels = _drop_collapsed(labels, prm.min_track_area)
                 self.timing["propagation_s"] += time.perf_counter() - t0
                 if (labels > 0).mean() < prm.area_threshold:
@@ -72,6 +114,7 @@ class Tracker:
             if next_id > MAX_TRACKS:
                 raise TrackingError(f"more than {MAX_TRACKS} tracks: use a larger group size")
             self.timing["frames"] += 1
+            prev = frame
             yield k, labels
 
 
@@ -104,7 +147,7 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None, progress: bool
     prm = params.tracking
     tracker = Tracker(params)
     frames = (sequence.image(i) for i in range(len(sequence)))
-    it = tracker.run(frames)
+    it = tracker.run(frames, sequence.poses, sequence.camera.K)
     if progress:
         from vista_core.runtime.progress import wrap
         it = wrap(it, len(sequence), f"tracking {sequence.root.name}", "frame")
