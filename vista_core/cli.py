@@ -161,6 +161,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from vista_core.evaluation.protocol import run_evaluate
     params = load_params(args) if (args.preset or args.params) else None
     res = run_evaluate(args.match, args.json, args.plot, params)
+    for k, acc in (res.get("landmark_accuracy") or {}).items():
+        print(f"map {k.upper()}: {landmark_line(acc)}")
+    if "recall_at_precision" not in res:
+        print("no groundtruth.json: no precision/recall" + (f"; wrote {args.json}" if args.json else ""))
+        return 0
     r = res["recall_at_precision"]
     print(f"pairs {res['n_pairs']}, relevant {res['n_relevant']}, correct transforms {res['n_correct']}")
     print(f"recall at precision 100/90/80 %: {r['100']:.3f} / {r['90']:.3f} / {r['80']:.3f}")
@@ -190,19 +195,38 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def landmark_line(acc: dict) -> str:
+    """One line of landmark accuracy (``vista_core.evaluation.landmarks``)."""
+    if not acc.get("landmarks"):
+        return f"no landmark has a {acc.get('truth', 'depth')} truth"
+    d, c = acc["depth_error"], acc["calibration"]
+    return (f"{acc['landmarks']} of {acc['landmarks_in_map']} landmarks against {acc['truth']}: depth error median "
+            f"{100 * d['median']:.1f} %, p90 {100 * d['p90']:.1f} %, within 10 % {100 * d['within_10_percent']:.1f} %; "
+            f"within 1σ/2σ along the ray {100 * c['within_1_sigma']:.1f} / {100 * c['within_2_sigma']:.1f} % "
+            f"(calibrated: 68.3 / 95.4 %), NEES median {c['nees_median']} (calibrated: 2.37)")
+
+
 def cmd_track_quality(args: argparse.Namespace) -> int:
     import json
     import cv2
     from vista_core.data.files import atomic_write_text
     from vista_core.mapping.runs import RunError, load_run
     from vista_core.frontend.quality import track_quality
+    from vista_core.evaluation.landmarks import has_depth, landmark_accuracy
     run = load_run(args.run)
+    seq = run.sequence()
+    if seq.mask_paths is None and has_depth(seq):
+        # real imagery: no object masks, but depth to measure the landmarks against
+        acc = landmark_accuracy(run, seq)
+        print(landmark_line(acc))
+        if args.json:
+            atomic_write_text(args.json, json.dumps({"landmark_accuracy": acc}, indent=2) + "\n")
+        return 0
     masks = run.root / "masks"
     if not masks.is_dir():
         raise RunError(f"{masks}: missing (only the auto-segmentation tracker writes its masks)")
-    seq = run.sequence()
     if seq.mask_paths is None:
-        raise RunError(f"{seq.root / 'masks'}: the sequence has no ground-truth masks to compare with")
+        raise RunError(f"{seq.root / 'masks'}: the sequence has no ground-truth masks (nor depth images) to compare with")
     prm = load_params(args)
 
     def pairs():
@@ -214,6 +238,9 @@ def cmd_track_quality(args: argparse.Namespace) -> int:
 
     q = track_quality(pairs(), prm.mapping.min_detections)
     print(", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in q.items()))
+    if has_depth(seq):
+        q["landmark_accuracy"] = landmark_accuracy(run, seq)
+        print(landmark_line(q["landmark_accuracy"]))
     if args.json:
         atomic_write_text(args.json, json.dumps(q, indent=2) + "\n")
     return 0

@@ -249,15 +249,30 @@ def evaluate_localization(match, run_a, run_b, params: VistaParams, t_true: np.n
     return out
 
 
+def landmark_accuracies(run_a, run_b, seq_a, seq_b) -> dict | None:
+    """Depth accuracy and calibration of both maps' landmarks when both sequences have depth images, else None."""
+    from vista_core.evaluation.landmarks import has_depth, landmark_accuracy
+    if not (has_depth(seq_a) and has_depth(seq_b)):
+        return None
+    return {"a": landmark_accuracy(run_a, seq_a), "b": landmark_accuracy(run_b, seq_b)}
+
+
 def evaluate(match, run_a, run_b, prm: EvaluationParams, params: VistaParams | None = None) -> dict:
     """The evaluation JSON of a search result between two runs with ground truth.
 
     With ``params`` (the search's, with their localisation section) it also reports the map-level
-    answer (``localization``): status, support, and its error against the truth.
+    answer (``localization``): status, support, and its error against the truth. When both
+    sequences have depth images, ``landmark_accuracy`` (``vista_core.evaluation.landmarks``); when
+    they have depth but no groundtruth.json, that is all it reports.
     """
     from vista_core.matching.match_files import check_against_maps
     check_against_maps(match, len(run_a.map), len(run_b.map))  # before the sequences are read
     seq_a, seq_b = run_a.sequence(), run_b.sequence()
+    depth = landmark_accuracies(run_a, run_b, seq_a, seq_b)
+    if (seq_a.groundtruth is None or seq_b.groundtruth is None) and depth is not None:
+        # real imagery: depth images but no object boxes, so no precision/recall, only the landmarks
+        return {"landmarks": {"a": len(run_a.map), "b": len(run_b.map)}, "landmark_accuracy": depth,
+                "map_bytes": {"a": run_a.info.get("map_bytes"), "b": run_b.info.get("map_bytes")}}
     for run, seq in ((run_a, seq_a), (run_b, seq_b)):
         if seq.groundtruth is None:
             raise EvaluationError(f"{seq.root / 'groundtruth.json'}: missing; the evaluation needs ground truth "
@@ -288,6 +303,8 @@ def evaluate(match, run_a, run_b, prm: EvaluationParams, params: VistaParams | N
                          "b": map_accuracy(pb, seq_b.groundtruth.centers())},
         "submaps": {"a": len(match.submaps_a), "b": len(match.submaps_b)},
     }
+    if depth is not None:
+        out["landmark_accuracy"] = depth
     if params is not None:
         out["localization"] = evaluate_localization(match, run_a, run_b, params.replace(evaluation=prm.to_dict()),
                                                     true_transform(seq_a, seq_b))
