@@ -13,6 +13,10 @@ from pathlib import Path
 
 FORMATS = {
     "tum": "a TUM RGB-D folder: rgb.txt, groundtruth.txt (or --trajectory), optional depth.txt, accelerometer.txt",
+    "images": "a folder of geotagged JPEG photos: EXIF GPS and capture time, DJI XMP gimbal angles",
+    "video": "a video file with a TUM trajectory of its camera and a camera.json",
+    "euroc": "an ASL (EuRoC MAV) folder: mav0/cam0/data.csv, data/, sensor.yaml, a body trajectory",
+    "rosbag": "a ROS 1 .bag or ROS 2 bag folder: an image topic, camera_info and a pose or odometry topic",
 }
 
 
@@ -33,4 +37,6 @@ def add_import_parser(sub: argparse._SubParsersAction) -> None:
 def cmd_import(args: argparse.Namespace) -> int:
     report = importlib.import_module(f"vista_core.data.importers.{args.format}").run(args)
     print(f"wrote {args.out}: {report.line()}; {report.seconds:.1f} s")
+    if "motion_summary" in report.notes:
+        print(report.notes["motion_summary"])
     return 0
