@@ -8,7 +8,8 @@ from pathlib import Path
 
 
 def _add_params_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default=None, help="parameter preset: exp0, exp1 (default), forest")
+    p.add_argument("--preset", default=None, help="parameter preset: exp0, exp1 (default), forest; by scale: "
+                                                       "desk, room (the default), field")
     p.add_argument("--params", type=Path, default=None, help="YAML or TOML parameter file (over the preset)")
 
 

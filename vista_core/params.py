@@ -442,8 +442,34 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+# sections whose lengths (unit m) follow the scene's scale; the mapping and tracking sections are scale-free
+SCALED_SECTIONS = ("submaps", "clipper", "localization", "fleet", "evaluation")
+
+
+def scaled_lengths(factor: float, base: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
+    """A preset table whose every length (field of unit m in SCALED_SECTIONS) is the default's (or ``base``'s)
+    times ``factor``: the rule that carries the room-scale defaults to another scale."""
+    base = base or {}
+    out: dict[str, dict[str, Any]] = {}
+    for name in SCALED_SECTIONS:
+        cls = STAGE_SECTIONS[name]
+        sec = cls.from_dict(base.get(name, {}))
+        out[name] = {f.name: getattr(sec, f.name) * factor for f in dataclasses.fields(cls)
+                     if f.metadata["unit"] == "m"}
+        out[name].update({k: v for k, v in base.get(name, {}).items() if k not in out[name]})
+    return out
+
+
+# by scale: the defaults are for a room or hall seen from ~3 m (the simulated highbay, landmarks ~0.5-1 m apart);
+# desk: objects a few cm to 0.3 m apart seen from ~1 m, every length a quarter of the room's;
+# field: a park or forest seen from ~40 m, the forest preset.
+PRESETS["room"] = {}
+PRESETS["desk"] = scaled_lengths(0.25)
+PRESETS["field"] = PRESETS["forest"]
+
+
 def preset(name: str) -> VistaParams:
-    """A named preset: ``exp0``, ``exp1`` (the default) or ``forest``."""
+    """A named preset: ``exp0``, ``exp1`` (the default), ``forest``; by scale ``desk``, ``room`` (the default), ``field``."""
     if name not in PRESETS:
         raise ParameterError(f"unknown preset {_name(name)!r} (known: {', '.join(PRESETS)})")
     return from_dict(PRESETS[name])

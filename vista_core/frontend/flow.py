@@ -71,8 +71,16 @@ class FlowPropagator:
         from vista_core.frontend.stills import warp_gray, warp_labels
         if self._prev_gray is None:
             raise RuntimeError("FlowPropagator.step_warped before start")
-        self._prev_gray = warp_gray(self._prev_gray, H)
-        return self.step(frame, warp_labels(labels, H))
+        strict = classical.frame_regions(frame, self.regions_prm)[1]
+        regions_next = classical.grow_back(strict * _area_ok(strict, self.prm, frame.shape), 2)
+        prev_warped = warp_gray(self._prev_gray, H)
+        flow = self.flow_back(frame.gray, prev_warped)
+        self._prev_gray = frame.gray
+        h, w = labels.shape
+        gx, gy = self._grid(h, w)
+        moved = cv2.remap(warp_labels(labels, H).astype(np.float32), gx + flow[..., 0], gy + flow[..., 1],
+                          cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(np.int32)
+        return snap_union(moved, regions_next, self.flow_prm.snap_min_iou)
 
     def flow_back(self, gray_next: np.ndarray, gray_prev: np.ndarray) -> np.ndarray:
         """For each pixel of the next frame, where it was in the previous one (H, W, 2)."""
@@ -152,6 +160,29 @@ def _snap(warped: np.ndarray, regions_next: np.ndarray, min_iou: float) -> np.nd
         if iou[t] > score[r]:
             score[r], claim[r] = iou[t], t
     return claim[regions_next].astype(np.int32)
+
+
+def snap_union(warped: np.ndarray, regions_next: np.ndarray, min_iou: float) -> np.ndarray:
+    """Each warped mask becomes the union of the next frame's regions lying mostly (over half) inside it, kept
+    when that union overlaps the warped mask (where the next frame has regions) by ``min_iou`` (IoU): for
+    frames far apart, where a mask spans many of the next frame's regions rather than one."""
+    n_t = int(warped.max()) + 1
+    n_r = int(regions_next.max()) + 1
+    joint = np.bincount(warped.ravel().astype(np.int64) * n_r + regions_next.ravel(),
+                        minlength=n_t * n_r).reshape(n_t, n_r)
+    joint[0, :] = 0
+    a_r = np.bincount(regions_next.ravel(), minlength=n_r)
+    owner = joint.argmax(0)
+    inside = joint[owner, np.arange(n_r)]
+    owner = np.where((inside * 2 > a_r) & (np.arange(n_r) > 0), owner, 0)
+    union = np.bincount(owner, weights=a_r, minlength=n_t)
+    inter = np.bincount(owner, weights=inside * (owner > 0), minlength=n_t)
+    a_t = joint[:, 1:].sum(1)  # the warped mask on the next frame's regions (edges and unsegmented area aside)
+    iou = inter / np.maximum(a_t + union - inter, 1)
+    keep = iou >= min_iou
+    keep[0] = False
+    lut = np.where(keep, np.arange(n_t), 0)
+    return lut[owner][regions_next].astype(np.int32)
 
 
 def _area_ok(regions_: np.ndarray, prm: TrackingParams, shape) -> np.ndarray:

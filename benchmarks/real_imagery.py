@@ -1,0 +1,175 @@
+"""Real imagery: the shared TUM part and Brighton photos imported, mapped and measured.
+
+    python benchmarks/real_imagery.py [--data ../shared/data] [--work /tmp/vista-real] [--out benchmarks/results/real_imagery.json]
+
+TUM (tum-fr1-rpy-part): landmarks, share of tracks kept and why the rest were dropped, depth
+error (median, p90, share within 10 %) and calibration (share within 1σ/2σ along the ray, NEES)
+against the Kinect depth images, for the default triangulation and, from the same tracks, the
+previous round's (fixed σ, no parallax gate) and the fixed-σ variant.
+Brighton (brighton-beach): map size and extent; the photos split into two disjoint halves (first
+and second half of the flight), the second half's poses moved by a known rigid offset, each
+half mapped and localised against the other (`vista localize`, preset field); the answer's
+error against the offset. The GPS is the only truth: no surveyed poses, no object positions.
+Data sets that are absent are skipped (and said so in the JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from vista_core.data.files import atomic_write_text  # noqa: E402
+from vista_core.data.geometry import make_pose  # noqa: E402
+from vista_core.data.sequence import format_tum, load_sequence, read_tum  # noqa: E402
+from vista_core.evaluation.landmarks import calibration, depth_truth, track_centres  # noqa: E402
+from vista_core.localization.answer import localization_error  # noqa: E402
+from vista_core.mapping.runs import build_map, load_run  # noqa: E402
+from vista_core.params import from_dict  # noqa: E402
+
+# the rigid offset applied to the second half of the Brighton photos: yaw 30 deg, 25 m east, -15 m north, 2 m up
+OFFSET_YAW_DEG, OFFSET_T = 30.0, np.array([25.0, -15.0, 2.0])
+
+
+def vista(*args: str) -> str:
+    """Run the CLI, return its stdout; a failure is reported with its stderr."""
+    res = subprocess.run([sys.executable, "-m", "vista_core.cli", *args], cwd=ROOT, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"vista {' '.join(args)}: {res.stderr.strip().splitlines()[-1] if res.stderr else res.returncode}")
+    return res.stdout
+
+
+def tum(data: Path, work: Path) -> dict:
+    seq_dir, run_dir = work / "tum", work / "tum-run"
+    t0 = time.perf_counter()
+    vista("import", "tum", str(data / "tum-fr1-rpy-part"), "--camera", "fr1", "--out", str(seq_dir), "--overwrite",
+          "--quiet")
+    vista("map", str(seq_dir), "--out", str(run_dir), "--preset", "desk", "--overwrite", "--quiet")
+    run, seq = load_run(run_dir), load_sequence(seq_dir)
+    tracks = run.tracks()
+    out = {"commands": [f"vista import tum {data / 'tum-fr1-rpy-part'} --camera fr1 --out {seq_dir}",
+                        f"vista map {seq_dir} --out {run_dir} --preset desk",
+                        f"vista track-quality {run_dir}"], "variants": {}}
+    variants = {"default": {}, "fixed_sigma": {"noise_model": "fixed"},
+                "previous_round": {"noise_model": "fixed", "min_parallax": 0.0}}
+    for name, mapping in variants.items():
+        lm, stats = build_map(seq, tracks, from_dict({"mapping": mapping}), workers=1)
+        view = types.SimpleNamespace(map=lm, tracks=lambda: tracks, labels=run.labels, info=run.info)
+        truth = depth_truth(view, seq, seq.depth)
+        cal = calibration(lm.mu, lm.cov, truth, track_centres(view, seq.poses))
+        out["variants"][name] = {"mapping": mapping, "triangulation": stats["triangulation"], "accuracy": cal}
+    out["seconds"] = round(time.perf_counter() - t0, 1)
+    return out
+
+
+def subset_sequence(src: Path, dst: Path, frames: range, offset: np.ndarray | None) -> None:
+    """A sequence of ``src``'s ``frames`` (camera.json, images, poses), the poses moved by ``offset`` (odometry frame)."""
+    if dst.exists():
+        shutil.rmtree(dst)
+    (dst / "images").mkdir(parents=True)
+    shutil.copy(src / "camera.json", dst / "camera.json")
+    images = sorted((src / "images").iterdir())
+    ts, poses = read_tum(src / "poses.txt")
+    for i in frames:
+        shutil.copy(images[i], dst / "images" / images[i].name)
+    P = poses[list(frames)]
+    if offset is not None:
+        P = offset[None] @ P
+    atomic_write_text(dst / "poses.txt", format_tum(ts[list(frames)], P, f"# frames {frames.start}-{frames.stop - 1} of {src}"))
+
+
+def extent(points: np.ndarray) -> list[float]:
+    return [round(float(v), 2) for v in (points.max(axis=0) - points.min(axis=0))]
+
+
+def brighton(data: Path, work: Path) -> dict:
+    seq_dir, run_dir = work / "brighton", work / "brighton-run"
+    t0 = time.perf_counter()
+    vista("import", "images", str(data / "brighton-beach" / "images"), "--max-width", "1000", "--out", str(seq_dir),
+          "--overwrite", "--quiet")
+    summary = vista("map", str(seq_dir), "--out", str(run_dir), "--preset", "field", "--overwrite", "--quiet")
+    run, seq = load_run(run_dir), load_sequence(seq_dir)
+    out = {"commands": [f"vista import images {data / 'brighton-beach' / 'images'} --max-width 1000 --out {seq_dir}",
+                        f"vista map {seq_dir} --out {run_dir} --preset field"],
+           "map": {"photos": len(seq), "landmarks": len(run.map), "triangulation": run.info["triangulation"],
+                   "tracking_timing": run.info["tracking_timing"], "extent_m": extent(run.map.mu),
+                   "camera_extent_m": extent(seq.poses[:, :3, 3]),
+                   "landmark_height_below_camera_m": round(float(np.median(seq.poses[:, 2, 3]) - np.median(run.map.mu[:, 2])), 2),
+                   "summary": summary.strip().splitlines()[-2:]}}
+    n = len(seq)
+    half = n // 2
+    yaw = np.radians(OFFSET_YAW_DEG)
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    offset = make_pose(R[None], OFFSET_T[None])[0]
+    halves = {}
+    for name, frames, T in (("a", range(0, half), None), ("b", range(half, n), offset)):
+        sub = work / f"brighton-{name}"
+        subset_sequence(seq_dir, sub, frames, T)
+        try:
+            vista("map", str(sub), "--out", str(work / f"brighton-{name}-run"), "--preset", "field", "--overwrite",
+                  "--quiet")
+            halves[name] = {"photos": len(frames), "landmarks": len(load_run(work / f"brighton-{name}-run").map)}
+        except RuntimeError as exc:
+            halves[name] = {"photos": len(frames), "error": str(exc)}
+    out["halves"] = halves
+    out["offset"] = {"yaw_deg": OFFSET_YAW_DEG, "translation_m": OFFSET_T.tolist(),
+                     "note": "applied to the second half's poses: T_odomB_odomA"}
+    if all("landmarks" in h for h in halves.values()):
+        loc_dir = work / "brighton-loc"
+        try:
+            vista("localize", str(work / "brighton-a-run"), str(work / "brighton-b-run"), "--out", str(loc_dir),
+                  "--preset", "field", "--overwrite", "--quiet")
+            loc = json.loads((loc_dir / "loc.json").read_text())
+            res = {"status": loc["status"], "support": loc["support"], "second_support": loc["second_support"],
+                   "supporting_pairs": len(loc["supporting_pairs"])}
+            if loc["T_ab"] is not None:
+                # B's odometry = offset @ A's, so the true T_AB (B's frame into A's) is offset⁻¹
+                mu_b = load_run(work / "brighton-b-run").map.mu
+                res["error"] = {k: round(v, 3) for k, v in
+                                localization_error(np.array(loc["T_ab"]), np.linalg.inv(offset), mu_b).items()}
+            out["localization"] = res
+            out["commands"].append(f"vista localize {work / 'brighton-a-run'} {work / 'brighton-b-run'} --out {loc_dir} "
+                                   "--preset field")
+        except RuntimeError as exc:
+            out["localization"] = {"error": str(exc)}
+    out["truth"] = "the photos' GPS (and DJI attitude tags) is the only truth: no surveyed poses, no object positions"
+    out["seconds"] = round(time.perf_counter() - t0, 1)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/vista-real"))
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "real_imagery.json")
+    ap.add_argument("--only", choices=("tum", "brighton"), default=None)
+    args = ap.parse_args()
+    args.work.mkdir(parents=True, exist_ok=True)
+    result: dict = {}
+    for name, folder, fn in (("tum", "tum-fr1-rpy-part", tum), ("brighton", "brighton-beach", brighton)):
+        if args.only not in (None, name):
+            continue
+        if not (args.data / folder).is_dir():
+            result[name] = {"skipped": f"{args.data / folder} is absent"}
+            continue
+        result[name] = fn(args.data, args.work)
+        print(f"[real_imagery] {name} done", flush=True)
+    old = json.loads(args.out.read_text()) if args.out.exists() and args.only else {}
+    old.update(result)
+    atomic_write_text(args.out, json.dumps(old, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
