@@ -95,17 +95,28 @@ def extent(points: np.ndarray) -> list[float]:
 def brighton(data: Path, work: Path) -> dict:
     seq_dir, run_dir = work / "brighton", work / "brighton-run"
     t0 = time.perf_counter()
-    vista("import", "images", str(data / "brighton-beach" / "images"), "--max-width", "1000", "--out", str(seq_dir),
-          "--overwrite", "--quiet")
+    # --yaw first: the gimbal yaw tags of photos 6-11 disagree with the GPS track (`--check-motion` says so)
+    vista("import", "images", str(data / "brighton-beach" / "images"), "--max-width", "1000", "--yaw", "first",
+          "--out", str(seq_dir), "--overwrite", "--quiet")
     summary = vista("map", str(seq_dir), "--out", str(run_dir), "--preset", "field", "--overwrite", "--quiet")
     run, seq = load_run(run_dir), load_sequence(seq_dir)
-    out = {"commands": [f"vista import images {data / 'brighton-beach' / 'images'} --max-width 1000 --out {seq_dir}",
+    out = {"commands": [f"vista import images {data / 'brighton-beach' / 'images'} --max-width 1000 --yaw first --out {seq_dir}",
                         f"vista map {seq_dir} --out {run_dir} --preset field"],
            "map": {"photos": len(seq), "landmarks": len(run.map), "triangulation": run.info["triangulation"],
                    "tracking_timing": run.info["tracking_timing"], "extent_m": extent(run.map.mu),
                    "camera_extent_m": extent(seq.poses[:, :3, 3]),
                    "landmark_height_below_camera_m": round(float(np.median(seq.poses[:, 2, 3]) - np.median(run.map.mu[:, 2])), 2),
                    "summary": summary.strip().splitlines()[-2:]}}
+    never = work / "stills-never.yaml"
+    never.write_text("tracking: {stills: never}\n")
+    try:
+        vista("map", str(seq_dir), "--out", str(work / "brighton-flow-only"), "--preset", "field", "--params", str(never),
+              "--overwrite", "--quiet")
+        out["flow_only"] = {"landmarks": len(load_run(work / "brighton-flow-only").map)}
+    except RuntimeError as exc:
+        out["flow_only"] = {"landmarks": 0, "error": str(exc)}
+    out["commands"].append(f"vista map {seq_dir} --out {work / 'brighton-flow-only'} --preset field --params {never}"
+                           "  # stills: never")
     n = len(seq)
     half = n // 2
     yaw = np.radians(OFFSET_YAW_DEG)

@@ -462,10 +462,11 @@ def scaled_lengths(factor: float, base: Mapping[str, Mapping[str, Any]] | None =
 
 # by scale: the defaults are for a room or hall seen from ~3 m (the simulated highbay, landmarks ~0.5-1 m apart);
 # desk: objects a few cm to 0.3 m apart seen from ~1 m, every length a quarter of the room's;
-# field: a park or forest seen from ~40 m, the forest preset.
+# field: a park or forest seen from ~40 m, the forest preset with n_min = 2 (below).
 PRESETS["room"] = {}
 PRESETS["desk"] = scaled_lengths(0.25)
-PRESETS["field"] = PRESETS["forest"]
+# field also takes survey photos: at 60-80 % forward overlap an object is in two consecutive photos, rarely three
+PRESETS["field"] = {**PRESETS["forest"], "mapping": {"min_detections": 2}}
 
 
 def preset(name: str) -> VistaParams:
