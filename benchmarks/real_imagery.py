@@ -5,7 +5,7 @@
 TUM (tum-fr1-rpy-part): landmarks, share of tracks kept and why the rest were dropped, depth
 error (median, p90, share within 10 %) and calibration (share within 1σ/2σ along the ray, NEES)
 against the Kinect depth images, for the default triangulation and, from the same tracks, the
-previous round's (fixed σ, no parallax gate) and the fixed-σ variant.
+fixed σ without a parallax gate and with it.
 Brighton (brighton-beach): map size and extent; the photos split into two disjoint halves (first
 and second half of the flight), the second half's poses moved by a known rigid offset, each
 half mapped and localised against the other (`vista localize`, preset field); the answer's
@@ -61,7 +61,7 @@ def tum(data: Path, work: Path) -> dict:
                         f"vista map {seq_dir} --out {run_dir} --preset desk",
                         f"vista track-quality {run_dir}"], "variants": {}}
     variants = {"default": {}, "fixed_sigma": {"noise_model": "fixed"},
-                "previous_round": {"noise_model": "fixed", "min_parallax": 0.0}}
+                "no_parallax_gate": {"noise_model": "fixed", "min_parallax": 0.0}}
     for name, mapping in variants.items():
         lm, stats = build_map(seq, tracks, from_dict({"mapping": mapping}), workers=1)
         view = types.SimpleNamespace(map=lm, tracks=lambda: tracks, labels=run.labels, info=run.info)
