@@ -142,7 +142,7 @@ class TrackingParams(ParamSection):
                                         "pose (a ground-plane warp, then the flow propagator): auto, when the warp "
                                         "moves the image more than stills_min_motion; always; never (optical flow only)",
                         choices=("auto", "always", "never"))
-    stills_min_motion: float = param(40.0, "", "px", "stills auto: the pose warp's median image motion above which "
+    stills_min_motion: float = param(150.0, "", "px", "stills auto: the pose warp's median image motion above which "
                                                      "two frames count as far apart", 0.0, 1e6)
 
 
