@@ -35,7 +35,7 @@ from vista_core.data.sequence import format_tum, load_sequence, read_tum  # noqa
 from vista_core.evaluation.landmarks import calibration, depth_truth, track_centres  # noqa: E402
 from vista_core.localization.answer import localization_error  # noqa: E402
 from vista_core.mapping.runs import build_map, load_run  # noqa: E402
-from vista_core.params import from_dict  # noqa: E402
+from vista_core.params import from_dict, preset  # noqa: E402
 
 # the rigid offset applied to the second half of the Brighton photos: yaw 30 deg, 25 m east, -15 m north, 2 m up
 OFFSET_YAW_DEG, OFFSET_T = 30.0, np.array([25.0, -15.0, 2.0])
@@ -63,7 +63,7 @@ def tum(data: Path, work: Path) -> dict:
     variants = {"default": {}, "fixed_sigma": {"noise_model": "fixed"},
                 "no_parallax_gate": {"noise_model": "fixed", "min_parallax": 0.0}}
     for name, mapping in variants.items():
-        lm, stats = build_map(seq, tracks, from_dict({"mapping": mapping}), workers=1)
+        lm, stats = build_map(seq, tracks, from_dict({"mapping": mapping}, preset("desk")), workers=1)
         view = types.SimpleNamespace(map=lm, tracks=lambda: tracks, labels=run.labels, info=run.info)
         truth = depth_truth(view, seq, seq.depth)
         cal = calibration(lm.mu, lm.cov, truth, track_centres(view, seq.poses))

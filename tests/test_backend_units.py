@@ -157,7 +157,7 @@ def test_triangulation_recovers_a_point_with_a_sensible_covariance():
 
 
 def test_triangulation_discards_bad_tracks():
-    prm = MappingParams()
+    prm = MappingParams(min_parallax=2.0)
     poses = _cameras()
     x = np.array([0.0, 0.0, 0.0])
     uv = _project(poses, x)

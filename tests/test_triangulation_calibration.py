@@ -73,5 +73,5 @@ def test_parallax_is_the_angle_the_camera_centres_subtend():
     poses = _cameras(10, 0.02)
     x = np.array([0.0, 0.0, 5.0])
     noisy = _project(poses, x) + np.random.default_rng(0).normal(0, 12.0, (10, 2))
-    assert triangulate_track(poses, K, noisy, MappingParams())[0] == LOW_PARALLAX
+    assert triangulate_track(poses, K, noisy, MappingParams(min_parallax=2.0))[0] == LOW_PARALLAX
     assert triangulate_track(poses, K, noisy, MappingParams(min_parallax=0.0))[0] != LOW_PARALLAX

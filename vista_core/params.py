@@ -155,9 +155,9 @@ class MappingParams(ParamSection):
     pixel_sigma: float = param(2.0, "σ_px", "px", "standard deviation of a centroid detection: the noise itself "
                                                 "(noise_model fixed), else its floor, which stands for what the "
                                                 "residuals cannot show (pose error, the centroid's bias)", 1e-3, 1e3)
-    min_parallax: float = param(2.0, "β_min", "deg", "smallest parallax: the largest angle two camera centres "
+    min_parallax: float = param(0.0, "β_min", "deg", "smallest parallax: the largest angle two camera centres "
                                                     "subtend at the triangulated point; below it a track is dropped "
-                                                    "as low_parallax", 0.0, 90.0)
+                                                    "as low_parallax (presets desk and field: 2)", 0.0, 90.0)
     noise_model: str = param("track", "", "", "centroid noise of a track: fixed, σ_px; sequence, a robust figure from "
                                               "all tracks' reprojection residuals (σ_seq, at least σ_px); track, the "
                                               "track's own residuals shrunk towards σ_seq with ν_0 pseudo-degrees of "
@@ -464,9 +464,10 @@ def scaled_lengths(factor: float, base: Mapping[str, Mapping[str, Any]] | None =
 # desk: objects a few cm to 0.3 m apart seen from ~1 m, every length a quarter of the room's;
 # field: a park or forest seen from ~40 m, the forest preset with n_min = 2 (below).
 PRESETS["room"] = {}
-PRESETS["desk"] = scaled_lengths(0.25)
+# the real-imagery presets gate on parallax: a hand-held camera's centroids are far noisier than the renderer's
+PRESETS["desk"] = {**scaled_lengths(0.25), "mapping": {"min_parallax": 2.0}}
 # field also takes survey photos: at 60-80 % forward overlap an object is in two consecutive photos, rarely three
-PRESETS["field"] = {**PRESETS["forest"], "mapping": {"min_detections": 2}}
+PRESETS["field"] = {**PRESETS["forest"], "mapping": {"min_detections": 2, "min_parallax": 2.0}}
 
 
 def preset(name: str) -> VistaParams:
