@@ -19,7 +19,8 @@ from vista_core.errors import VistaError
 def add_params_args(p: argparse.ArgumentParser) -> None:
     """``--preset`` and ``--params``, read by ``load_params``: for every command that takes parameters,
     also those of other packages' CLIs (the viewer's ``view`` and ``demo``)."""
-    p.add_argument("--preset", default=None, help="parameter preset: exp0, exp1 (default), forest")
+    p.add_argument("--preset", default=None, help="parameter preset: exp0, exp1 (default), forest; by scale: "
+                                                       "desk, room (the default), field")
     p.add_argument("--params", type=Path, default=None, help="YAML or TOML parameter file (over the preset)")
 
 
@@ -106,6 +107,13 @@ def cmd_map(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: {info['landmarks']} landmarks from {info['tracks']} tracks "
           f"(discarded: {reasons}); map {info['map_bytes']} bytes ({info['map_bytes_per_landmark']:.1f} per landmark); "
           f"{info['triangulation_ms_per_track']:.2f} ms per track; {info['total_s']:.1f} s")
+    tri = info.get("triangulation")
+    if tri:
+        par, sig = tri["kept_parallax_deg"], tri["kept_pixel_sigma"]
+        print(f"kept {tri['kept']} of {tri['tracks']} tracks ({100 * tri['kept_share']:.1f} %); noise "
+              f"{tri['noise_model']}: sequence σ {tri['sequence_pixel_sigma']:.2f} px"
+              + (f", kept tracks' σ median {sig['median']:.2f} px" if sig else "")
+              + (f"; parallax of kept tracks median {par['median']:.1f}° (p10 {par['p10']:.1f}°)" if par else ""))
     return 0
 
 
@@ -185,6 +193,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from vista_core.evaluation.protocol import run_evaluate
     params = load_params(args) if (args.preset or args.params) else None
     res = run_evaluate(args.match, args.json, args.plot, params)
+    for k, acc in (res.get("landmark_accuracy") or {}).items():
+        print(f"map {k.upper()}: {landmark_line(acc)}")
+    if "recall_at_precision" not in res:
+        print("no groundtruth.json: no precision/recall" + (f"; wrote {args.json}" if args.json else ""))
+        return 0
     r = res["recall_at_precision"]
     print(f"pairs {res['n_pairs']}, relevant {res['n_relevant']}, correct transforms {res['n_correct']}")
     print(f"recall at precision 100/90/80 %: {r['100']:.3f} / {r['90']:.3f} / {r['80']:.3f}")
@@ -214,19 +227,38 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def landmark_line(acc: dict) -> str:
+    """One line of landmark accuracy (``vista_core.evaluation.landmarks``)."""
+    if not acc.get("landmarks"):
+        return f"no landmark has a {acc.get('truth', 'depth')} truth"
+    d, c = acc["depth_error"], acc["calibration"]
+    return (f"{acc['landmarks']} of {acc['landmarks_in_map']} landmarks against {acc['truth']}: depth error median "
+            f"{100 * d['median']:.1f} %, p90 {100 * d['p90']:.1f} %, within 10 % {100 * d['within_10_percent']:.1f} %; "
+            f"within 1σ/2σ along the ray {100 * c['within_1_sigma']:.1f} / {100 * c['within_2_sigma']:.1f} % "
+            f"(calibrated: 68.3 / 95.4 %), NEES median {c['nees_median']} (calibrated: 2.37)")
+
+
 def cmd_track_quality(args: argparse.Namespace) -> int:
     import json
     import cv2
     from vista_core.data.files import atomic_write_text
     from vista_core.mapping.runs import RunError, load_run
     from vista_core.frontend.quality import track_quality
+    from vista_core.evaluation.landmarks import has_depth, landmark_accuracy
     run = load_run(args.run)
+    seq = run.sequence()
+    if seq.mask_paths is None and has_depth(seq):
+        # real imagery: no object masks, but depth to measure the landmarks against
+        acc = landmark_accuracy(run, seq)
+        print(landmark_line(acc))
+        if args.json:
+            atomic_write_text(args.json, json.dumps({"landmark_accuracy": acc}, indent=2) + "\n")
+        return 0
     masks = run.root / "masks"
     if not masks.is_dir():
         raise RunError(f"{masks}: missing (only the auto-segmentation tracker writes its masks)")
-    seq = run.sequence()
     if seq.mask_paths is None:
-        raise RunError(f"{seq.root / 'masks'}: the sequence has no ground-truth masks to compare with")
+        raise RunError(f"{seq.root / 'masks'}: the sequence has no ground-truth masks (nor depth images) to compare with")
     prm = load_params(args)
 
     def pairs():
@@ -238,6 +270,9 @@ def cmd_track_quality(args: argparse.Namespace) -> int:
 
     q = track_quality(pairs(), prm.mapping.min_detections)
     print(", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in q.items()))
+    if has_depth(seq):
+        q["landmark_accuracy"] = landmark_accuracy(run, seq)
+        print(landmark_line(q["landmark_accuracy"]))
     if args.json:
         atomic_write_text(args.json, json.dumps(q, indent=2) + "\n")
     return 0

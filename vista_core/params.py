@@ -138,6 +138,12 @@ class TrackingParams(ParamSection):
                            choices=lambda: tuple(BACKEND_SECTIONS["segmenter"]))
     propagator: str = param("flow", "", "", "mask propagation backend (its settings: the section of that name)",
                             choices=lambda: tuple(BACKEND_SECTIONS["propagator"]))
+    stills: str = param("auto", "", "", "sparse stills: carry masks between frames far apart with the known relative "
+                                        "pose (a ground-plane warp, then the flow propagator): auto, when the warp "
+                                        "moves the image more than stills_min_motion; always; never (optical flow only)",
+                        choices=("auto", "always", "never"))
+    stills_min_motion: float = param(150.0, "", "px", "stills auto: the pose warp's median image motion above which "
+                                                     "two frames count as far apart", 0.0, 1e6)
 
 
 @dataclass(frozen=True)
@@ -146,8 +152,19 @@ class MappingParams(ParamSection):
 
     section: ClassVar[str] = "mapping"
     min_detections: int = param(3, "n_min", "detections", "fewest detections a track needs to be triangulated", 2, 10**6)
-    pixel_sigma: float = param(2.0, "", "px", "standard deviation of a centroid detection", 1e-3, 1e3)
-    min_parallax: float = param(2.0, "", "deg", "smallest ray angle spread; below it a track is degenerate", 0.0, 90.0)
+    pixel_sigma: float = param(2.0, "σ_px", "px", "standard deviation of a centroid detection: the noise itself "
+                                                "(noise_model fixed), else its floor, which stands for what the "
+                                                "residuals cannot show (pose error, the centroid's bias)", 1e-3, 1e3)
+    min_parallax: float = param(0.0, "β_min", "deg", "smallest parallax: the largest angle two camera centres "
+                                                    "subtend at the triangulated point; below it a track is dropped "
+                                                    "as low_parallax (presets desk and field: 2)", 0.0, 90.0)
+    noise_model: str = param("track", "", "", "centroid noise of a track: fixed, σ_px; sequence, a robust figure from "
+                                              "all tracks' reprojection residuals (σ_seq, at least σ_px); track, the "
+                                              "track's own residuals shrunk towards σ_seq with ν_0 pseudo-degrees of "
+                                              "freedom (at least σ_px)", choices=("fixed", "sequence", "track"))
+    noise_prior_dof: float = param(6.0, "ν_0", "degrees of freedom", "noise_model track: weight of σ_seq in a "
+                                                                     "track's σ (a track of n detections brings "
+                                                                     "2n - 3)", 0.0, 1e6)
     chi2_quantile: float = param(0.999, "", "probability", "chi-square gate on the reprojection error", 0.5, 1.0 - 1e-12)
     max_iterations: int = param(50, "", "iterations", "Levenberg-Marquardt iteration limit", 1, 10**5)
 
@@ -494,8 +511,36 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+# sections whose lengths (unit m) follow the scene's scale; the mapping and tracking sections are scale-free
+SCALED_SECTIONS = ("submaps", "clipper", "localization", "fleet", "evaluation")
+
+
+def scaled_lengths(factor: float, base: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
+    """A preset table whose every length (field of unit m in SCALED_SECTIONS) is the default's (or ``base``'s)
+    times ``factor``: the rule that carries the room-scale defaults to another scale."""
+    base = base or {}
+    out: dict[str, dict[str, Any]] = {}
+    for name in SCALED_SECTIONS:
+        cls = STAGE_SECTIONS[name]
+        sec = cls.from_dict(base.get(name, {}))
+        out[name] = {f.name: getattr(sec, f.name) * factor for f in dataclasses.fields(cls)
+                     if f.metadata["unit"] == "m"}
+        out[name].update({k: v for k, v in base.get(name, {}).items() if k not in out[name]})
+    return out
+
+
+# by scale: the defaults are for a room or hall seen from ~3 m (the simulated highbay, landmarks ~0.5-1 m apart);
+# desk: objects a few cm to 0.3 m apart seen from ~1 m, every length a quarter of the room's;
+# field: a park or forest seen from ~40 m, the forest preset with n_min = 2 (below).
+PRESETS["room"] = {}
+# the real-imagery presets gate on parallax: a hand-held camera's centroids are far noisier than the renderer's
+PRESETS["desk"] = {**scaled_lengths(0.25), "mapping": {"min_parallax": 2.0}}
+# field also takes survey photos: at 60-80 % forward overlap an object is in two consecutive photos, rarely three
+PRESETS["field"] = {**PRESETS["forest"], "mapping": {"min_detections": 2, "min_parallax": 2.0}}
+
+
 def preset(name: str) -> VistaParams:
-    """A named preset: ``exp0``, ``exp1`` (the default) or ``forest``."""
+    """A named preset: ``exp0``, ``exp1`` (the default), ``forest``; by scale ``desk``, ``room`` (the default), ``field``."""
     if name not in PRESETS:
         raise ParameterError(f"unknown preset {_name(name)!r} (known: {', '.join(PRESETS)})")
     return from_dict(PRESETS[name])
