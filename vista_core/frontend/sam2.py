@@ -98,6 +98,7 @@ ROLE_STEMS = {
 SPECIALISED = ("_points", "_box", "_no_objptr", "_1frame", "_lite", "_objptr", "_init", "_propagate")
 MASK_OUT_SCALE, MASK_OUT_BIAS = 20.0, -10.0   # SAM 2: mask prompts used as output, sigmoid scale/bias for memory
 MAX_RECENT = 6                                  # SAM 2: num_maskmem = 7 (conditioning + 6 recent)
+MAX_OBJECT_POINTERS = 16                        # SAM 2: max_obj_ptrs_in_encoder (conditioning + 15 recent)
 SCORE_NAMES = ("object_score_logits", "object_score", "obj_score", "object_score_logit")
 
 ENCODER_LAYOUT = Layout(
@@ -191,6 +192,8 @@ class _Memory:
 class _Track:
     cond: _Memory
     recent: deque = field(default_factory=deque)   # newest first
+    cond_ptr: np.ndarray | None = None              # (1, 256) object pointer of the prompted frame, if decoded
+    ptrs: deque = field(default_factory=deque)     # (1, 256) object pointers of the frames after it, newest first
 
 
 @dataclass(frozen=True)
@@ -222,6 +225,9 @@ class Sam2Propagator:
         self.memory_encoder = open_bound(paths["memory_encoder"], [MEMORY_ENCODER_LAYOUT], "SAM 2 memory encoder",
                                          PARAM)
         self.input_size = static_dim(self.encoder.input_shapes["image"], 2, 1024)
+        self.pointer_dim = static_dim(self.attention.input_shapes.get("ptrs", ()), 1, 256)
+        # object pointers go to memory attention when it takes them (memory_0) and the decoder makes them
+        self.use_pointers = self.attention.has("ptrs") and self.decoder.has("obj_ptr")
         self.max_recent = max(0, int(max_recent))
         self._tcode: np.ndarray | None = None
         self._shared_pos: np.ndarray | None = None
@@ -244,8 +250,9 @@ class Sam2Propagator:
         return _Encoded(frame, out["pix"], out["curr"], out["pos"], out["hr0"], out["hr1"])
 
     def _decode(self, enc: _Encoded, embed: np.ndarray, coords: np.ndarray | None = None,
-                labels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float | None]:
-        """(mask logits at the frame's size, mask_for_mem [1, 1, S, S], object score or None)."""
+                labels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float | None, np.ndarray | None]:
+        """(mask logits at the frame's size, mask_for_mem [1, 1, S, S], object score or None, object pointer
+        (1, C) or None when the decoder has no ``obj_ptr`` output)."""
         h, w = enc.frame.shape
         if coords is None:   # no prompt: SAM 2's placeholder point
             coords, labels = np.zeros((1, 1, 2)), -np.ones((1, 1))
@@ -256,7 +263,8 @@ class Sam2Propagator:
         mfm = out["mask_for_mem"]
         mfm = mfm.reshape(-1, *mfm.shape[-2:])[:1][None]
         score = float(np.ravel(out["score"])[0]) if "score" in out else None
-        return logits, mfm, score
+        ptr = out["obj_ptr"].reshape(-1, out["obj_ptr"].shape[-1])[:1].astype(np.float32) if "obj_ptr" in out else None
+        return logits, mfm, score, ptr
 
     def _remember(self, mask_for_mem: np.ndarray, enc: _Encoded) -> _Memory:
         out = self.memory_encoder.run({"mask_for_mem": mask_for_mem, "pix": enc.pix})
@@ -276,6 +284,18 @@ class Sam2Propagator:
             return min(self.max_recent, self._tcode.shape[0] - 1)
         return self.max_recent
 
+    def _pointers(self, track: _Track, mem_dim: int) -> tuple[np.ndarray, np.ndarray]:
+        """``memory_0`` (n, C): the prompted frame's pointer, then the recent frames' (newest first), at
+        most ``MAX_OBJECT_POINTERS``; and their rows of ``memory_pos_embed`` (C // mem_dim tokens each).
+
+        Their positions are zero: SAM 2.1 projects a temporal sine code with ``obj_ptr_tpos_proj``,
+        a layer the exported modules do not contain (SAM 2.0 uses zeros too)."""
+        dim = self.pointer_dim
+        ptrs = ([track.cond_ptr] if track.cond_ptr is not None else []) + list(track.ptrs)
+        ptrs = ptrs[:MAX_OBJECT_POINTERS]
+        mem0 = np.concatenate(ptrs, 0) if ptrs else np.zeros((0, dim), np.float32)
+        return mem0, np.zeros((len(ptrs) * (dim // mem_dim), 1, mem_dim), np.float32)
+
     def _attend(self, enc: _Encoded, track: _Track) -> np.ndarray:
         entries = [(0, track.cond)] + [(i + 1, m) for i, m in enumerate(track.recent)]
         feats = np.concatenate([m.features.astype(np.float32) for _, m in entries], 0)
@@ -285,10 +305,13 @@ class Sam2Propagator:
                 pos.append(m.pos + self._tcode[self._tcode.shape[0] - t - 1])
             else:
                 pos.append(m.pos)
-        feeds = {"curr": enc.curr, "pos": enc.pos, "memory_pos": np.concatenate(pos, 0)}
-        if "memory" in self.attention.inputs:
-            feeds.update(memory=feats, ptrs=np.zeros((0, 256), np.float32))
-        else:   # SAM2Export: memory as (tokens, 1, C), as SAM 2 flattens it
+        feeds = {"curr": enc.curr, "pos": enc.pos}
+        if "memory" in self.attention.inputs:   # sam2-onnx-cpp: memory frames, then the object pointers' tokens
+            mem0, ptr_pos = self._pointers(track, feats.shape[1]) if self.use_pointers else (
+                np.zeros((0, self.pointer_dim), np.float32), np.zeros((0, 1, feats.shape[1]), np.float32))
+            feeds.update(memory=feats, ptrs=mem0, memory_pos=np.concatenate(pos + [ptr_pos], 0))
+        else:
+            feeds["memory_pos"] = np.concatenate(pos, 0)   # SAM2Export: memory as (tokens, 1, C), as SAM 2 flattens it
             n, c = feats.shape[:2]
             feeds["tokens"] = feats.reshape(n, c, -1).transpose(0, 2, 1).reshape(-1, 1, c)
             rank = len(self.attention.input_shapes["n_ptrs"]) or 1
@@ -296,15 +319,16 @@ class Sam2Propagator:
         return self.attention.run(feeds)["fused"]
 
     # ---------------------------------------------------------------- prompts
-    def _prompt(self, enc: _Encoded, mask: np.ndarray) -> _Memory | None:
-        """Memory of a new object from its mask on the frame it enters, or None if it yields no mask."""
+    def _prompt(self, enc: _Encoded, mask: np.ndarray) -> tuple[_Memory, np.ndarray | None] | None:
+        """Memory and object pointer (None for a mask prompt, which runs no decoder) of a new object from
+        its mask on the frame it enters, or None if it yields no mask."""
         h, w = mask.shape
         s = self.input_size
         mode = self.prm.prompt
         if mode == "mask":
             m = resize_rgb(mask.astype(np.float32), s, s) >= 0.5
             mfm = (m.astype(np.float32) * MASK_OUT_SCALE + MASK_OUT_BIAS)[None, None]
-            return self._remember(mfm, enc)
+            return self._remember(mfm, enc), None
         ys, xs = np.nonzero(mask)
         scale = np.array([s / w, s / h])
         if mode == "box":
@@ -318,19 +342,21 @@ class Sam2Propagator:
                 cy, cx = np.unravel_index(int(np.argmax(depth)), depth.shape)
             coords = np.array([[cx, cy]], float) * scale
             labels = np.array([1.0])
-        logits, mfm, score = self._decode(enc, enc.curr, coords[None], labels[None])
+        logits, mfm, score, ptr = self._decode(enc, enc.curr, coords[None], labels[None])
         if (score is not None and score < 0) or np.count_nonzero(logits > 0) < self.prm.min_track_area:
             return None
-        return self._remember(mfm, enc)
+        return self._remember(mfm, enc), ptr
 
     def _add_objects(self, enc: _Encoded, labels: np.ndarray) -> None:
         ids = np.unique(labels)
         for tid in ids[ids > 0]:   # per object
             if int(tid) in self._tracks:
                 continue
-            mem = self._prompt(enc, labels == tid)
-            if mem is not None:
-                self._tracks[int(tid)] = _Track(mem, deque(maxlen=self._n_recent()))
+            prompted = self._prompt(enc, labels == tid)
+            if prompted is not None:
+                mem, ptr = prompted
+                self._tracks[int(tid)] = _Track(mem, deque(maxlen=self._n_recent()), ptr,
+                                                deque(maxlen=MAX_OBJECT_POINTERS - 1))
 
     # ---------------------------------------------------------------- interface
     def start(self, frame: Frame, labels: np.ndarray) -> None:
@@ -358,12 +384,14 @@ class Sam2Propagator:
         best = np.zeros((h, w), np.float32)
         for tid in list(self._tracks):
             track = self._tracks[tid]
-            logits, mfm, score = self._decode(enc, self._attend(enc, track))
+            logits, mfm, score, ptr = self._decode(enc, self._attend(enc, track))
             fg = logits > 0
             if (score is not None and score < 0) or np.count_nonzero(fg) < self.prm.min_track_area:
                 del self._tracks[tid]   # the object ends
                 continue
             track.recent.appendleft(self._remember(mfm, enc))
+            if ptr is not None:
+                track.ptrs.appendleft(ptr)
             win = fg & ((out == 0) | (logits > best))
             best[win] = logits[win]
             out[win] = tid
