@@ -326,12 +326,16 @@ def export_sam2_video(out: Path, log, only: tuple[str, ...] = ()) -> None:
             continue
         t0 = time.time()
         module(*args)
-        # torch.export (dynamo), as sam2-onnx-cpp exports: the TorchScript exporter cannot export the
-        # complex-valued rotary encoding of memory attention
-        shapes = {n: ({k: Dim(v) for k, v in axes[n].items()} if axes and n in axes else None) for n in ins}
-        torch.onnx.export(module, args, str(folder / f"{name}.onnx"), dynamo=True, optimize=False,
-                          external_data=False, opset_version=OPSET, input_names=ins, output_names=outs,
-                          dynamic_shapes=shapes)
+        path = str(folder / f"{name}.onnx")
+        if name.startswith("memory_"):
+            # torch.export (dynamo, sam2-onnx-cpp's exporter; optimize=False as it sets): the TorchScript
+            # exporter cannot export memory attention's rotary encoding
+            shapes = tuple({k: Dim(v) for k, v in axes[n].items()} if axes and n in axes else None for n in ins)
+            torch.onnx.export(module, args, path, dynamo=True, optimize=False, external_data=False,
+                              opset_version=OPSET, input_names=ins, output_names=outs, dynamic_shapes=shapes)
+        else:   # the TorchScript exporter, as samexporter exports SAM 2's image encoder and decoder
+            torch.onnx.export(module, args, path, dynamo=False, export_params=True, opset_version=OPSET,
+                              do_constant_folding=True, input_names=ins, output_names=outs, dynamic_axes=axes)
         log(f"sam2.1_tiny_video/{name}.onnx: exported in {time.time() - t0:.0f} s")
     write_contracts(folder)
 

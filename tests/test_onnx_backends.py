@@ -2,7 +2,14 @@
 
 Model weights cannot be downloaded, so the tests build small ONNX graphs with the exact
 input/output names, shapes (symbolic where the real exports are) and dtypes of the real
-exports. They compute something real: the encoders average the normalised colour over
+exports. The graphs of the real exports (SAM ViT-B by samexporter, SAM 2.1 tiny's image
+predictor by samexporter, its four video modules in sam2-onnx-cpp's split) are declared with
+exactly the inputs and outputs recorded from those exports (tests/data/onnx_contracts.json,
+written from the contract.json files of scripts/export_reference_graphs.py): names, order,
+dtypes, fixed sizes and the exporters' symbolic axis names. Where the real graph is stricter
+than its declaration, the stand-in is too: samexporter's SAM 2 decoder declares a free
+num_labels axis but runs one prompt per call, and the real memory attention needs one
+memory_pos_embed row per memory token, object-pointer tokens included. They compute something real: the encoders average the normalised colour over
 16 (4, 8) px patches; the decoders' logits say "same colour as around the prompt, within a
 disc (or box) around it", their IoU prediction is how much of that colour region the disc
 keeps; the SAM 2 memory encoder stores the object's colour and where its mask was, the
@@ -12,6 +19,7 @@ video decoder, without a prompt, segments them. Real onnxruntime sessions run th
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +32,8 @@ from vista_core.params import TrackingParams
 from vista_core.frontend.classical import Frame
 
 F32 = TensorProto.FLOAT
+CONTRACTS = json.loads((Path(__file__).parent / "data" / "onnx_contracts.json").read_text())["graphs"]
+_ONNX_TYPES = {"tensor(float)": F32, "tensor(int32)": TensorProto.INT32, "tensor(int64)": TensorProto.INT64}
 S = 1024                 # the models' input square
 H, W = 96, 128           # test images
 
@@ -62,7 +72,18 @@ class G:
         self.nodes.append(helper.make_node("Identity", [src], [name]))
         self.outputs.append(helper.make_tensor_value_info(name, dtype, shape))
 
-    def save(self, path: Path) -> Path:
+    def declare_as(self, contract: dict) -> None:
+        """Declare the inputs and outputs exactly as a real export's recorded ``contract``."""
+        for kind in ("inputs", "outputs"):
+            have = [v.name for v in getattr(self, kind)]
+            want = [t["name"] for t in contract[kind]]
+            assert sorted(have) == sorted(want), f"{self.name} {kind} {have} are not the export's {want}"
+            setattr(self, kind, [helper.make_tensor_value_info(t["name"], _ONNX_TYPES[t["dtype"]], t["shape"])
+                                 for t in contract[kind]])
+
+    def save(self, path: Path, contract: dict | None = None) -> Path:
+        if contract is not None:
+            self.declare_as(contract)
         graph = helper.make_graph(self.nodes, self.name, self.inputs, self.outputs, self.inits)
         model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
         model.ir_version = 8
@@ -174,7 +195,7 @@ def dense_mask_term(g: G, logits: str, mask_input: str, has_mask: str, cells: in
 # SAM (segment-anything) stand-ins
 
 
-def sam1_encoder(path: Path, hwc: bool = False) -> Path:
+def sam1_encoder(path: Path, hwc: bool = False, contract: dict | None = None) -> Path:
     g = G("sam1_encoder")
     if hwc:   # samexporter --use-preprocess: HWC RGB 0-255, model normalises and pads
         x = g.input("input_image", ["image_height", "image_width", 3])
@@ -184,13 +205,15 @@ def sam1_encoder(path: Path, hwc: bool = False) -> Path:
         pad_hw = g.sub(g.i64([S, S]), g.slice(shp, [1], [3], [0]))
         x = g.op("Pad", x, g.op("Concat", g.i64([0, 0, 0, 0]), pad_hw, axis=0))
         x = g.op("Unsqueeze", x, g.i64([0]))
+    elif contract is not None:   # samexporter: "input_image" [1, 3, 1024, 1024]
+        x = g.input("input_image", [1, 3, S, S])
     else:     # segment-anything export_onnx_model.py: "x" with a dynamic batch
         x = g.input("x", ["batch", 3, S, S])
     g.output(g.conv_colour(g.pool(x, 16), 256), "image_embeddings", ["batch", 256, 64, 64] if not hwc else [1, 256, 64, 64])
-    return g.save(path)
+    return g.save(path, contract)
 
 
-def sam1_decoder(path: Path, batch_symbolic: bool = False) -> Path:
+def sam1_decoder(path: Path, batch_symbolic: bool = False, contract: dict | None = None) -> Path:
     """SamOnnxModel: 4 masks (token 0 single-mask, 1-3 multimask), SAM's mask post-processing."""
     g = G("sam1_decoder")
     b = "num_labels" if batch_symbolic else 1
@@ -214,21 +237,21 @@ def sam1_decoder(path: Path, batch_symbolic: bool = False) -> Path:
     g.output(masks, "masks", [b, 4, "H", "W"])
     g.output(iou, "iou_predictions", [b, 4])
     g.output(low, "low_res_masks", [b, 4, 256, 256])
-    return g.save(path)
+    return g.save(path, contract)
 
 
 # ---------------------------------------------------------------------------------------
 # SAM 2 image predictor stand-ins (samexporter export_sam2.py)
 
 
-def sam2_image_encoder(path: Path) -> Path:
+def sam2_image_encoder(path: Path, contract: dict | None = None) -> Path:
     g = G("sam2_encoder")
     x = g.input("image", [1, 3, S, S])
     emb = g.add(g.conv_colour(g.pool(x, 16), 256), g.const(_no_mem_embed()))
     g.output(g.conv_colour(g.pool(x, 4), 32), "high_res_feats_0", [1, 32, 256, 256])
     g.output(g.conv_colour(g.pool(x, 8), 64), "high_res_feats_1", [1, 64, 128, 128])
     g.output(emb, "image_embed", [1, 256, 64, 64])
-    return g.save(path)
+    return g.save(path, contract)
 
 
 def _no_mem_embed() -> np.ndarray:
@@ -237,7 +260,8 @@ def _no_mem_embed() -> np.ndarray:
     return e
 
 
-def sam2_image_decoder(path: Path) -> Path:
+def sam2_image_decoder(path: Path, contract: dict | None = None) -> Path:
+    """With ``contract`` (samexporter's traced decoder): one prompt per run, whatever num_labels says."""
     g = G("sam2_decoder")
     emb = g.input("image_embed", [1, 256, 64, 64])
     g.input("high_res_feats_0", [1, 32, 256, 256])
@@ -251,16 +275,17 @@ def sam2_image_decoder(path: Path) -> Path:
     logits = dense_mask_term(g, logits, mask_input, has_mask, 128, True)
     # the no_mem_embed channel of the embedding scales the logits (1 for an encoded image)
     gain = g.op("ReduceMean", g.slice(emb, [3], [4], [1]), axes=[1, 2, 3], keepdims=0)
-    masks = g.op("Resize", g.reshape(logits, [-1, 3, 128, 128]), "", g.f([1, 1, 2, 2]), mode="linear")
+    masks = g.op("Resize", g.reshape(logits, [1 if contract else -1, 3, 128, 128]), "", g.f([1, 1, 2, 2]), mode="linear")
     g.output(g.mul(masks, gain), "masks", ["num_labels", 3, 256, 256])
     g.output(iou, "iou_predictions", ["num_labels", 3])
-    return g.save(path)
+    return g.save(path, contract)
 
 
 # ---------------------------------------------------------------------------------------
 # SAM 2 video stand-ins (sam2-onnx-cpp legacy exports; Aimol-l/SAM2Export names)
 
 TC_RECENCY = 10          # temporal-code channel the stand-in attention reads as recency
+POINTER_CHANNEL = 9      # fused-feature channel where the stand-in attention writes how many pointers it got
 SIGMA_MOVE = 0.25        # spatial prior of the attention (fraction of the image)
 GATE = 20.0
 
@@ -274,7 +299,7 @@ def _pos_grid(channels: int) -> np.ndarray:
     return p
 
 
-def video_encoder(path: Path, aimol: bool = False) -> Path:
+def video_encoder(path: Path, aimol: bool = False, contract: dict | None = None) -> Path:
     g = G("sam2_video_encoder")
     x = g.input("image" if aimol else "input", [1, 3, S, S])
     pix = g.conv_colour(g.pool(x, 16), 256)
@@ -285,10 +310,10 @@ def video_encoder(path: Path, aimol: bool = False) -> Path:
     g.output(g.conv_colour(g.pool(x, 8), 64), names[2], [1, 64, 128, 128])
     g.output(g.add(pix, g.const(_no_mem_embed())), names[3], [1, 256, 64, 64])
     g.output(g.op("Identity", g.const(_pos_grid(256))), names[4], [4096, 1, 256])
-    return g.save(path)
+    return g.save(path, contract)
 
 
-def video_decoder(path: Path, aimol: bool = False) -> Path:
+def video_decoder(path: Path, aimol: bool = False, contract: dict | None = None) -> Path:
     """Prompted: same colour as at the prompt within its disc/box. Unprompted: the cells the
     memory attention marked (channel 4 of image_embed) that have the remembered colour."""
     g = G("sam2_video_decoder")
@@ -316,10 +341,10 @@ def video_decoder(path: Path, aimol: bool = False) -> Path:
     g.output(g.op("Pad", cp, g.i64([0, 0, 0, 253])), "obj_ptr", ["num_labels", 256])
     g.output(mfm, "mask_for_mem", ["num_labels", 1, S, S])
     g.output(pred, "pred_mask", ["num_labels", 1, 256, 256])
-    return g.save(path)
+    return g.save(path, contract)
 
 
-def video_memory_encoder(path: Path) -> Path:
+def video_memory_encoder(path: Path, contract: dict | None = None) -> Path:
     """Memory: the colour where the mask is (channels 0-2) and the mask (channel 3)."""
     g = G("sam2_memory_encoder")
     mfm = g.input("mask_for_mem", [1, 1, S, S])
@@ -331,10 +356,10 @@ def video_memory_encoder(path: Path) -> Path:
     tc = np.zeros((7, 1, 1, 64), np.float32)
     tc[:6, 0, 0, TC_RECENCY] = np.arange(6)   # index 5 = the previous frame (t = 1); 6 = conditioning
     g.output(g.op("Identity", g.const(tc)), "temporal_code", [7, 1, 1, 64])
-    return g.save(path)
+    return g.save(path, contract)
 
 
-def video_memory_attention(path: Path, aimol: bool = False) -> Path:
+def video_memory_attention(path: Path, aimol: bool = False, contract: dict | None = None) -> Path:
     """Marks the cells of the remembered colour near where the object last was (channel 4),
     and writes the remembered colour (channels 5-7)."""
     g = G("sam2_memory_attention")
@@ -366,19 +391,31 @@ def video_memory_attention(path: Path, aimol: bool = False) -> Path:
     cmap = g.op("Expand", g.reshape(c_obj, [1, 3, 1, 1]), g.i64([1, 3, 64, 64]))
     zero = g.mul(g.slice(curr, [3], [4], [1]), g.f(0.0))
     fused = g.pad_channels(g.op("Concat", g.slice(curr, [0], [3], [1]), zero, lmap, cmap, axis=1), 8, 256)
-    if not aimol:   # object pointers: accepted (an empty set is passed), not used
-        fused = g.add(fused, g.mul(g.op("ReduceSum", ptrs, keepdims=0), g.f(0.0)))
+    if not aimol:
+        # as the real graph: the memory is the frames' tokens then 4 tokens of 64 per object pointer,
+        # and memory_pos_embed has one row per memory token (else the Add below fails to broadcast)
+        everything = g.op("Concat", tokens, g.reshape(ptrs, [-1, 64]), axis=0)
+        check = g.add(everything, g.reshape("memory_pos_embed", [-1, 64]))
+        fused = g.add(fused, g.mul(g.op("ReduceSum", check, keepdims=0), g.f(0.0)))
+        # the pointers reach the output: the number of pointers is written to fused channel
+        # POINTER_CHANNEL (no stand-in reads it; the test does)
+        count = g.reshape(g.op("Cast", g.slice(g.op("Shape", ptrs), [0], [1], [0]), to=F32), [1, 1, 1, 1])
+        onehot = np.zeros((1, 256, 1, 1), np.float32)
+        onehot[0, POINTER_CHANNEL] = 1.0
+        fused = g.add(fused, g.mul(count, g.const(onehot)))
     g.output(fused, "image_embed" if aimol else "fused_feat", [1, 256, 64, 64])
-    return g.save(path)
+    return g.save(path, contract)
 
 
 def sam2_video_models(folder: Path, aimol: bool = False, suffix: str = "") -> Path:
+    """The four modules; sam2-onnx-cpp's are declared as the recorded SAM 2.1 tiny export."""
     folder.mkdir(parents=True, exist_ok=True)
-    video_encoder(folder / f"image_encoder{suffix}.onnx", aimol)
-    video_decoder(folder / f"image_decoder{suffix}.onnx", aimol)
+    real = {} if aimol else CONTRACTS["sam2.1_tiny_video"]
+    video_encoder(folder / f"image_encoder{suffix}.onnx", aimol, real.get("image_encoder.onnx"))
+    video_decoder(folder / f"image_decoder{suffix}.onnx", aimol, real.get("image_decoder.onnx"))
     video_memory_attention(folder / (f"mem_attrntion{suffix}.onnx" if aimol else f"memory_attention{suffix}.onnx"),
-                           aimol)
-    video_memory_encoder(folder / f"memory_encoder{suffix}.onnx")
+                           aimol, real.get("memory_attention.onnx"))
+    video_memory_encoder(folder / f"memory_encoder{suffix}.onnx", real.get("memory_encoder.onnx"))
     return folder
 
 
@@ -408,13 +445,16 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
 @pytest.fixture(scope="module")
 def models(tmp_path_factory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("onnx")
+    sam1, sam2 = CONTRACTS["sam_vit_b"], CONTRACTS["sam2.1_tiny_image"]
     return {
-        "sam1_enc": sam1_encoder(d / "sam_vit_b_encoder.onnx"),
+        "sam1_enc": sam1_encoder(d / "sam_vit_b_encoder.onnx", contract=sam1["sam_vit_b.encoder.onnx"]),
+        "sam1_enc_x": sam1_encoder(d / "sam_vit_b_encoder_x.onnx"),
         "sam1_enc_hwc": sam1_encoder(d / "sam_vit_b_encoder_preprocess.onnx", hwc=True),
-        "sam1_dec": sam1_decoder(d / "sam_vit_b_decoder.onnx"),
+        "sam1_dec": sam1_decoder(d / "sam_vit_b_decoder.onnx", contract=sam1["sam_vit_b.decoder.onnx"]),
         "sam1_dec_batch": sam1_decoder(d / "sam_vit_b_decoder_batched.onnx", batch_symbolic=True),
-        "sam2_enc": sam2_image_encoder(d / "sam2_hiera_tiny.encoder.onnx"),
-        "sam2_dec": sam2_image_decoder(d / "sam2_hiera_tiny.decoder.onnx"),
+        "sam2_enc": sam2_image_encoder(d / "sam2_hiera_tiny.encoder.onnx", sam2["sam2.1_hiera_tiny.encoder.onnx"]),
+        "sam2_dec": sam2_image_decoder(d / "sam2_hiera_tiny.decoder.onnx", sam2["sam2.1_hiera_tiny.decoder.onnx"]),
+        "sam2_dec_batch": sam2_image_decoder(d / "sam2_hiera_tiny_batched.decoder.onnx"),
         "video": sam2_video_models(d / "sam2_tiny"),
         "video_aimol": sam2_video_models(d / "sam2_aimol", aimol=True),
         "dir": d,
@@ -444,13 +484,15 @@ def check_two_discs(seg, a, b) -> None:
     assert (seg.scores[1:] >= 0.5).all() and seg.areas[1:].tolist() == [int((seg.labels == k).sum()) for k in (1, 2)]
 
 
-@pytest.mark.parametrize("layout", ["sam1", "sam1_hwc", "sam2"])
+@pytest.mark.parametrize("layout", ["sam1", "sam1_x", "sam1_hwc", "sam2", "sam2_batch"])
 def test_segmenter_finds_the_discs(models, layout):
     from vista_core.frontend.sam import SamSegmenter
     enc, dec, name, batched = {
         "sam1": ("sam1_enc", "sam1_dec", "sam1-encoder+sam1-decoder", False),
+        "sam1_x": ("sam1_enc_x", "sam1_dec", "sam1-encoder+sam1-decoder", False),
         "sam1_hwc": ("sam1_enc_hwc", "sam1_dec", "sam1-encoder-hwc+sam1-decoder", False),
-        "sam2": ("sam2_enc", "sam2_dec", "sam2-encoder+sam2-decoder", True),
+        "sam2": ("sam2_enc", "sam2_dec", "sam2-encoder+sam2-decoder", False),   # samexporter: one prompt per run
+        "sam2_batch": ("sam2_enc", "sam2_dec_batch", "sam2-encoder+sam2-decoder", True),
     }[layout]
     s = SamSegmenter(str(models[enc]), str(models[dec]), prm())
     assert s.layout == name and s.batched == batched and s.family == layout[:4]
@@ -723,3 +765,56 @@ def test_tracker_end_to_end(models):
         green_ids.add(gid)
     assert len(red_ids) == 1 and len(green_ids) == 1 and red_ids != green_ids
     assert tracker.timing["frames"] == 5
+
+
+# ---------------------------------------------------------------------------------------
+# the real exports' contracts
+
+
+def test_stand_ins_are_declared_as_the_real_exports(models):
+    """What onnxruntime reports of each stand-in's inputs is what it reported of the real export;
+    outputs: the same names, order, dtypes, ranks and fixed sizes (onnxruntime reports a size its
+    shape inference finds in place of an exporter's symbolic name)."""
+    import onnxruntime as ort
+    files = {("sam_vit_b", "sam_vit_b.encoder.onnx"): models["sam1_enc"],
+             ("sam_vit_b", "sam_vit_b.decoder.onnx"): models["sam1_dec"],
+             ("sam2.1_tiny_image", "sam2.1_hiera_tiny.encoder.onnx"): models["sam2_enc"],
+             ("sam2.1_tiny_image", "sam2.1_hiera_tiny.decoder.onnx"): models["sam2_dec"],
+             **{("sam2.1_tiny_video", n): models["video"] / n for n in CONTRACTS["sam2.1_tiny_video"]}}
+    assert len(files) == sum(len(v) for v in CONTRACTS.values())
+    for (graph_set, name), path in files.items():
+        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        want = CONTRACTS[graph_set][name]
+        assert [{"name": t.name, "dtype": t.type, "shape": list(t.shape)} for t in sess.get_inputs()] == \
+            want["inputs"], (graph_set, name)
+        got = sess.get_outputs()
+        assert [(t.name, t.type, len(t.shape)) for t in got] == \
+            [(t["name"], t["dtype"], len(t["shape"])) for t in want["outputs"]], (graph_set, name)
+        for t, w in zip(got, want["outputs"]):
+            assert all(g == d for g, d in zip(t.shape, w["shape"]) if isinstance(d, int)), (name, t.name, t.shape)
+
+
+@pytest.mark.parametrize("prompt, first", [("box", 1), ("mask", 0)])
+def test_propagator_passes_object_pointers(models, prompt, first):
+    """memory_0 carries the prompted frame's pointer (box, point; a mask prompt runs no decoder)
+    and one per propagated frame, with their memory_pos_embed rows (the stand-in, like the real
+    graph, fails without them)."""
+    from vista_core.frontend.sam2 import MAX_OBJECT_POINTERS, Sam2Propagator
+    p = Sam2Propagator(str(models["video"]), prm(prompt=prompt))
+    assert p.use_pointers and p.pointer_dim == 256
+    frames = moving_frames()
+    labels = np.where(frames[0][1], 5, 0).astype(np.int32)
+    p.start(Frame(frames[0][0]), labels)
+    counts = []
+    for rgb, red, _ in frames[1:]:
+        enc = p._encode(Frame(rgb))
+        counts.append(float(p._attend(enc, p._tracks[5])[0, POINTER_CHANNEL].mean()))
+        labels = p.step(Frame(rgb), labels)
+        assert iou(labels == 5, red) > 0.75
+    assert counts == [float(first + k) for k in range(len(frames) - 1)]
+    track = p._tracks[5]
+    for _ in range(2 * MAX_OBJECT_POINTERS):
+        track.ptrs.appendleft(np.ones((1, 256), np.float32))
+    mem0, pos = p._pointers(track, 64)   # SAM 2: the prompted frame's and up to 15 recent frames' pointers
+    n = MAX_OBJECT_POINTERS - 1 + first
+    assert mem0.shape == (n, 256) and pos.shape == (4 * n, 1, 64) and not pos.any()

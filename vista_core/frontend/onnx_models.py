@@ -55,8 +55,24 @@ def default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def open_session(path: str | os.PathLike, param: str, what: str) -> "onnxruntime.InferenceSession":
-    """A CPU inference session for ``path``; ``param`` names the setting, ``what`` the model."""
+# ``execution_provider`` values -> onnxruntime providers (CPU is always the fallback)
+PROVIDERS = {"cpu": ["CPUExecutionProvider"],
+             "cuda": ["CUDAExecutionProvider", "CPUExecutionProvider"],            # pip install onnxruntime-gpu
+             "tensorrt": ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"],
+             "directml": ["DmlExecutionProvider", "CPUExecutionProvider"],         # onnxruntime-directml
+             "coreml": ["CoreMLExecutionProvider", "CPUExecutionProvider"],
+             "openvino": ["OpenVINOExecutionProvider", "CPUExecutionProvider"]}   # onnxruntime-openvino
+OPTIMIZATION_LEVELS = ("disabled", "basic", "extended", "all")
+
+
+def open_session(path: str | os.PathLike, param: str, what: str, provider: str = "cpu", *,
+                 threads: int | None = None, optimization: str = "all",
+                 mem_arena: bool = True) -> "onnxruntime.InferenceSession":
+    """An inference session for ``path``; ``param`` names the setting, ``what`` the model.
+
+    ``provider`` is a key of ``PROVIDERS`` (CPU by default); ``threads`` the intra-op threads
+    (default ``default_threads()``), ``optimization`` onnxruntime's graph optimisation level and
+    ``mem_arena`` its CPU memory arena (``benchmarks/sam_cost.py`` measures them)."""
     if path is None or str(path).strip() == "":
         raise ModelError(f"{param} is empty: pass the {what} .onnx")
     p = Path(path).expanduser()
@@ -64,14 +80,26 @@ def open_session(path: str | os.PathLike, param: str, what: str) -> "onnxruntime
         raise ModelError(f"{param}: {p} does not exist (expected the {what} .onnx)")
     if p.is_dir():
         raise ModelError(f"{param}: {p} is a folder, not the {what} .onnx file")
+    if provider not in PROVIDERS:
+        raise ModelError(f"{param}: execution provider {provider!r} is not one of {', '.join(PROVIDERS)}")
     import onnxruntime as ort  # here, not at import: it takes a while to load and only the ONNX backends need it
+    wanted = PROVIDERS[provider]
+    if wanted[0] not in ort.get_available_providers():
+        raise ModelError(f"{param}: execution provider {provider!r} ({wanted[0]}) is not in this onnxruntime "
+                         f"(it has {', '.join(ort.get_available_providers())}); install the matching onnxruntime "
+                         "package or use cpu")
     so = ort.SessionOptions()
-    so.intra_op_num_threads = default_threads()
+    so.intra_op_num_threads = threads or default_threads()
     so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = {"disabled": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
+                                   "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+                                   "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+                                   "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL}[optimization]
+    so.enable_cpu_mem_arena = bool(mem_arena)
     so.log_severity_level = 3  # errors only: exporters' graphs warn a lot
     try:
-        return ort.InferenceSession(str(p), sess_options=so, providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(str(p), sess_options=so, providers=wanted)
     except _ort_errors() as exc:
         msg = str(exc).split("failed:", 1)[-1].strip() or type(exc).__name__
         raise ModelError(f"{param}: {p} is not a loadable ONNX model (expected the {what}): {msg}") from exc
@@ -150,12 +178,19 @@ class Bound:
     def has(self, role: str) -> bool:
         return role in self.inputs or role in self.outputs
 
-    def run(self, feeds: dict[str, np.ndarray], outputs: list[str] | None = None) -> dict[str, np.ndarray]:
-        """Run with feeds by role; returns the requested output roles (default: all matched)."""
+    def run(self, feeds: dict[str, np.ndarray], outputs: list[str] | None = None,
+            quiet: bool = False) -> dict[str, np.ndarray]:
+        """Run with feeds by role; returns the requested output roles (default: all matched).
+        ``quiet``: onnxruntime logs nothing, not even a failing run (for probes)."""
         roles = [r for r in (outputs or list(self.outputs)) if r in self.outputs]
         feed = {self.inputs[r]: np.ascontiguousarray(v, dtype=self.input_dtypes[r]) for r, v in feeds.items()
                 if r in self.inputs}
-        vals = self.session.run([self.outputs[r] for r in roles], feed)
+        options = None
+        if quiet:
+            import onnxruntime as ort
+            options = ort.RunOptions()
+            options.log_severity_level = 4
+        vals = self.session.run([self.outputs[r] for r in roles], feed, options)
         return dict(zip(roles, vals))
 
 
@@ -227,9 +262,10 @@ def bind(session: "onnxruntime.InferenceSession", path: str | os.PathLike, layou
                      f"  Supported layouts (expected inputs name [shape] dtype):\n" + "\n".join(reasons))
 
 
-def open_bound(path: str | os.PathLike, layouts: list[Layout], what: str, param: str) -> Bound:
+def open_bound(path: str | os.PathLike, layouts: list[Layout], what: str, param: str, provider: str = "cpu",
+               **session_options: Any) -> Bound:
     """``open_session`` then ``bind``."""
-    return bind(open_session(path, param, what), path, layouts, what, param)
+    return bind(open_session(path, param, what, provider, **session_options), path, layouts, what, param)
 
 
 def static_dim(shape: tuple, axis: int, default: int) -> int:
@@ -275,5 +311,5 @@ def normalise(rgb: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["ModelError", "Tensor", "Layout", "Bound", "open_session", "bind", "open_bound", "describe_session",
+__all__ = ["ModelError", "Tensor", "Layout", "Bound", "PROVIDERS", "OPTIMIZATION_LEVELS", "open_session", "bind", "open_bound", "describe_session",
            "default_threads", "static_dim", "is_symbolic", "resize_rgb", "normalise", "PIXEL_MEAN", "PIXEL_STD"]

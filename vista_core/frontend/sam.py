@@ -56,8 +56,8 @@ import numpy as np
 
 from vista_core.frontend.classical import grid_prompts
 from vista_core.frontend.frames import Frame, Segmentation
-from vista_core.frontend.onnx_models import (Layout, ModelError, Tensor, is_symbolic, normalise, open_bound, resize_rgb,
-                                             rgb_uint8, static_dim)
+from vista_core.frontend.onnx_models import (PROVIDERS, Layout, ModelError, Tensor, _ort_errors, is_symbolic, normalise,
+                                             open_bound, resize_rgb, rgb_uint8, static_dim)
 from vista_core.params import ParamSection, TrackingParams, VistaParams, param
 
 PRED_IOU_THRESHOLD = {"sam1": 0.88, "sam2": 0.8}   # SamAutomaticMaskGenerator / SAM2AutomaticMaskGenerator
@@ -202,6 +202,9 @@ class SamParams(ParamSection):
                                                       "mask generator: 0.88)", 0.0, 1.0)
     pred_iou_threshold_sam2: float = param(0.8, "", "IoU", "the same for SAM 2 image models (SAM 2's generator: 0.8)",
                                            0.0, 1.0)
+    execution_provider: str = param("cpu", "", "", "onnxruntime execution provider: cpu (default), cuda "
+                                                 "(onnxruntime-gpu), tensorrt, directml, coreml, openvino",
+                                    choices=tuple(PROVIDERS))
 
 
 class SamSegmenter:
@@ -212,10 +215,12 @@ class SamSegmenter:
 
     def __init__(self, encoder_path: str, decoder_path: str, prm: TrackingParams, *,
                  pred_iou_threshold: float | None = None, batch_size: int | None = None,
-                 family_thresholds: dict[str, float] | None = None):
+                 family_thresholds: dict[str, float] | None = None, provider: str = "cpu", **session_options):
         self.prm = prm
-        self.encoder = open_bound(encoder_path, ENCODER_LAYOUTS, "SAM image encoder", "sam.encoder")
-        self.decoder = open_bound(decoder_path, DECODER_LAYOUTS, "SAM prompt/mask decoder", "sam.decoder")
+        self.encoder = open_bound(encoder_path, ENCODER_LAYOUTS, "SAM image encoder", "sam.encoder", provider,
+                                  **session_options)
+        self.decoder = open_bound(decoder_path, DECODER_LAYOUTS, "SAM prompt/mask decoder", "sam.decoder", provider,
+                                  **session_options)
         fe, fd = self.encoder.layout.family, self.decoder.layout.family
         if fe != fd:
             raise ModelError(f"sam.encoder {encoder_path} is a {fe} encoder ({self.encoder.layout.name}) but "
@@ -230,7 +235,9 @@ class SamSegmenter:
             self.input_size = static_dim(self.encoder.input_shapes["image"], 2, 1024)
         thresholds = {**PRED_IOU_THRESHOLD, **(family_thresholds or {})}
         self.pred_iou_threshold = thresholds[fe] if pred_iou_threshold is None else float(pred_iou_threshold)
-        self.batched = is_symbolic(self.decoder.input_shapes["coords"], 0)
+        # a free batch axis is only a declaration: samexporter's traced SAM 2 decoder declares
+        # num_labels but fixes batch 1 in its reshapes, so two prompts are tried once here
+        self.batched = is_symbolic(self.decoder.input_shapes["coords"], 0) and self._runs_batches()
         self.batch_size = max(1, int(batch_size or POINTS_PER_BATCH)) if self.batched else 1
         self.last_stats: dict[str, int] = {}
         self._maps: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
@@ -239,7 +246,19 @@ class SamSegmenter:
     def from_params(cls, params: VistaParams) -> "SamSegmenter":
         own = params.backend("sam")
         return cls(own.encoder, own.decoder, params.tracking,
-                   family_thresholds={"sam1": own.pred_iou_threshold, "sam2": own.pred_iou_threshold_sam2})
+                   family_thresholds={"sam1": own.pred_iou_threshold, "sam2": own.pred_iou_threshold_sam2},
+                   provider=own.execution_provider)
+
+    def _runs_batches(self) -> bool:
+        """True when the decoder runs a batch of two prompts (on zero features)."""
+        feats = {r: np.zeros(tuple(static_dim(self.decoder.input_shapes[r], i, 1)
+                                   for i in range(len(self.decoder.input_shapes[r]))), np.float32)
+                 for r in ("embed", "hr0", "hr1") if r in self.decoder.inputs}
+        try:
+            iou, _ = self._decode(feats, np.full((2, 2), self.input_size / 2), self.input_size, self.input_size, quiet=True)
+        except _ort_errors():
+            return False
+        return iou.shape[0] == 2
 
     # ---------------------------------------------------------------- encoder
     def _encode(self, rgb: np.ndarray) -> tuple[dict[str, np.ndarray], int, int]:
@@ -270,7 +289,8 @@ class SamSegmenter:
             per_prompt = 4 * n_masks * (self.input_size // 4) ** 2
         return int(max(1, min(self.batch_size, BATCH_MEMORY // max(per_prompt, 1))))
 
-    def _decode(self, feats: dict[str, np.ndarray], pts: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    def _decode(self, feats: dict[str, np.ndarray], pts: np.ndarray, h: int, w: int,
+                quiet: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(iou (B, M), mask logits (B, M, h', w')) for prompts ``pts`` (B, 2) in model coordinates."""
         b = len(pts)
         if self.family == "sam1":   # SamOnnxModel does not pad: add SAM's padding point
@@ -287,7 +307,7 @@ class SamSegmenter:
                  "has_mask": np.zeros(b if is_symbolic(self.decoder.input_shapes["has_mask"], 0) else 1),
                  "orig_size": np.array([h, w])}
         feeds.update({r: feats[r] for r in ("embed", "hr0", "hr1") if r in feats})
-        out = self.decoder.run(feeds, ["iou", "low_res" if self.decoder.has("low_res") else "masks"])
+        out = self.decoder.run(feeds, ["iou", "low_res" if self.decoder.has("low_res") else "masks"], quiet)
         iou = out["iou"]
         masks = out.get("low_res", out.get("masks"))
         iou = iou.reshape(b, -1)

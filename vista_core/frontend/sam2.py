@@ -85,7 +85,8 @@ import cv2
 import numpy as np
 
 from vista_core.frontend.frames import Frame
-from vista_core.frontend.onnx_models import Layout, ModelError, Tensor, normalise, open_bound, resize_rgb, rgb_uint8, static_dim
+from vista_core.frontend.onnx_models import (PROVIDERS, Layout, ModelError, Tensor, normalise, open_bound, resize_rgb,
+                                             rgb_uint8, static_dim)
 from vista_core.params import ParamSection, TrackingParams, VistaParams, param
 
 PARAM = "sam2.models"
@@ -205,6 +206,9 @@ class Sam2Params(ParamSection):
                                         "mask_decoder .onnx files (sam2-onnx-cpp exports)")
     max_recent: int = param(MAX_RECENT, "", "frames", "recent frames kept in the memory bank besides the conditioning "
                                                      "frame (SAM 2: num_maskmem = 7)", 0, 64)
+    execution_provider: str = param("cpu", "", "", "onnxruntime execution provider: cpu (default), cuda "
+                                                 "(onnxruntime-gpu), tensorrt, directml, coreml, openvino",
+                                    choices=tuple(PROVIDERS))
 
 
 class Sam2Propagator:
@@ -213,17 +217,21 @@ class Sam2Propagator:
     name: ClassVar[str] = "sam2"
     Params: ClassVar[type] = Sam2Params
 
-    def __init__(self, model_dir: str, prm: TrackingParams, *, max_recent: int = MAX_RECENT):
+    def __init__(self, model_dir: str, prm: TrackingParams, *, max_recent: int = MAX_RECENT, provider: str = "cpu",
+                 **session_options):
         if prm.prompt not in ("mask", "box", "point"):
             raise ValueError(f"unknown prompt {prm.prompt!r}")
         self.prm = prm
         paths = find_models(model_dir)
         self.paths = paths
-        self.encoder = open_bound(paths["image_encoder"], [ENCODER_LAYOUT], "SAM 2 image encoder", PARAM)
-        self.decoder = open_bound(paths["mask_decoder"], [DECODER_LAYOUT], "SAM 2 mask decoder", PARAM)
-        self.attention = open_bound(paths["memory_attention"], ATTENTION_LAYOUTS, "SAM 2 memory attention", PARAM)
-        self.memory_encoder = open_bound(paths["memory_encoder"], [MEMORY_ENCODER_LAYOUT], "SAM 2 memory encoder",
-                                         PARAM)
+
+        def bound(role: str, layouts: list[Layout], what: str):
+            return open_bound(paths[role], layouts, what, PARAM, provider, **session_options)
+
+        self.encoder = bound("image_encoder", [ENCODER_LAYOUT], "SAM 2 image encoder")
+        self.decoder = bound("mask_decoder", [DECODER_LAYOUT], "SAM 2 mask decoder")
+        self.attention = bound("memory_attention", ATTENTION_LAYOUTS, "SAM 2 memory attention")
+        self.memory_encoder = bound("memory_encoder", [MEMORY_ENCODER_LAYOUT], "SAM 2 memory encoder")
         self.input_size = static_dim(self.encoder.input_shapes["image"], 2, 1024)
         self.pointer_dim = static_dim(self.attention.input_shapes.get("ptrs", ()), 1, 256)
         # object pointers go to memory attention when it takes them (memory_0) and the decoder makes them
@@ -237,7 +245,7 @@ class Sam2Propagator:
     @classmethod
     def from_params(cls, params: VistaParams) -> "Sam2Propagator":
         own = params.backend("sam2")
-        return cls(own.models, params.tracking, max_recent=own.max_recent)
+        return cls(own.models, params.tracking, max_recent=own.max_recent, provider=own.execution_provider)
 
     # ---------------------------------------------------------------- models
     def _encode(self, frame: Frame) -> _Encoded:
