@@ -118,7 +118,8 @@ def write_contracts(folder: Path) -> None:
 
 
 # ------------------------------------------------------------------------ SAM (samexporter)
-def export_sam1(out: Path, tmp: Path, name: str, depth: int, global_attn: list[int], log) -> None:
+def export_sam1(out: Path, tmp: Path, name: str, depth: int, global_attn: list[int], log,
+                checkpoint: Path | None = None) -> None:
     import torch
     from segment_anything import build_sam as sa_build
     from segment_anything import sam_model_registry
@@ -126,10 +127,12 @@ def export_sam1(out: Path, tmp: Path, name: str, depth: int, global_attn: list[i
     if model_type not in sam_model_registry:   # the official builder, fewer blocks
         sam_model_registry[model_type] = partial(sa_build._build_sam, encoder_embed_dim=768, encoder_depth=depth,
                                                  encoder_num_heads=12, encoder_global_attn_indexes=global_attn)
-    torch.manual_seed(SEED)
-    sam = sam_model_registry[model_type](checkpoint=None)
-    ckpt = tmp / f"{name}.pth"
-    torch.save(sam.state_dict(), ckpt)
+    ckpt = checkpoint
+    if ckpt is None:   # random weights, saved as a checkpoint the exporter loads like a real one
+        torch.manual_seed(SEED)
+        sam = sam_model_registry[model_type](checkpoint=None)
+        ckpt = tmp / f"{name}.pth"
+        torch.save(sam.state_dict(), ckpt)
     from samexporter import export_decoder, export_encoder
     folder = out / name
     folder.mkdir(parents=True, exist_ok=True)
@@ -146,19 +149,21 @@ def export_sam1(out: Path, tmp: Path, name: str, depth: int, global_attn: list[i
 SAM2_CONFIG = "configs/sam2.1/sam2.1_hiera_t.yaml"
 
 
-def build_sam2_tiny():
+def build_sam2_tiny(checkpoint: Path | None = None):
+    """SAM 2.1 Hiera-tiny: random weights (seeded), or those of ``checkpoint``."""
     import torch
     from sam2.build_sam import build_sam2
     torch.manual_seed(SEED)
-    return build_sam2(SAM2_CONFIG, ckpt_path=None, device="cpu", mode="eval")
+    return build_sam2(SAM2_CONFIG, ckpt_path=str(checkpoint) if checkpoint else None, device="cpu", mode="eval")
 
 
-def export_sam2_image(out: Path, tmp: Path, log) -> None:
-    """samexporter's own command, on a checkpoint of random weights."""
+def export_sam2_image(out: Path, tmp: Path, log, checkpoint: Path | None = None) -> None:
+    """samexporter's own command, on ``checkpoint`` or a checkpoint of random weights."""
     import torch
-    model = build_sam2_tiny()
-    ckpt = tmp / "sam2.1_hiera_tiny.pt"
-    torch.save({"model": model.state_dict()}, ckpt)
+    ckpt = checkpoint
+    if ckpt is None:
+        ckpt = tmp / "sam2.1_hiera_tiny.pt"
+        torch.save({"model": build_sam2_tiny().state_dict()}, ckpt)
     folder = out / "sam2.1_tiny_image"
     folder.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "samexporter.export_sam2", "--checkpoint", str(ckpt), "--model_type",
@@ -284,10 +289,10 @@ def real_rope(model) -> None:
             m.forward = _types.MethodType(_rope_forward_real, m)
 
 
-def export_sam2_video(out: Path, log, only: tuple[str, ...] = ()) -> None:
+def export_sam2_video(out: Path, log, only: tuple[str, ...] = (), checkpoint: Path | None = None) -> None:
     import torch
     from torch.export import Dim
-    model = build_sam2_tiny()
+    model = build_sam2_tiny(checkpoint)
     enc, dec, att, menc = (m.eval() for m in video_modules(model))
     if not only or "memory_attention" in only:   # check the real-valued rotary encoding against SAM 2's own
         torch.manual_seed(SEED)
@@ -346,6 +351,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, type=Path, help="folder for the graph sets (outside the repository)")
     ap.add_argument("--only", nargs="*", choices=["sam_vit_b", "sam_vit_b4", "sam2_image", "sam2_video"],
                     help="export only these sets (default: all)")
+    ap.add_argument("--sam-checkpoint", type=Path, help="SAM ViT-B weights (sam_vit_b_01ec64.pth) instead of random "
+                                                        "ones, for sam_vit_b")
+    ap.add_argument("--sam2-checkpoint", type=Path, help="SAM 2.1 Hiera-tiny weights (sam2.1_hiera_tiny.pt) instead "
+                                                         "of random ones, for sam2_image and sam2_video")
     args = ap.parse_args(argv)
     out = args.out.expanduser().resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -360,13 +369,13 @@ def main(argv: list[str] | None = None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="vista-export-"))
     try:
         if "sam_vit_b" in todo:
-            export_sam1(out, tmp, "sam_vit_b", 12, [2, 5, 8, 11], log)
+            export_sam1(out, tmp, "sam_vit_b", 12, [2, 5, 8, 11], log, args.sam_checkpoint)
         if "sam_vit_b4" in todo:
             export_sam1(out, tmp, "sam_vit_b4", 4, [1, 3], log)
         if "sam2_image" in todo:
-            export_sam2_image(out, tmp, log)
+            export_sam2_image(out, tmp, log, args.sam2_checkpoint)
         if "sam2_video" in todo:
-            export_sam2_video(out, log)
+            export_sam2_video(out, log, checkpoint=args.sam2_checkpoint)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     versions = {}
@@ -378,8 +387,9 @@ def main(argv: list[str] | None = None) -> int:
             versions[dist] = f"unknown ({type(exc).__name__})"
     prov_path = out / "provenance.json"
     prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
-    prov.update({"command": " ".join([Path(sys.executable).name, *sys.argv]), "seed": SEED, "opset": OPSET,
-                 "weights": "random (torch.manual_seed(seed) before each build)", "python": platform.python_version(),
+    prov.update({"command": " ".join([Path(sys.executable).name, *sys.argv]), "opset": OPSET,
+                 "weights": {"sam_vit_b": str(args.sam_checkpoint or "random"),
+                             "sam2.1": str(args.sam2_checkpoint or "random"), "seed of random weights": SEED}, "python": platform.python_version(),
                  "versions": versions, "import_notes": notes,
                  "sets": sorted(p.name for p in out.iterdir() if (p / "contract.json").exists())})
     prov_path.write_text(json.dumps(prov, indent=1) + "\n")
