@@ -33,8 +33,9 @@ the same family. Supported layouts (input names exact unless marked *any name*):
   [num_labels, 3]. The model appends the padding point itself.
 
 The decoder runs in batches of prompts (SAM's 64 points per batch, fewer if a batch's
-masks would exceed ~512 MB) when the first axis of ``point_coords`` is symbolic, else one
-prompt per run. Post-processing follows SAM's automatic mask generator: a grid of point
+masks would exceed ~512 MB) when the first axis of ``point_coords`` is symbolic and a batch of
+two prompts runs when the segmenter loads (samexporter's traced SAM 2 decoder declares a free
+``num_labels`` but fixes batch 1 inside), else one prompt per run. Post-processing follows SAM's automatic mask generator: a grid of point
 prompts (``segmentation.grid_prompts``), masks kept when the predicted IoU is at least
 0.88 (SAM; 0.8 for SAM 2, their generators' defaults) and the stability score - the IoU of
 the mask thresholded at logit +1 and at -1 - reaches ``prm.stability_threshold``, area

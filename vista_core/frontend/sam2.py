@@ -70,8 +70,11 @@ Uncertain points, decided by the best evidence found: on a prompted frame the de
 ``current_vision_feat`` (backbone features + ``no_mem_embed``, as in SAM 2 and Aimol-l's
 runtime; sam2-onnx-cpp's demo passes ``image_embeddings``); the memory encoder gets the raw
 ``image_embeddings`` (SAM 2 and sam2-onnx-cpp's C++ runtime; its Python demo passes the fused
-features); no object pointers are passed (``memory_0`` empty, as sam2-onnx-cpp's runtimes do
-for this export, while SAM 2 attends to up to 16 of them).
+features). Object pointers: when memory attention takes ``memory_0`` and the decoder gives
+``obj_ptr``, the prompted frame's pointer (box and point prompts; a mask prompt runs no decoder)
+and those of the 15 most recent frames go to ``memory_0``, newest first, as SAM 2's up to 16; the
+graph appends each as 256 / 64 = 4 memory tokens, so ``memory_pos_embed`` gets 4 rows per pointer,
+zeros (SAM 2.1's pointer positions come from ``obj_ptr_tpos_proj``, which no exported module holds).
 """
 
 from __future__ import annotations
