@@ -818,3 +818,23 @@ def test_propagator_passes_object_pointers(models, prompt, first):
     mem0, pos = p._pointers(track, 64)   # SAM 2: the prompted frame's and up to 15 recent frames' pointers
     n = MAX_OBJECT_POINTERS - 1 + first
     assert mem0.shape == (n, 256) and pos.shape == (4 * n, 1, 64) and not pos.any()
+
+
+def test_execution_provider(models):
+    """CPU is the default; a provider this onnxruntime lacks is a clear ModelError, an unknown
+    name a parameter error."""
+    import onnxruntime as ort
+    from vista_core.errors import VistaError
+    from vista_core.frontend.sam import SamSegmenter
+    from vista_core.frontend.sam2 import Sam2Propagator
+    from vista_core.params import VistaParams
+    seg = SamSegmenter(str(models["sam1_enc"]), str(models["sam1_dec"]), prm())
+    assert seg.encoder.session.get_providers() == ["CPUExecutionProvider"]
+    assert VistaParams().backend("sam").execution_provider == VistaParams().backend("sam2").execution_provider == "cpu"
+    if "CUDAExecutionProvider" not in ort.get_available_providers():
+        with pytest.raises(ModelError, match="sam.encoder: execution provider 'cuda' .* is not in this onnxruntime"):
+            SamSegmenter(str(models["sam1_enc"]), str(models["sam1_dec"]), prm(), provider="cuda")
+        with pytest.raises(ModelError, match="sam2.models: execution provider 'cuda'"):
+            Sam2Propagator(str(models["video"]), prm(), provider="cuda")
+    with pytest.raises(VistaError, match="execution_provider"):
+        VistaParams().replace(sam={"execution_provider": "gpu"})
