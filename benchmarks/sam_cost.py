@@ -94,7 +94,7 @@ def bench_sam(folder: Path, rgb: np.ndarray, repeats: int) -> dict:
     return {"layout": seg.layout, "load_s": load_s, "encoder": encoder,
             "grid_1024": {"ms": per_run * runs_total, "prompts_per_run": step, "runs": runs_total,
                           "scaled_from": f"{runs_timed} of {runs_total} runs", "ms_per_run": per_run},
-            "rss_after_load_mb": None if base != base else rss_mb() - base, "peak_rss_mb": peak_mb()}
+            "rss_growth_mb": rss_mb() - base, "peak_rss_mb": peak_mb()}
 
 
 def bench_video(folder: Path, rgb: np.ndarray, repeats: int) -> dict:
@@ -142,7 +142,7 @@ def bench_video(folder: Path, rgb: np.ndarray, repeats: int) -> dict:
         "memory_bank": f"{1 + prop._n_recent()} frames, {MAX_OBJECT_POINTERS} object pointers"},
         "step": steps, "measured_step_10_objects": {"ms": real10, "objects_after": len(np.unique(out)) - 1,
                                                     "memory_bank": "2 frames, 1 pointer"},
-        "rss_after_load_mb": rss_mb() - base, "peak_rss_mb": peak_mb()}
+        "rss_growth_mb": rss_mb() - base, "peak_rss_mb": peak_mb()}
 
 
 def bench_default(frames: list[Path]) -> dict:
