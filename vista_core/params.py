@@ -328,6 +328,10 @@ class ClassicalParams(ParamSection):
     smoothing_sigma: float = param(1.2, "", "px", "Gaussian smoothing before the gradient", 0.0, 100.0)
 
 
+# onnxruntime execution providers by name (frontend/onnx_models.PROVIDERS maps each to its provider list)
+EXECUTION_PROVIDERS = ("cpu", "cuda", "tensorrt", "directml", "coreml", "openvino")
+
+
 @dataclass(frozen=True)
 class SamParams(ParamSection):
     """The SAM / SAM 2 segmenter (ONNX files; no weights ship with VISTA)."""
@@ -339,6 +343,9 @@ class SamParams(ParamSection):
                                                       "mask generator: 0.88)", 0.0, 1.0)
     pred_iou_threshold_sam2: float = param(0.8, "", "IoU", "the same for SAM 2 image models (SAM 2's generator: 0.8)",
                                            0.0, 1.0)
+    execution_provider: str = param("cpu", "", "", "onnxruntime execution provider: cpu (default), cuda "
+                                                 "(onnxruntime-gpu), tensorrt, directml, coreml, openvino",
+                                    choices=EXECUTION_PROVIDERS)
 
 
 @dataclass(frozen=True)
@@ -359,6 +366,9 @@ class Sam2Params(ParamSection):
                                         "mask_decoder .onnx files (sam2-onnx-cpp exports)")
     max_recent: int = param(6, "", "frames", "recent frames kept in the memory bank besides the conditioning "
                                              "frame (SAM 2: num_maskmem = 7)", 0, 64)
+    execution_provider: str = param("cpu", "", "", "onnxruntime execution provider: cpu (default), cuda "
+                                                 "(onnxruntime-gpu), tensorrt, directml, coreml, openvino",
+                                    choices=EXECUTION_PROVIDERS)
 
 
 # every registered backend's section class, by kind and backend name: the built-in ones, and those
