@@ -240,10 +240,10 @@ GENERATOR_CLIPPER = {"sigma": 0.05, "epsilon": 0.1, "min_pair_distance": 0.0}
 
 def clipper_case_times(n: int, repeats: int = 5, numpy_loop: bool = True) -> dict:
     """CLIPPER affinity + solve on the generator's case at n, best of ``repeats``: the compiled per-pair path
-    (``engine.match_points``: its own affinity_s / solve_s split) and the numpy path (``clipper.consistency_graph``
+    (``engine.match_points``: its own affinity_s / solve_s split) and the NumPy reference (``clipper_reference.consistency_graph``
     + ``clipper.solve_graph``, whose loop is itself compiled unless ``backend="numpy"``). Checks that the paths
     select the same associations with the same score."""
-    from vista_core.matching import clipper
+    from vista_core.matching import clipper_reference as clipper
     from vista_core.matching.engine import match_points
     a, b, k = generator_case(n)
     prm = VistaParams().replace(clipper=GENERATOR_CLIPPER)
@@ -273,7 +273,7 @@ def clipper_case_times(n: int, repeats: int = 5, numpy_loop: bool = True) -> dic
            "path": "compiled per-pair path (engine.match_points: affinity_s, solve_s)",
            "affinity_ms": 1000 * min(ca), "solve_ms": 1000 * min(cs), "total_ms": 1000 * (min(ca) + min(cs)),
            "numpy_path": {"affinity_ms": 1000 * min(na), "solve_ms": 1000 * min(ns), "total_ms": 1000 * (min(na) + min(ns)),
-                          "note": "clipper.consistency_graph + solve_graph (its loop compiled: solve_unit)"},
+                          "note": "clipper_reference.consistency_graph + solve_graph (its loop compiled: solve_unit)"},
            "selected": int(len(nodes)), "true_inliers_selected": int(np.isin(nodes, truth).sum()),
            "compiled_equals_numpy_path": bool(np.array_equal(nodes, ref.selected) and ours.score == float(ref.score)
                                               and int(g.upper.nnz) == st.edges)}

@@ -6,7 +6,7 @@
   σ = 0.05 m, ε = 0.1 m: the reference cases' generator, ``_common.generator_case``), best of
   5, on the compiled per-pair path the search uses (``engine.match_points``: candidates and
   scores, then graph assembly, gradient ascent and rounding), with the numpy path beside it
-  for comparison (``clipper.consistency_graph`` + ``solve_graph``, and that solve with its
+  for comparison (``clipper_reference.consistency_graph`` + ``solve_graph``, and that solve with its
   loop in numpy); the two paths' selections are checked to be the same;
 - triangulation time per track and map bytes per landmark, highbay-1 nadir and oblique
   (groundtruth tracker, drift-free sequences simulated under ``--data``);

@@ -17,8 +17,8 @@ On a fixed random sample of the demo's submap pairs (``--pairs``, seed ``--seed`
   ``PairEngine.match_batch`` of the same pairs: batch wall x threads minus the sum of its
   per-pair times (the threads' start, the job counter, idle tails, the GIL). On 2 threads the
   kernel-by-kernel pass runs on 2 threads too, so contention shows in the parts.
-- the numpy path (``search.match_submaps``, the old per-pair cost, one thread): affinity
-  (``clipper.consistency_graph``), assembly (``clipper._symmetric_csc``), solve (its loop is
+- the numpy path (``clipper_reference.match_submaps``, the old per-pair cost, one thread): affinity
+  (``clipper_reference.consistency_graph``), assembly (``clipper_reference._symmetric_csc``), solve (its loop is
   compiled: ``clipper_jit.solve_unit``), rounding and transform; and, unless
   ``--no-numpy-loop``, the solve with ``backend="numpy"`` (the loop in numpy).
 - counts: associations, consistent pairs (edges), gradient evaluations, matrix entries
@@ -41,11 +41,12 @@ from pathlib import Path
 import _common
 import numpy as np
 
-from vista_core.matching import clipper
+from vista_core.matching import clipper_reference as clipper
 from vista_core.matching import engine
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
 from vista_core.matching.registration import transform_of
-from vista_core.matching.search import match_submaps, pair_inputs
+from vista_core.matching.clipper_reference import match_submaps
+from vista_core.matching.search import pair_inputs
 
 COMPILED_PARTS = ("candidates", "exp_filter", "assembly", "bound", "solve", "rounding", "transform", "other")
 NUMPY_PARTS = ("affinity", "assembly", "solve", "rounding", "transform", "other")
@@ -97,7 +98,7 @@ def compiled_split(pa: np.ndarray, pb: np.ndarray, params, skip_bounded: bool = 
 
 
 def numpy_split(pa: np.ndarray, pb: np.ndarray, params, numpy_loop: bool) -> tuple[dict, PairResult, float | None, bool]:
-    """``search.match_submaps`` on one pair, step by step as it runs (consistency graph, the solver's CSC, its
+    """``clipper_reference.match_submaps`` on one pair, step by step as it runs (consistency graph, the solver's CSC, its
     compiled loop, rounding, Arun). Returns (seconds per part, the answer, numpy-loop solve seconds, whether the
     numpy loop gave the same selection and score)."""
     c, st = params.clipper, clipper.SolverSettings()

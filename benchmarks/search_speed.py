@@ -10,7 +10,7 @@
 (b) CLIPPER affinity + solve on the reference generator's all-to-all cases at n = 50 and
     n = 100 (``_common.generator_case``, as benchmarks/backend.py makes them), best of 5 (2 with
     ``--quick``): the compiled per-pair path (``engine.match_points``) and the numpy path
-    (``clipper.consistency_graph`` + ``solve_graph``; also its loop in numpy), same selection checked.
+    (``clipper_reference.consistency_graph`` + ``solve_graph``; also its loop in numpy), same selection checked.
 (c) The solver options of ``ClipperParams`` on every pair: ``tolerance_scale`` 10 / 100 / 1000
     and ``kcore_pruning: on`` (each a ``search``), against (a); ``warm_start: on``: the pairs
     re-matched under γ + 0.1 m starting from their γ = 0.2 m solutions, through

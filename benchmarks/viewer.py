@@ -51,7 +51,7 @@ def main() -> int:
     r.seed(match, params)
     out: dict = {"benchmark": "viewer", "machine": _common.machine(), "command": _common.command(),
                  "targets": TARGETS, "pairs": int(len(match.pairs.size)),
-                 "landmarks": {"a": len(a.map), "b": len(b.map)}, "workers": r.workers}
+                 "landmarks": {"a": len(a.map), "b": len(b.map)}, "workers": r.threads(params)}
 
     def update(prm) -> float:
         t0 = time.perf_counter()
@@ -115,7 +115,7 @@ def main() -> int:
         out["full_rematch_s"] = full_s
         out["full_rematch_meets_target"] = full_s <= TARGETS["full_rematch_s"]
         out["full_rematch_pairs_computed"] = computed
-        out["full_rematch_ms_per_pair_per_core"] = 1000 * full_s * r.workers / max(1, computed)
+        out["full_rematch_ms_per_pair_per_core"] = 1000 * full_s * r.threads(params) / max(1, computed)
     r.close()
     print(f"γ change, whole search: first partial after {first if first is None else round(first, 3)} s "
           f"(target ≤ {TARGETS['first_partial_s']:.0f} s); "

@@ -10,7 +10,7 @@ from vista_core.evaluation.protocol import footprint_iou, map_accuracy, pr_curve
 from vista_core.data.geometry import make_pose, rot_z
 from vista_core.params import MappingParams, ParameterError, SubmapParams, VistaParams
 from vista_core.matching.registration import arun, transform_error
-from vista_core.matching.search import match_submaps
+from vista_core.matching.clipper_reference import match_submaps
 from vista_core.mapping.triangulation import (BEHIND, DEGENERATE, OK, REPROJECTION, TOO_FEW, dlt, triangulate_track)
 from vista_core.simulation.trajectories import camera_rotation
 

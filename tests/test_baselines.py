@@ -17,7 +17,7 @@ from vista_core.params import EvaluationParams, ParameterError, VistaParams
 from vista_core.mapping import sizes as sizes_mod
 from vista_core.matching.match_files import PAIR_KEYS, load_match, save_match
 from vista_core.matching.engine import size_similarity
-from vista_core.matching.search import match_submaps
+from vista_core.matching.clipper_reference import match_submaps
 from vista_core.simulation.trajectories import camera_rotation
 
 ORB = O.OrbParams(keyframe_every=3)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from vista_core.matching import clipper
+from vista_core.matching import clipper_reference as clipper
 from tests.conftest import SHARED
 
 REF = SHARED / "clipper-reference"

@@ -21,7 +21,9 @@ import pytest
 from vista_core.runtime import cluster as C
 from vista_core.data.geometry import make_pose, rot_z
 from vista_core.matching import submaps as SM
-from vista_core.matching.search import all_pairs, pair_inputs, run_pairs, search
+from vista_core.matching.engine import Cancelled
+from vista_core.matching.rematch import Rematcher
+from vista_core.matching.search import PairRunner, all_pairs, pair_inputs, search
 from vista_core.params import VistaParams
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,6 +106,29 @@ def test_the_local_executor_is_the_search_itself(small):
         {k: v for k, v in ref.info.items() if k not in ("wall_s", "time_per_pair_ms")}
 
 
+def test_the_rematch_is_the_search_bit_for_bit(small):
+    """One orchestrator: the inspector's re-match gives run_match's PairSet and info on the same pairs, also with
+    the prefilter, the object-size term and a subset of the pairs; cached pairs come back unchanged."""
+    a, b, sa, sb, params = small
+    rng = np.random.default_rng(5)
+    sizes = (rng.uniform(0.2, 1.0, len(a)), rng.uniform(0.2, 1.0, len(b)))
+    sized = params.replace(clipper={"size_weighting": "geometric", "min_size_ratio": 0.4})
+    subset = all_pairs(len(sa), len(sb))[::3]
+    for prm, pairs, sz in ((params, None, None), (params.replace(search={"prefilter_top_k": 3}), None, None),
+                           (sized, subset, sizes)):
+        ref = search(a, b, sa, sb, prm, workers=2, pairs=pairs, sizes=sz)
+        r = Rematcher(a, b, workers=2, sizes=sz)
+        got = r.search(prm, pairs=pairs)
+        _assert_same(got.pairs, ref.pairs)
+        shared = set(ref.info) - {"wall_s", "time_per_pair_ms"}
+        assert shared <= set(got.info) and all(got.info[k] == ref.info[k] for k in shared), shared
+        assert got.info["pairs_from_cache"] == 0 and not got.info["partial"]
+        again = r.search(prm, pairs=pairs)  # every pair that ran from the cache, the same answers
+        assert again.info["pairs_from_cache"] == len(ref.pairs) - ref.info["pairs_filtered"]
+        _assert_same(again.pairs, ref.pairs)
+    assert 0 < ref.pairs.size.sum() and (ref.pairs.size > 0).any()
+
+
 def test_an_unreachable_scheduler_is_a_clear_error_within_seconds():
     with socket.socket() as s:  # a port nobody listens on: bound, never listened on, then freed
         s.bind(("127.0.0.1", 0))
@@ -131,9 +156,10 @@ def test_a_local_cluster_gives_the_local_pairs_bit_for_bit(small, dask_client):
     pairs = np.array([[3, 4], [0, 0], [13, 14], [5, 2], [0, 0]])
     inputs = pair_inputs(a, b, sa, sb, params)
     done = []
-    found, _ = ex.match_pairs(inputs, pairs, np.array([1, 0, 1, 1, 1], bool), done.append)
+    found, _ = PairRunner(inputs, 1, ex).run(pairs, np.array([1, 0, 1, 1, 1], bool),
+                                             lambda rows, results: done.append(len(rows)))
     assert sum(done) == 4 and found.filtered.tolist() == [False, True, False, False, False]
-    _assert_same(found, run_pairs(inputs, pairs, np.array([1, 0, 1, 1, 1], bool), threads=1))
+    _assert_same(found, PairRunner(inputs, 1).run(pairs, np.array([1, 0, 1, 1, 1], bool))[0])
     # the generic map: results in job order, a shared list sent whole (not split into pieces)
     import operator
     for executor in (ex, C.LocalExecutor()):
@@ -148,6 +174,38 @@ def test_a_local_cluster_gives_the_local_pairs_bit_for_bit(small, dask_client):
     while left := [k for k in dask_client.run_on_scheduler(_scheduler_keys) if k.startswith(("vista-", "PairInputs-"))]:
         assert time.monotonic() < deadline, left
         time.sleep(0.1)
+
+
+def test_the_rematch_on_a_local_cluster_is_the_search(small, slow, dask_client):
+    """The inspector's re-match with an executor runs its pairs on the cluster: the local search's PairSet, partial
+    results while it runs, and a cancellation that stops it at once and leaves nothing on the cluster."""
+    a, b, sa, sb, params = small
+    a2, b2, _, _, slow_params, slow_pairs = slow
+    ex = C.DaskExecutor(dask_client, "test-cluster")
+    ref = search(a, b, sa, sb, params, workers=1)
+    r = Rematcher(a, b, executor=ex)
+    progress = []
+    got = r.search(params, on_progress=progress.append)
+    _assert_same(got.pairs, ref.pairs)
+    assert got.info["cluster"] == "test-cluster" and got.info["workers"] == 2 and got.info["batches"] >= 2
+    assert progress[-1].done == progress[-1].total == len(ref.pairs)
+    # the selected pair runs here, from the cache once the search has it
+    k = int(np.argmax(ref.pairs.size))
+    assert r.match_pair(params, int(ref.pairs.sub_a[k]), int(ref.pairs.sub_b[k])).size == ref.pairs.size[k]
+    # a stale request stops the cluster's batches at once (seconds of work, stopped after half a second)
+    sa2, sb2 = SM.build(a2, slow_params.submaps), SM.build(b2, slow_params.submaps)
+    r2 = Rematcher(a2, b2, executor=ex)
+    t0 = time.perf_counter()
+    with pytest.raises(Cancelled):
+        r2.search(slow_params, pairs=slow_pairs, should_stop=lambda: time.perf_counter() - t0 > 0.5)
+    assert time.perf_counter() - t0 < 10  # the whole run takes seconds more; the machine may be busy
+    deadline = time.monotonic() + 10
+    while left := [k for k in dask_client.run_on_scheduler(_scheduler_keys) if k.startswith(("vista-", "PairInputs-"))]:
+        assert time.monotonic() < deadline, left
+        time.sleep(0.1)
+    # and the next search runs normally
+    _assert_same(r2.search(slow_params, pairs=slow_pairs[:20]).pairs,
+                 search(a2, b2, sa2, sb2, slow_params, workers=1, pairs=slow_pairs[:20]).pairs)
 
 
 def _scheduler_keys(dask_scheduler) -> list[str]:
@@ -185,7 +243,8 @@ def test_a_worker_killed_mid_run_costs_only_its_batches(slow, dask_client):
         os.kill(pids[victim], signal.SIGKILL)
 
     inputs = pair_inputs(a, b, sa, sb, params)
-    found, info = ex.match_pairs(inputs, pairs, np.ones(len(pairs), bool), kill_once)
+    found, info = PairRunner(inputs, 1, ex).run(pairs, np.ones(len(pairs), bool),
+                                                lambda rows, results: kill_once(len(rows)))
     assert killed and info["batches"] >= 8
     _assert_same(found, ref.pairs)
     # the killed worker's batches ran again: some of them went to processing twice

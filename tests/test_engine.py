@@ -9,11 +9,12 @@ import pytest
 
 from tests.conftest import SHARED
 from vista_core.evaluation.protocol import pair_labels, pr_curve, recall_at_precision, summarize
-from vista_core.matching import clipper
+from vista_core.matching import clipper_reference as clipper
 from vista_core.matching import submaps as SM
 from vista_core.matching.engine import Cancelled, PairEngine, PairInputs, PairTooLarge, match_points
 from vista_core.matching.pairs import PairSet
-from vista_core.matching.search import match_submaps, search
+from vista_core.matching.clipper_reference import match_submaps
+from vista_core.matching.search import search
 from vista_core.params import VistaParams
 
 REF = SHARED / "clipper-reference"

@@ -23,8 +23,12 @@ def cmd_view(args: argparse.Namespace) -> int:
     params = load_params(args) if (args.preset or args.params) else None
     if args.export is not None:
         return export(args, params)
+    from vista_core.runtime.cluster import executor_for
     from vista_viewer.app import serve
-    serve(args.run_a, args.run_b, args.match, params, args.host, args.port, args.workers, verbose=args.verbose)
+    # --cluster: the inspector's re-match runs there (the selected pair stays here); local: threads here
+    with executor_for(args.cluster if args.cluster.kind != "local" else None, args.workers) as executor:
+        serve(args.run_a, args.run_b, args.match, params, args.host, args.port,
+              args.workers if executor is None else executor, verbose=args.verbose)
     return 0
 
 
@@ -58,6 +62,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def register_view(sub) -> None:
     from vista_core.cli import _add_params_args
+    from vista_core.runtime.cluster import add_cluster_argument
     p = sub.add_parser("view", help="inspect runs and their match in the browser")
     p.add_argument("run_a", type=Path, metavar="RUN_A")
     p.add_argument("run_b", type=Path, nargs="?", default=None, metavar="RUN_B")
@@ -68,6 +73,7 @@ def register_view(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="with --export: replace DIR if it exists")
     _add_params_args(p)
     _server_args(p)
+    add_cluster_argument(p)
     p.set_defaults(func=cmd_view)
 
 

@@ -30,6 +30,7 @@ from vista_core.mapping.runs import Run, load_run
 from vista_core.matching.match_files import check_against_maps, load_match
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
 from vista_core.matching.rematch import Cancelled, Progress, Rematcher
+from vista_core.matching.search import Executor
 from vista_core.matching.search import SearchResult
 from vista_core.params import VistaParams, from_dict
 
@@ -163,15 +164,22 @@ def summarize(data: InspectorData, result: SearchResult, labels, params: VistaPa
 class Recomputer:
     """The one background worker behind an inspector: snapshots for every threshold change."""
 
-    def __init__(self, data: InspectorData, workers: int = 0, on_snapshot: Callable[[Snapshot], None] | None = None,
-                 partial_every_s: float = 1.0):
+    def __init__(self, data: InspectorData, workers: "int | Executor" = 0,
+                 on_snapshot: Callable[[Snapshot], None] | None = None, partial_every_s: float = 1.0):
+        """``workers``: threads for re-matching (0: all cores), or an open executor (``vista view --cluster``:
+        ``vista_core.runtime.cluster``; its opener closes it) on which the whole re-match runs, as
+        ``vista match`` would; the selected pair is always matched here, at once."""
         self.data = data
         self.partial_every_s = partial_every_s
         self._listeners: list[Callable[[Snapshot], None]] = [on_snapshot] if on_snapshot else []
         self.rematcher = None
         if data.pair:
             a, b = data.maps
-            self.rematcher = Rematcher(a.mu, b.mu, a.run.camera_tilt_deg, b.run.camera_tilt_deg, workers)
+            executor = None if isinstance(workers, int) else workers
+            # the object sizes as ``vista match`` passes them, so that a re-match is its search bit for bit
+            self.rematcher = Rematcher(a.mu, b.mu, a.run.camera_tilt_deg, b.run.camera_tilt_deg,
+                                       workers if executor is None else 0, (a.run.map.sizes, b.run.map.sizes),
+                                       executor)
             if data.match is not None and data.match_params is not None:
                 self.rematcher.seed(data.match, data.match_params)
         self.latest = Snapshot(data.params, 0, status="starting")

@@ -31,10 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
-from vista_core.errors import VistaError
+from vista_core.data.files import atomic_directory, atomic_write_text, json_matrix, read_json
 from vista_core.data.geometry import roll_pitch_yaw, wrap_angle
+from vista_core.errors import VistaError
+from vista_core.mapping.runs import load_run
+from vista_core.matching.match_files import check_against_maps, load_match, run_match
 from vista_core.matching.registration import arun
-from vista_core.params import LocalizationParams, VistaParams, to_dict
+from vista_core.params import LocalizationParams, VistaParams, from_dict, to_dict
+from vista_core.runtime.cluster import executor_for
 
 STATUSES = ("localized", "ambiguous", "not_localized")
 MAX_HYPOTHESES = 8000  # the strongest kept when there are more: the agreement matrix is square in them
@@ -167,10 +171,6 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
     as "local:2" or "tcp://HOST:PORT" (opened once the runs are loaded, closed after the search),
     or an open executor (``vista_core.runtime.cluster.open_cluster``).
     """
-    from vista_core.runtime.cluster import executor_for
-    from vista_core.data.files import atomic_directory, atomic_write_text
-    from vista_core.mapping.runs import load_run
-    from vista_core.matching.match_files import check_against_maps, load_match, run_match
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
@@ -186,7 +186,6 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
             found = load_match(match)
             match_where = str(Path(match).resolve())
             if found.info.get("params"):
-                from vista_core.params import from_dict
                 saved = from_dict(found.info["params"])
                 params = saved.replace(localization=params.localization.to_dict(), evaluation=params.evaluation.to_dict())
         check_against_maps(found, len(a.map), len(b.map))
@@ -200,7 +199,6 @@ def run_localize(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | 
 
 def load_localization(path: str | os.PathLike) -> dict:
     """A loc.json (or the LOC folder holding it), checked for the keys other tools read."""
-    from vista_core.data.files import json_matrix, read_json
     path = Path(path)
     if path.is_dir():
         path = path / "loc.json"

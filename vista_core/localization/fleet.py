@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,8 +48,12 @@ from typing import Callable
 
 import numpy as np
 
+from vista_core.data.files import atomic_write_bytes, atomic_write_text, json_matrix, path_state, read_json
 from vista_core.errors import VistaError
+from vista_core.localization.answer import LocalizationError, load_localization, run_localize
+from vista_core.mapping.runs import load_run
 from vista_core.params import FleetParams, VistaParams, to_dict
+from vista_core.runtime.cluster import executor_for
 
 RUNS_FILE = "runs.json"
 FLEET_FILE = "fleet.json"
@@ -203,7 +208,7 @@ def initial_poses(edges: dict[tuple[int, int], Edge], reference: int, nodes: lis
 
 
 def _noise(prm: FleetParams, support: float):
-    import gtsam
+    import gtsam  # lazy: an optional, heavy dependency, only for the fleet graph
     scale = float(np.sqrt(prm.reference_support / max(support, 1e-9)))
     sig = np.array([np.radians(prm.rotation_sigma)] * 3 + [prm.translation_sigma] * 3) * scale
     base = gtsam.noiseModel.Diagonal.Sigmas(sig)
@@ -217,7 +222,7 @@ def _noise(prm: FleetParams, support: float):
 def optimise(edges: dict[tuple[int, int], Edge], reference: int, nodes: list[int], prm: FleetParams
              ) -> tuple[dict[int, np.ndarray], dict]:
     """The graph over ``nodes`` solved with Levenberg-Marquardt, ``reference`` fixed at the identity."""
-    import gtsam
+    import gtsam  # lazy: an optional, heavy dependency, only for the fleet graph
     poses0 = initial_poses(edges, reference, nodes)
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
@@ -310,8 +315,6 @@ def check_runs(runs: list[str | os.PathLike]) -> list[Path]:
 
 def _prepare_folder(out: Path, runs: list[Path], overwrite: bool) -> None:
     """Make FLEET (or check that it is this fleet's), writing runs.json; refuse a folder that is another thing."""
-    from vista_core.data.files import atomic_write_text, path_state, read_json
-    import shutil
     state = path_state(out)
     if state not in ("missing", "dir"):
         raise FleetError(f"{out}: not a folder (a FLEET folder is written by `vista fleet`)")
@@ -335,7 +338,6 @@ def _prepare_folder(out: Path, runs: list[Path], overwrite: bool) -> None:
 
 def _pair_done(folder: Path, run_a: Path, run_b: Path, params: VistaParams) -> dict | None:
     """loc.json of a finished pair made from these runs and parameters, else None."""
-    from vista_core.localization.answer import LocalizationError, load_localization
     if not (folder / "loc.json").is_file():
         return None
     try:
@@ -350,7 +352,6 @@ def _pair_done(folder: Path, run_a: Path, run_b: Path, params: VistaParams) -> d
 
 def load_fleet(path: str | os.PathLike) -> dict:
     """fleet.json of a FLEET folder (or the file), checked for what readers use; a FleetError naming the file."""
-    from vista_core.data.files import json_matrix, path_state, read_json
     path = Path(path)
     where = path / FLEET_FILE if path.is_dir() else path
     if path_state(where) == "missing":
@@ -377,8 +378,7 @@ def load_fleet(path: str | os.PathLike) -> dict:
 
 def export_landmarks(maps: list, poses: dict[int, np.ndarray], colors: np.ndarray, out: Path) -> dict:
     """landmarks.ply and landmarks.glb: every placed map's landmarks in the common frame, coloured by map."""
-    import trimesh
-    from vista_core.data.files import atomic_write_bytes
+    import trimesh  # lazy: only for the fleet's mesh export
     pts, cols = [], []
     scene = trimesh.Scene()
     for k, m in enumerate(maps):
@@ -409,7 +409,6 @@ def localize_pairs(runs: list[Path], out: Path, params: VistaParams, executor=No
                    quiet: bool = True, progress: bool = False,
                    on_pair: Callable[[int, int, dict, bool, float], None] | None = None) -> dict[tuple[int, int], dict]:
     """Every pair's loc.json (reused when finished, else searched on ``executor`` and localised), in pair order."""
-    from vista_core.localization.answer import run_localize
     found: dict[tuple[int, int], dict] = {}
     pairs = all_map_pairs(len(runs))
     for n, (i, j) in enumerate(pairs):
@@ -437,9 +436,6 @@ def run_fleet(runs: list[str | os.PathLike], out: str | os.PathLike, params: Vis
     ``cluster``: where the searches' submap pairs run (None: ``workers`` threads here; a spec
     such as "local:2" or "tcp://HOST:PORT", or an open executor).
     """
-    from vista_core.runtime.cluster import executor_for
-    from vista_core.data.files import atomic_write_text
-    from vista_core.mapping.runs import load_run
     t0 = time.perf_counter()
     paths = check_runs(list(runs))
     out = Path(out)

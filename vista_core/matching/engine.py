@@ -3,8 +3,9 @@
 For each submap pair the consistency graph of all-to-all associations is built straight from
 the two point sets (``clipper_jit.candidates``: sorted distances, no m x m work), CLIPPER's
 gradient ascent runs on it (``clipper_jit.solve_pair``), and Arun's method gives T_AB. No
-scipy.sparse object is built. The answers are the numpy path's (``search.match_submaps``)
-to the last bit: the same pairs and scores (the scores' exp is numpy's own, so it is taken
+scipy.sparse object is built. This is the product's one implementation of the per-pair maths
+(the object-size term is ``size_term``, the node compaction ``compact``); the answers are the
+NumPy reference's (``clipper_reference.match_submaps``, for tests and benchmarks) to the last bit: the same pairs and scores (the scores' exp is numpy's own, so it is taken
 between the two compiled steps), the same iterates, the same rounding. A batch of pairs
 runs on threads that release the GIL, so the cores share one process and its arrays.
 
@@ -22,12 +23,13 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
+import scipy.sparse as sp
 
 from vista_core.errors import VistaError
 from vista_core.matching import clipper
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
 from vista_core.matching.registration import transform_of
-from vista_core.params import VistaParams
+from vista_core.params import ClipperParams, VistaParams
 
 ROUNDING_CODES = {"dsd_heu": 0, "nonzero": 1, "dsd": 1}  # dsd refines the nonzero support in Python
 
@@ -46,7 +48,7 @@ _KERNELS: list = []
 def kernels():
     """The compiled kernels (imported on first use: numba's import and first compile take seconds)."""
     if not _KERNELS:
-        from vista_core.matching import clipper_jit
+        from vista_core.matching import clipper_jit  # lazy: numba's import and first compile take seconds
         _KERNELS.append(clipper_jit)
     return _KERNELS[0]
 
@@ -92,9 +94,7 @@ class PairEngine:
         self._cancel = np.zeros(1, np.int64)
         self.stats = EngineStats()
         self._lock = threading.Lock()
-        c = inputs.params.clipper
-        self._size_term = inputs.sizes_a is not None and inputs.sizes_b is not None and \
-            (c.size_weighting != "none" or c.min_size_ratio > 0)
+        self._size_term = uses_size_term(inputs.params, inputs.sizes_a, inputs.sizes_b)
 
     def cancel(self) -> None:
         """Stop every running and pending pair of this engine (they raise Cancelled)."""
@@ -166,6 +166,37 @@ class PairEngine:
         return out  # type: ignore[return-value]
 
 
+def compact(p: np.ndarray, q: np.ndarray, s: np.ndarray, keep: np.ndarray
+            ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+    """The consistency graph (edges p < q with scores s) on the nodes ``keep`` marks, renumbered 0..: the kept
+    nodes' old indices (None when every node is kept, the edges then as they are) and the edges between them."""
+    if keep.all():
+        return None, p, q, s
+    rank = np.cumsum(keep) - 1
+    both = keep[p] & keep[q]
+    return np.flatnonzero(keep), rank[p[both]].astype(np.int32), rank[q[both]].astype(np.int32), s[both]
+
+
+def uses_size_term(params: VistaParams, sizes_a: np.ndarray | None, sizes_b: np.ndarray | None) -> bool:
+    """Whether the object-size term applies: sizes given, and ``size_weighting`` or ``min_size_ratio`` set."""
+    c = params.clipper
+    return sizes_a is not None and sizes_b is not None and (c.size_weighting != "none" or c.min_size_ratio > 0)
+
+
+def size_term(p: np.ndarray, q: np.ndarray, s: np.ndarray, sizes_a: np.ndarray, sizes_b: np.ndarray,
+              c: ClipperParams) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+    """The object-size term on the consistency graph of all-to-all associations (node i n_b + j pairs point i
+    of A with point j of B): the nodes whose size ratio w = min / max is below ``min_size_ratio`` dropped
+    (``compact``), then with ``size_weighting = geometric`` each score s_pq times sqrt(w_p w_q), the
+    off-diagonal of D^1/2 S D^1/2, D = diag(w). Returns the kept nodes (None: all) and the edges."""
+    w = size_similarity(np.repeat(sizes_a, len(sizes_b)), np.tile(sizes_b, len(sizes_a)))
+    nodes, p, q, s = compact(p, q, s, w >= c.min_size_ratio)
+    if c.size_weighting == "geometric":
+        w = w if nodes is None else w[nodes]
+        s = s * np.sqrt(w[p] * w[q])
+    return nodes, p, q, s
+
+
 def size_similarity(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
     """min / max of paired sizes, elementwise; 1 where either size is unknown (the geometry alone decides)."""
     a, b = np.asarray(size_a, float), np.asarray(size_b, float)
@@ -184,7 +215,7 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
                  cancel: np.ndarray | None = None, skip_bounded: bool = True,
                  where: tuple[int, int] | None = None, warm: PairResult | None = None
                  ) -> tuple[PairResult, EngineStats]:
-    """The compiled path on one pair of submaps (points in their own maps' frames): the numpy path's answer.
+    """The compiled path on one pair of submaps (points in their own maps' frames): the NumPy reference's answer.
 
     The solver options of ``params.clipper`` (tolerance_scale, kcore_pruning) change the iterates;
     ``warm`` (the pair's result under other CLIPPER parameters) is the start point when
@@ -215,20 +246,10 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
     _check(cancel)
     p, q, s = p[ok], q[ok], s[ok]
     _check(cancel)
-    n = n1 * n2
     keep_assoc = None
     if sizes_a is not None and sizes_b is not None:
-        w = size_similarity(np.repeat(sizes_a, n2), np.tile(sizes_b, n1))
-        keep = w >= c.min_size_ratio
-        if not keep.all():
-            keep_assoc = np.flatnonzero(keep)
-            rank = np.cumsum(keep) - 1
-            both = keep[p] & keep[q]
-            p, q, s = rank[p[both]].astype(np.int32), rank[q[both]].astype(np.int32), s[both]
-            w = w[keep]
-            n = len(keep_assoc)
-        if c.size_weighting == "geometric":
-            s = s * np.sqrt(w[p] * w[q])
+        keep_assoc, p, q, s = size_term(p, q, s, sizes_a, sizes_b, c)
+    n = n1 * n2 if keep_assoc is None else len(keep_assoc)
     stats.edges = len(p)
     t1 = time.perf_counter()
     stats.affinity_s = t1 - t0
@@ -240,12 +261,7 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
         # the solver's own nodes: all associations kept so far, or those the k-core test leaves
         solve_nodes = None
         if c.kcore_pruning == "on" and len(p):
-            alive = k.kcore_keep(p, q, n)
-            if not alive.all():
-                solve_nodes = np.flatnonzero(alive)
-                rank = np.cumsum(alive) - 1
-                both = alive[p] & alive[q]
-                p, q, s = rank[p[both]].astype(np.int32), rank[q[both]].astype(np.int32), s[both]
+            solve_nodes, p, q, s = compact(p, q, s, k.kcore_keep(p, q, n))
         m = n if solve_nodes is None else len(solve_nodes)
         u0 = np.zeros(0)
         if c.warm_start == "on" and warm is not None and warm.u_support is not None and warm.u_support[2] == n \
@@ -264,7 +280,6 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
             raise Cancelled()
         bounded = status == k.BOUNDED
         if c.rounding == "dsd" and len(sel_nodes):
-            import scipy.sparse as sp
             upper = sp.coo_matrix((s, (p, q)), shape=(m, m)).tocsr()
             sel_nodes = clipper.densest_subgraph(upper, sel_nodes)
         nz = np.flatnonzero(u)

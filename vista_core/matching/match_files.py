@@ -31,10 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-from vista_core.data.files import read_json, short
+from vista_core.data.files import atomic_directory, atomic_write_bytes, atomic_write_text, read_json, short
+from vista_core.mapping.runs import load_run
 from vista_core.matching import submaps as submaps_mod
 from vista_core.matching.pairs import PairSet
-from vista_core.matching.search import PairExecutor, SearchError, SearchResult, search
+from vista_core.matching.search import Executor, SearchError, SearchResult, search
 from vista_core.data.npz import Member, read_npz
 from vista_core.params import VistaParams, check_recorded, to_dict
 
@@ -75,7 +76,6 @@ def _submaps_arrays(s: submaps_mod.Submaps, prefix: str) -> dict:
 
 def save_match(result: SearchResult, out: str | os.PathLike, extra: dict, overwrite: bool = False) -> None:
     """Write MATCH (whole or not at all); ``extra`` joins match.json (runs, parameters, method)."""
-    from vista_core.data.files import atomic_directory, atomic_write_bytes, atomic_write_text
     with atomic_directory(out, overwrite) as tmp:
         buf = io.BytesIO()
         np.savez_compressed(buf, **result.pairs.arrays())
@@ -214,13 +214,12 @@ def check_against_maps(match: SearchResult, n_landmarks_a: int, n_landmarks_b: i
 
 def run_match(run_a: str | os.PathLike, run_b: str | os.PathLike, out: str | os.PathLike, params: VistaParams,
               overwrite: bool = False, workers: int = 0, progress: bool = True,
-              cluster: PairExecutor | None = None) -> dict:
+              cluster: Executor | None = None) -> dict:
     """``vista match``: search RUN_A x RUN_B, write MATCH; returns match.json's content.
 
     ``cluster``: where the pairs run: None (``workers`` threads here) or an open executor
     (``vista_core.runtime.cluster.open_cluster``; its opener closes it).
     """
-    from vista_core.mapping.runs import load_run
     if Path(out).exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
     a, b = load_run(run_a), load_run(run_b)

@@ -8,9 +8,12 @@ result. Pair results are keyed by (clipper section, members of A's submap, membe
 submap): a change that leaves most windows as they were (Ω, n_max) reruns few pairs, and
 going back to earlier values reruns none.
 
-Pairs run on the compiled path's threads (``engine.PairEngine``). ``cancel()`` stops the
-running pair or search at once, also in the middle of a long solve; a search hands out
-partial results (every pair done so far) at a fixed pace while it runs.
+The pairs a search still needs run through ``search.PairRunner``, as ``vista match``'s do: the
+same pair plan and size checks, prefilter, compiled engine and info, on this process's threads
+or, given an executor (``vista view --cluster``), on a Dask cluster's workers; a result is the
+search's bit for bit. ``cancel()`` stops the running pair or search at once, also in the
+middle of a long solve or batch; a search hands out partial results (every pair done so far)
+at a fixed pace while it runs.
 """
 
 from __future__ import annotations
@@ -23,11 +26,11 @@ from typing import Callable
 import numpy as np
 
 from vista_core.matching import submaps as submaps_mod
-from vista_core.matching.engine import Cancelled, PairEngine, PairInputs
-from vista_core.matching.pairs import FILTERED, PairResult, PairSet, time_stats
+from vista_core.matching.engine import Cancelled
+from vista_core.matching.pairs import FILTERED, PairResult, PairSet
 from vista_core.matching.prefilter import candidate_mask
-from vista_core.matching.search import SearchResult, all_pairs, check_search_size
-from vista_core.runtime.parallel import worker_count
+from vista_core.matching.search import (Executor, PairRunner, SearchResult, pair_inputs, plan_pairs, prefilter_run,
+                                        search_info, search_threads)
 from vista_core.params import VistaParams
 
 MAX_CACHED_PAIRS = 500_000
@@ -42,7 +45,7 @@ __all__ = ["Cancelled", "Progress", "Rematcher", "PENDING"]
 class Progress:
     done: int          # pairs with a result, cached ones included
     total: int
-    cached: int        # pairs taken from the cache when this search began
+    cached: int        # pairs taken from the cache when this search began (not those the prefilter left out)
     elapsed_s: float
     remaining_s: float | None  # estimate from the pace so far; None until a few pairs are done
 
@@ -55,17 +58,22 @@ class Rematcher:
     """Submaps and all-to-all search of two maps, recomputed incrementally as parameters change."""
 
     def __init__(self, points_a: np.ndarray, points_b: np.ndarray, tilt_a_deg: float = 0.0, tilt_b_deg: float = 0.0,
-                 workers: int = 0, sizes: tuple[np.ndarray, np.ndarray] | None = None):
+                 workers: int = 0, sizes: tuple[np.ndarray, np.ndarray] | None = None,
+                 executor: Executor | None = None):
+        """``workers``: threads here (0: ``search.workers``, then every core); ``executor``: where a search's
+        pairs run instead (``runtime.cluster``; its opener closes it); ``sizes``: per-landmark object sizes
+        of A and B, as ``vista match`` passes them."""
         self.points_a = np.ascontiguousarray(points_a, float).reshape(-1, 3)
         self.points_b = np.ascontiguousarray(points_b, float).reshape(-1, 3)
         self.tilts = (float(tilt_a_deg), float(tilt_b_deg))
         self.sizes = sizes
-        self.workers = worker_count(workers)
+        self.workers = workers
+        self.executor = executor
         self._pairs: dict[tuple, PairResult] = {}
         self._latest: dict[tuple, PairResult] = {}  # by members only: the warm start of a pair
         self._submaps: dict[tuple, submaps_mod.Submaps] = {}
         self._lock = threading.Lock()
-        self._engines: set[PairEngine] = set()
+        self._runners: set[PairRunner] = set()
 
     # ------------------------------------------------------------------ submaps
     def submaps(self, params: VistaParams) -> tuple[submaps_mod.Submaps, submaps_mod.Submaps]:
@@ -110,7 +118,10 @@ class Rematcher:
             self._store(self._key(params, ma, mb), p.result(k, ma, mb))
         return len(p)
 
-    def _prefilter(self, params: VistaParams, sa, sb) -> np.ndarray:
+    def _prefilter(self, params: VistaParams, sa, sb) -> np.ndarray | None:
+        """The prefilter's (n_a, n_b) mask under ``params`` (cached), or None when it is off."""
+        if params.search.prefilter_top_k <= 0:
+            return None
         key = ("prefilter", params.submaps, params.search.prefilter_top_k)
         with self._lock:
             hit = self._submaps.get(key)
@@ -121,25 +132,29 @@ class Rematcher:
         return hit
 
     # ------------------------------------------------------------------ running
-    def _engine(self, params: VistaParams, sa, sb, threads: int) -> PairEngine:
-        sizes = self.sizes if self.sizes is not None else (None, None)
-        eng = PairEngine(PairInputs(self.points_a, self.points_b, sa.members, sb.members, params, *sizes), threads)
+    def _runner(self, params: VistaParams, sa, sb, threads: int, executor: Executor | None) -> PairRunner:
+        runner = PairRunner(pair_inputs(self.points_a, self.points_b, sa, sb, params, self.sizes), threads, executor)
         with self._lock:
-            self._engines.add(eng)
-        return eng
+            self._runners.add(runner)
+        return runner
 
-    def _release(self, eng: PairEngine) -> None:
+    def _release(self, runner: PairRunner) -> None:
         with self._lock:
-            self._engines.discard(eng)
+            self._runners.discard(runner)
 
     def cancel(self) -> None:
         """Stop whatever runs now (its caller gets Cancelled); later calls run normally."""
         with self._lock:
-            for eng in self._engines:
-                eng.cancel()
+            for runner in self._runners:
+                runner.cancel()
+
+    def threads(self, params: VistaParams) -> int:
+        """Threads a search runs on here (on a cluster: its workers' threads)."""
+        return search_threads(self.workers, params, self.executor)
 
     def match_pair(self, params: VistaParams, i: int, j: int) -> PairResult:
-        """One pair (submap i of A, submap j of B), on this thread; cached."""
+        """One pair (submap i of A, submap j of B), on this thread (the selected pair: no cluster round trip);
+        cached."""
         sa, sb = self.submaps(params)
         ma, mb = sa.members[i], sb.members[j]
         key = self._key(params, ma, mb)
@@ -148,19 +163,21 @@ class Rematcher:
             warm = self._latest.get(key[1:])
         if hit is not None:
             return hit
-        eng = self._engine(params, sa, sb, 1)
+        runner = self._runner(params, sa, sb, 1, None)
+        got: list[PairResult] = []
         try:
-            hit = eng.match(i, j, warm=warm)
+            runner.run(np.array([[i, j]], np.int64), np.ones(1, bool), on_done=lambda _rows, rs: got.extend(rs),
+                       warm=[warm])
         finally:
-            self._release(eng)
-        self._store(key, hit)
-        return hit
+            self._release(runner)
+        self._store(key, got[0])
+        return got[0]
 
     def search(self, params: VistaParams, should_stop: Callable[[], bool] | None = None,
                on_progress: Callable[[Progress], None] | None = None,
                on_partial: Callable[[SearchResult, Progress], None] | None = None,
-               partial_every_s: float = 1.0) -> SearchResult:
-        """All-to-all search under ``params``.
+               partial_every_s: float = 1.0, pairs: np.ndarray | None = None) -> SearchResult:
+        """All-to-all search under ``params`` (or only ``pairs``, (P, 2) submap indices), as ``search.search``.
 
         Raises Cancelled as soon as ``should_stop()`` is true or ``cancel()`` is called.
         ``on_progress`` is called after every pair; ``on_partial`` with the result so far (pairs
@@ -168,39 +185,39 @@ class Rematcher:
         """
         t0 = time.perf_counter()
         sa, sb = self.submaps(params)
-        n_a, n_b = len(sa), len(sb)
-        check_search_size(n_a * n_b, params)
-        pairs = all_pairs(n_a, n_b)
+        pairs = plan_pairs(sa, sb, params, pairs)
         # one bytes object per submap, shared by its pairs' keys
         bytes_a, bytes_b = [m.tobytes() for m in sa.members], [m.tobytes() for m in sb.members]
         keys = [(params.clipper, bytes_a[i], bytes_b[j]) for i, j in pairs.tolist()]
         with self._lock:
             results: list[PairResult | None] = [self._pairs.get(k) for k in keys]
             warm = [self._latest.get(k[1:]) if r is None else None for k, r in zip(keys, results)]
-        if params.search.prefilter_top_k > 0:
-            mask = self._prefilter(params, sa, sb)
-            results = [FILTERED if r is None and not mask[i, j] else r for r, (i, j) in zip(results, pairs)]
-        todo = [k for k, r in enumerate(results) if r is None]
-        cached = len(pairs) - len(todo)
-        state = {"done": cached, "new": 0}
+        cached = sum(r is not None for r in results)
+        run = prefilter_run(self.points_a, self.points_b, sa, sb, pairs, params, self._prefilter(params, sa, sb))
+        results = [FILTERED if r is None and not ok else r for r, ok in zip(results, run)]
+        todo = np.array([r is None for r in results], bool)
+        n_todo = int(todo.sum())
+        state = {"done": len(pairs) - n_todo, "new": 0}  # cached and prefiltered pairs are done
         lock = threading.Lock()
 
         def progress() -> Progress:
             elapsed = time.perf_counter() - t0
             new = state["new"]
-            remaining = elapsed / new * (len(todo) - new) if new >= max(3, len(todo) // 100) else None
+            remaining = elapsed / new * (n_todo - new) if new >= max(3, n_todo // 100) else None
             return Progress(state["done"], len(pairs), cached, elapsed, remaining)
 
         if on_progress:
             on_progress(progress())
-        if todo:
-            eng = self._engine(params, sa, sb, self.workers)
+        threads = self.threads(params)
+        extra: dict = {"workers": threads}
+        if n_todo:
+            runner = self._runner(params, sa, sb, threads, self.executor)
             finished = threading.Event()
 
             def watch() -> None:  # a stale request stops even inside a long solve
                 while not finished.wait(0.05):
                     if should_stop is not None and should_stop():
-                        eng.cancel()
+                        runner.cancel()
                         return
 
             def publish() -> None:  # partial results at a steady pace, off the pairs' threads
@@ -210,7 +227,7 @@ class Rematcher:
                     with lock:
                         prog, snapshot = progress(), list(results)
                     if prog.done < prog.total:
-                        partial = self._assemble(params, sa, sb, snapshot, prog.elapsed_s, cached)
+                        partial = self._assemble(params, sa, sb, pairs, snapshot, prog.elapsed_s, cached, threads)
                         if not finished.is_set():  # assembling a huge search can outlast it
                             on_partial(partial, prog)
 
@@ -220,38 +237,39 @@ class Rematcher:
             for h in helpers:
                 h.start()
 
-            def done(t: int, r: PairResult) -> None:
-                k = todo[t]
-                self._store(keys[k], r)
+            def done(rows: np.ndarray, found: list[PairResult]) -> None:
+                for k, r in zip(rows.tolist(), found):
+                    self._store(keys[k], r)
                 with lock:
-                    results[k] = r
-                    state["done"] += 1
-                    state["new"] += 1
+                    for k, r in zip(rows.tolist(), found):
+                        results[k] = r
+                    state["done"] += len(found)
+                    state["new"] += len(found)
                     prog = progress()
                 if on_progress:
                     on_progress(prog)
 
             try:
-                eng.match_batch([tuple(pairs[k]) for k in todo], on_result=done,
-                                warm=[warm[k] for k in todo] if params.clipper.warm_start == "on" else None)
+                _, extra = runner.run(pairs, todo, on_done=done,
+                                      warm=warm if params.clipper.warm_start == "on" else None)
             finally:
                 finished.set()
-                self._release(eng)
+                self._release(runner)
             if should_stop is not None and should_stop():
                 raise Cancelled()
-        return self._assemble(params, sa, sb, results, time.perf_counter() - t0, cached)
+        return self._assemble(params, sa, sb, pairs, results, time.perf_counter() - t0, cached, **extra)
 
-    def _assemble(self, params, sa, sb, results, wall: float, cached: int) -> SearchResult:
-        n_a, n_b = len(sa), len(sb)
-        pending = [r is None for r in results]
+    def _assemble(self, params: VistaParams, sa, sb, pairs: np.ndarray, results: list[PairResult | None],
+                  wall: float, cached: int, workers: int, **extra) -> SearchResult:
+        """The SearchResult of ``results`` (None: not done yet), judged under this θ_RP, with ``search``'s info
+        and the re-match's own keys (pairs_from_cache, pairs_done, partial)."""
+        pending = np.array([r is None for r in results], bool)
         res = [PENDING if r is None else r for r in results]
-        pairs = all_pairs(n_a, n_b)
         found = PairSet.from_results(pairs[:, 0], pairs[:, 1], res, sa.members, sb.members)
         found = found.repruned(params.search.max_roll_pitch)  # under this θ_RP, not the cached one
-        done = len(res) - int(sum(pending))
-        info = {"n_pairs": len(res), "submaps_a": n_a, "submaps_b": n_b, "wall_s": round(wall, 3),
-                "pairs_from_cache": cached, "pairs_done": done, "partial": done < len(res),
-                "workers": self.workers, "time_per_pair_ms": time_stats(found.seconds[~np.asarray(pending, bool)])}
+        done = len(res) - int(pending.sum())
+        info = search_info(found, sa, sb, params, wall, workers, timed=~pending, **extra,
+                           pairs_from_cache=cached, pairs_done=done, partial=done < len(res))
         return SearchResult(found, sa, sb, info)
 
     def close(self) -> None:

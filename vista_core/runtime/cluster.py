@@ -9,18 +9,21 @@ spec string by ``open_cluster`` (a context manager) and named on the command lin
   with ``threads_per_worker(N)`` threads so that N x threads does not exceed the cores;
 - ``tcp://HOST:PORT``: a running Dask scheduler (``dask scheduler``; ``dask worker tcp://...``).
 
-Both give ``map(work, shared, jobs)`` (``work(shared, job)`` per job, results in job order)
-and ``match_pairs`` (a search's submap pairs: the ``PairSet`` of ``search.run_pairs``). On
-Dask, ``shared`` (for a search the ``PairInputs``: points, submap members, sizes, parameters)
-is scattered to every worker once, not sent with each task; a task is a batch of jobs (for
-a search a few hundred submap pairs at most, so that every thread gets several batches) and
-returns plain arrays. Tasks are pure: a worker that dies costs only the batches it held,
-which Dask runs again elsewhere, and the result is the same.
+Both give ``map(work, shared, jobs)``: ``work(shared, job)`` per job, results in job order; the
+caller brings the work as a module-level callable and its shared inputs, so this module knows
+nothing of what runs (the search's batches are ``vista_core.matching.search``'s). On Dask,
+``shared`` (for a search the points, submap members, sizes and parameters) is scattered to
+every worker once, not sent with each task, and each job is one task (for a search a batch
+of a few hundred submap pairs: ``batch_size``, ``batch_bounds``). Tasks must be pure: a worker
+that dies costs only the jobs it held, which Dask runs again elsewhere, and the result is the
+same. ``map(..., prepare=f)`` runs ``f()`` once on each new worker before its first job (the
+search loads its compiled kernels there); ``map(..., cancel=event)`` stops at once when the
+event is set (``concurrent.futures.CancelledError``), nothing of the call left on the cluster.
 
-Each Dask thread runs one task at a time and each task one engine thread: a worker's
+Each Dask thread runs one task at a time and each task one thread of work: a worker's
 ``--nthreads`` is its share of the cores, as Dask means it. Library thread pools (numba,
 OpenMP, BLAS) are held to the worker's threads so that workers do not oversubscribe the
-machine. Before the first batch every worker is checked to run this very VISTA code (a
+machine. Before the first job every worker is checked to run this very VISTA code (a
 digest of the search's sources), so that a result never depends on where it ran.
 ``dask`` and ``distributed`` are imported only when a Dask backend is opened.
 """
@@ -30,20 +33,20 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import threading
 import uuid
+from concurrent.futures import CancelledError
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+import vista_core
+from vista_core.data.provenance import search_code_digest
 from vista_core.errors import VistaError
-
-if TYPE_CHECKING:  # type names only: this module imports without the search's modules
-    from vista_core.matching.engine import PairInputs
-    from vista_core.matching.pairs import PairSet
-    from vista_core.params import VistaParams
+from vista_core.runtime.parallel import worker_count
 
 # connecting to a scheduler that is not there fails after this long, not after Dask's 30 s
 CONNECT_TIMEOUT_S = 5.0
@@ -142,8 +145,9 @@ def batch_size(n_jobs: int, threads: int, max_batch: int = MAX_BATCH_PAIRS) -> i
 
 
 def batch_bounds(run: np.ndarray, size: int) -> list[tuple[int, int]]:
-    """Contiguous ranges of the pairs holding ``size`` pairs to run each (the last fewer); pairs not run
-    (prefiltered) ride along with their neighbours, so the ranges cover every pair, in order."""
+    """Contiguous ranges of the jobs holding ``size`` jobs to run each (the last fewer); jobs not to run
+    (``run`` false: for a search the prefiltered pairs) ride along with their neighbours, so the ranges
+    cover every job, in order."""
     n = len(run)
     if n == 0:
         return []
@@ -151,60 +155,36 @@ def batch_bounds(run: np.ndarray, size: int) -> list[tuple[int, int]]:
     return list(zip(edges[:-1], edges[1:]))
 
 
-def _match_chunk(inputs: "PairInputs", job: tuple[np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
-    """One batch, on a worker: ``run_pairs`` on one thread; the batch's PairSet arrays but the pair indices."""
-    from vista_core.matching.search import run_pairs
-    pairs, run = job
-    arrays = run_pairs(inputs, pairs, run, threads=1).arrays()
-    del arrays["sub_a"], arrays["sub_b"]  # the client has them
-    return arrays
-
-
-def concat_pairs(pairs: np.ndarray, parts: Sequence[dict[str, np.ndarray]]) -> "PairSet":
-    """The PairSet of ``pairs`` from the arrays of its consecutive batches (``_match_chunk``), in pair order."""
-    from vista_core.matching.pairs import PairSet
-    names = [k for k in PairSet.__dataclass_fields__ if k not in ("sub_a", "sub_b", "assoc_offsets")]
-    out = {k: np.concatenate([p[k] for p in parts]) for k in names}
-    shift, offsets = 0, [np.zeros(1, np.int64)]
-    for p in parts:
-        offsets.append(p["assoc_offsets"][1:] + shift)
-        shift += int(p["assoc_offsets"][-1])
-    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
-    return PairSet(sub_a=pairs[:, 0].copy(), sub_b=pairs[:, 1].copy(),
-                   assoc_offsets=np.concatenate(offsets).astype(np.int64), **out)
-
-
 # ----------------------------------------------------------------------------- the local backend
 
 class LocalExecutor:
-    """Threads of this process: exactly the search's own path (``search.run_pairs``)."""
+    """This process: the caller runs its work on its own threads (``threads`` of them; 0: the caller's default)."""
 
     label = "local"
 
     def __init__(self, threads: int = 0):
-        self.threads = threads  # 0: the parameters' search.workers, then every core
+        self.threads = threads
 
-    def thread_count(self, params: "VistaParams | None" = None) -> int:
-        """Threads a batch of pairs runs on."""
-        from vista_core.runtime.parallel import worker_count
-        return worker_count(self.threads or (params.search.workers if params is not None else 0))
+    def thread_count(self) -> int:
+        """Threads the work runs on (``threads``, every core when 0)."""
+        return worker_count(self.threads)
 
     def map(self, work: Callable[[Any, Any], Any], shared: Any, jobs: Sequence,
-            on_done: Callable[[int], None] | None = None) -> list:
-        """``[work(shared, job) for job in jobs]``, here; ``on_done(k)`` after job k."""
+            on_done: Callable[[int], None] | None = None, prepare: Callable[[], Any] | None = None,
+            cancel: threading.Event | None = None, on_result: Callable[[int, Any], None] | None = None) -> list:
+        """``[work(shared, job) for job in jobs]``, here; ``on_done(k)`` and ``on_result(k, result)`` after job
+        k; CancelledError once ``cancel`` is set (between jobs). ``prepare`` is not needed here: this process
+        loads what it uses."""
         out = []
         for k, job in enumerate(jobs):
+            if cancel is not None and cancel.is_set():
+                raise CancelledError()
             out.append(work(shared, job))
+            if on_result is not None:
+                on_result(k, out[-1])
             if on_done is not None:
                 on_done(k)
         return out
-
-    def match_pairs(self, inputs: "PairInputs", pairs: np.ndarray, run: np.ndarray,
-                    on_pairs: Callable[[int], None] | None = None) -> tuple["PairSet", dict]:
-        """``search.run_pairs`` on ``thread_count`` threads; the info adds nothing but ``workers``."""
-        from vista_core.matching.search import run_pairs
-        threads = self.thread_count(inputs.params)
-        return run_pairs(inputs, pairs, run, threads, on_pairs), {"workers": threads}
 
     def close(self) -> None:
         pass
@@ -214,31 +194,24 @@ class LocalExecutor:
 
 def code_digest() -> str:
     """Digest of the code a batch runs (the search's import closure and this module), to compare machines."""
-    from vista_core.data.provenance import search_code_digest
     return hashlib.sha256(search_code_digest().encode() + Path(__file__).read_bytes()).hexdigest()
 
 
 def _probe() -> dict:
     """On a worker: where its VISTA code comes from and its digest (quick: no numba)."""
-    import vista_core
     return {"path": str(Path(vista_core.__file__).resolve().parent), "digest": code_digest(), "pid": os.getpid()}
 
 
-def _warm() -> int:
-    """On a worker, as a task: numba and the cached kernels loaded by one tiny pair, so that the
-    first batch does not pay for them."""
-    from vista_core.matching.engine import match_points
-    from vista_core.params import VistaParams
-    a = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.5, 0.0], [0.5, 0.5, 1.0], [2.0, 1.0, 0.5]])
-    match_points(a, a + 0.5, VistaParams())
+def _prepared(prepare: Callable[[], Any]) -> int:
+    """On a worker, as a task: the caller's ``prepare()``; the worker's pid."""
+    prepare()
     return os.getpid()
 
 
 def _cluster_failure(exc: BaseException, label: str) -> ClusterError | None:
     """A ClusterError for what the cluster did wrong; None for anything else (a task's own VistaError,
     a bug), which the caller re-raises as it is."""
-    from concurrent.futures import CancelledError
-    from distributed import KilledWorker
+    from distributed import KilledWorker  # lazy: distributed only with a Dask backend
     if isinstance(exc, VistaError):
         return None
     if isinstance(exc, KilledWorker):
@@ -267,12 +240,14 @@ class DaskExecutor:
         self.max_batch = max_batch
         self._digest = code_digest()
         self._checked: set[str] = set()
+        self._prepared: set[tuple[str, str]] = set()
         self._scheduler_checked = False
 
     # ------------------------------------------------------------------ workers
-    def check_workers(self) -> dict[str, int]:
+    def check_workers(self, prepare: Callable[[], Any] | None = None) -> dict[str, int]:
         """Worker address -> threads, once at least one worker is there; the scheduler and the workers not
-        seen before are checked to run this VISTA code, and those workers warmed up. A ClusterError otherwise."""
+        seen before are checked to run this VISTA code, and ``prepare()`` run once on each worker that has not
+        run it yet. A ClusterError otherwise."""
         try:
             self.client.wait_for_workers(1, timeout=self.worker_wait_s)
         except TimeoutError:
@@ -282,8 +257,14 @@ class DaskExecutor:
             self._check_scheduler()
         nthreads = dict(self.client.nthreads())
         new = [w for w in nthreads if w not in self._checked]
-        if not new:
-            return nthreads
+        if new:
+            self._probe_workers(new)
+        if prepare is not None:
+            name = f"{getattr(prepare, '__module__', '?')}.{getattr(prepare, '__qualname__', repr(prepare))}"
+            self._prepare_workers([w for w in nthreads if (w, name) not in self._prepared], prepare, name)
+        return nthreads
+
+    def _probe_workers(self, new: list[str]) -> None:
         probed = self.client.run(_probe, workers=new, on_error="return")
         bad = []
         for w in new:
@@ -295,16 +276,20 @@ class DaskExecutor:
         if bad:
             raise ClusterError(f"cluster {self.label}: " + "; ".join(bad) + "; start the workers with this "
                                f"checkout ({Path(__file__).resolve().parents[2]}) on their PYTHONPATH")
-        # a task, not Client.run: loading the kernels takes a second, which must not block a worker's event loop
-        warm = [self.client.submit(_warm, workers=[w], allow_other_workers=False, pure=False) for w in new]
-        for w, fut in zip(new, warm):
+        self._checked.update(new)
+
+    def _prepare_workers(self, workers: list[str], prepare: Callable[[], Any], name: str) -> None:
+        # a task, not Client.run: preparing (e.g. loading compiled kernels) takes a second, which must not
+        # block a worker's event loop
+        futures = [self.client.submit(_prepared, prepare, workers=[w], allow_other_workers=False, pure=False)
+                   for w in workers]
+        for w, fut in zip(workers, futures):
             try:
                 fut.result(timeout=self.worker_wait_s)
-            except Exception as exc:  # noqa: BLE001 - whatever it is, this worker cannot run a batch
-                raise ClusterError(f"cluster {self.label}: worker {w} cannot run the compiled search "
-                                   f"({type(exc).__name__}: {exc})") from None
-        self._checked.update(new)
-        return nthreads
+            except Exception as exc:  # noqa: BLE001 - whatever it is, this worker cannot run the work
+                raise ClusterError(f"cluster {self.label}: worker {w} cannot prepare for the work ({name}: "
+                                   f"{type(exc).__name__}: {exc})") from None
+            self._prepared.add((w, name))
 
     def _check_scheduler(self) -> None:
         """The scheduler unpickles the tasks, so it too must run this VISTA code."""
@@ -320,23 +305,21 @@ class DaskExecutor:
                                f"on its PYTHONPATH")
         self._scheduler_checked = True
 
-    def thread_count(self, params: "VistaParams | None" = None) -> int:
+    def thread_count(self) -> int:
         """Threads of all workers together."""
         return sum(self.check_workers().values())
 
     # ------------------------------------------------------------------ work
     def map(self, work: Callable[[Any, Any], Any], shared: Any, jobs: Sequence,
-            on_done: Callable[[int], None] | None = None) -> list:
-        """``work(shared, job)`` per job, one task each, results in job order; ``on_done(k)`` as job k's
-        result arrives. ``shared`` goes to every worker once. ``work`` must be importable on the workers
-        and pure: a task whose worker dies is run again elsewhere."""
-        self.check_workers()
-        return self._map(work, shared, jobs, on_done)
-
-    def _map(self, work: Callable[[Any, Any], Any], shared: Any, jobs: Sequence,
-             on_done: Callable[[int], None] | None = None) -> list:
-        """``map`` on workers already checked."""
-        from distributed import as_completed
+            on_done: Callable[[int], None] | None = None, prepare: Callable[[], Any] | None = None,
+            cancel: threading.Event | None = None, on_result: Callable[[int, Any], None] | None = None) -> list:
+        """``work(shared, job)`` per job, one task each, results in job order; ``on_result(k, result)`` and
+        ``on_done(k)`` as job k's result arrives. ``shared`` goes to every worker once; ``prepare()`` runs once per worker before its
+        first job. ``work`` and ``prepare`` must be importable on the workers and ``work`` pure: a task whose
+        worker dies is run again elsewhere. Once ``cancel`` is set, the call's tasks are cancelled and it
+        raises CancelledError."""
+        from distributed import as_completed  # lazy: distributed only with a Dask backend
+        self.check_workers(prepare)
         if not len(jobs):
             return []
         client = self.client
@@ -350,41 +333,40 @@ class DaskExecutor:
         futures = [client.submit(work, ref, job, key=f"vista-{name}-{token}-{k}") for k, job in enumerate(jobs)]
         index = {f.key: k for k, f in enumerate(futures)}
         out: list = [None] * len(jobs)
+        finished = threading.Event()
+        results = as_completed(futures, loop=client.loop, with_results=True)
+
+        def watch() -> None:  # a cancellation stops the call at once, even while a long task runs
+            while not finished.wait(0.05):
+                if cancel.is_set():
+                    results.clear()
+                    client.cancel([f for f in futures if not f.done()])
+                    return
+
+        if cancel is not None:
+            threading.Thread(target=watch, name="vista-cluster-cancel", daemon=True).start()
         try:
-            for fut, result in as_completed(futures, loop=client.loop, with_results=True):
+            for fut, result in results:
                 k = index[fut.key]
                 out[k] = result
                 fut.release()  # the worker may drop the result now
+                if on_result is not None:
+                    on_result(k, result)
                 if on_done is not None:
                     on_done(k)
+            if cancel is not None and cancel.is_set():
+                raise CancelledError()
         except Exception as exc:
+            if cancel is not None and cancel.is_set():
+                raise CancelledError() from None
             failure = _cluster_failure(exc, self.label)
             if failure is None:
                 raise
             raise failure from None
         finally:  # also on Ctrl+C: nothing of this call is left running on the cluster
+            finished.set()
             client.cancel([f for f in futures if not f.done()] + [ref])
         return out
-
-    def match_pairs(self, inputs: "PairInputs", pairs: np.ndarray, run: np.ndarray,
-                    on_pairs: Callable[[int], None] | None = None) -> tuple["PairSet", dict]:
-        """``search.run_pairs``' PairSet, the pairs in batches over the workers; ``on_pairs(n)`` per batch."""
-        pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
-        run = np.asarray(run, bool)
-        nthreads = self.check_workers()
-        threads = sum(nthreads.values())
-        size = batch_size(int(run.sum()), threads, self.max_batch)
-        bounds = batch_bounds(run, size)
-        counts = [int(run[lo:hi].sum()) for lo, hi in bounds]
-        jobs = [(pairs[lo:hi], run[lo:hi]) for lo, hi in bounds]
-        parts = self._map(_match_chunk, inputs, jobs, (lambda k: on_pairs(counts[k])) if on_pairs is not None else None)
-        if parts:
-            found = concat_pairs(pairs, parts)
-        else:  # no pairs at all: the local path's empty set
-            from vista_core.matching.search import run_pairs
-            found = run_pairs(inputs, pairs, run, 1)
-        return found, {"workers": threads, "cluster": self.label, "cluster_workers": len(nthreads),
-                       "batches": len(bounds), "pairs_per_batch": size}
 
     def close(self) -> None:
         self.client.close()
@@ -396,7 +378,7 @@ class DaskExecutor:
 
 def connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S, worker_wait_s: float = WORKER_WAIT_S) -> DaskExecutor:
     """A DaskExecutor on the scheduler at ``address``; a ClusterError within ``timeout_s`` when none is there."""
-    from distributed import Client
+    from distributed import Client  # lazy: distributed only with a Dask backend
     try:
         client = Client(address, timeout=timeout_s, set_as_default=False)
     except (OSError, TimeoutError) as exc:
@@ -415,7 +397,7 @@ def connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S, worker_wait_s: f
 def start_local(n_workers: int, threads: int | None = None) -> DaskExecutor:
     """A DaskExecutor on a new ``LocalCluster`` of ``n_workers`` processes of ``threads`` threads
     (default ``threads_per_worker``); closing it ends the cluster."""
-    from distributed import Client, LocalCluster
+    from distributed import Client, LocalCluster  # lazy: distributed only with a Dask backend
     threads = threads or threads_per_worker(n_workers)
     cluster = LocalCluster(n_workers=n_workers, threads_per_worker=threads, processes=True,
                            **LOCAL_CLUSTER_QUIET, env=worker_environment(threads))
@@ -436,7 +418,7 @@ def start_local(n_workers: int, threads: int | None = None) -> DaskExecutor:
 @contextmanager
 def open_cluster(spec: "str | ClusterSpec | None", threads: int = 0) -> Iterator[LocalExecutor | DaskExecutor]:
     """The executor ``spec`` names (see ``parse_cluster_spec``), closed on leaving; ``threads``: the local
-    backend's threads (0: the parameters' search.workers, then every core)."""
+    backend's threads (0: the caller's default, e.g. the search's search.workers, then every core)."""
     spec = spec if isinstance(spec, ClusterSpec) else parse_cluster_spec(spec)
     if spec.kind == "local":
         ex: LocalExecutor | DaskExecutor = LocalExecutor(threads)

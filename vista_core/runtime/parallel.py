@@ -12,16 +12,19 @@ workers of a parent that dies end with it.
 from __future__ import annotations
 
 import collections
+import ctypes
 import multiprocessing as mp
 import os
 import signal
 import sys
 import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterator, Sequence
 
 from vista_core.errors import VistaError
+from vista_core.runtime.progress import bar as make_bar
 
 
 class WorkerDied(VistaError):
@@ -40,7 +43,6 @@ def _die_with_parent(parent: int) -> None:
     """
     if sys.platform.startswith("linux"):
         try:
-            import ctypes
             libc = ctypes.CDLL(None, use_errno=True)
             PR_SET_PDEATHSIG = 1
             libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
@@ -50,7 +52,6 @@ def _die_with_parent(parent: int) -> None:
         os._exit(0)
 
     def watch() -> None:
-        import time
         while os.getppid() == parent:
             time.sleep(0.5)
         os._exit(0)
@@ -185,7 +186,6 @@ def parallel_map(work: Callable[[Any, Any], Any], jobs: Sequence, shared: Any = 
     (and the stage, should a worker die)."""
     bar = None
     if progress:
-        from vista_core.runtime.progress import bar as make_bar
         bar = make_bar(len(jobs), progress, unit)
     out = []
     try:
