@@ -2,7 +2,7 @@
 
     python benchmarks/rematch_identity.py [--data data] [--pairs 400] [--seed 0] [--workers 0]
                                           [--out benchmarks/results/rematch_identity.json]
-                                          [--write-reference NPZ | --reference NPZ]
+                                          [--write-reference NPZ | --reference NPZ [--only-a]]
 
 On a fixed sample of ``--pairs`` demo submap pairs (``_common.sample_jobs``, seed ``--seed``)
 plus every relevant pair:
@@ -56,6 +56,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2, help="(c): timed runs of each path, alternating")
     ap.add_argument("--write-reference", type=Path, default=None, help="write (a)'s PairSet here and stop")
     ap.add_argument("--reference", type=Path, default=None, help="(a) also against this PairSet (npz)")
+    ap.add_argument("--only-a", action="store_true", help="stop after (a)")
     args = ap.parse_args()
     workers = worker_count(args.workers)
     demo = _common.load_demo(args.data)
@@ -93,6 +94,9 @@ def main() -> int:
                                         **same_arrays(exact.pairs, ref)}
         print(f"(a) search vs {args.reference}: {vs_ref['bit_identical']}/{len(jobs)} pairs bit-identical; "
               f"all arrays identical: {out['a_search_vs_reference']['bit_identical']}")
+    if args.only_a:
+        _common.write_json(args.out, out)
+        return 0
 
     # (b) the re-matcher, nothing cached, against (a) and the saved match
     r = Rematcher(demo.mu_a, demo.mu_b, demo.run_a.camera_tilt_deg, demo.run_b.camera_tilt_deg, workers, sizes)
