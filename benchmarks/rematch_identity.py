@@ -43,7 +43,7 @@ def same_arrays(got: PairSet, ref: PairSet) -> dict:
     differ = [k for k, want in ref.arrays().items() if k not in TIMED and (
         getattr(got, k).dtype != want.dtype or getattr(got, k).shape != want.shape
         or getattr(got, k).tobytes() != want.tobytes())]
-    return {"bit_identical": not differ, "arrays_differing": differ}
+    return {"all_arrays_identical": not differ, "arrays_differing": differ}
 
 
 def main() -> int:
@@ -81,7 +81,7 @@ def main() -> int:
     out["a_search_vs_saved"] = {**_common.public(vs_saved), **same_arrays(exact.pairs, saved), "wall_s": wall,
                                 "ms_per_pair_per_core": 1000 * wall * workers / len(jobs)}
     print(f"(a) search vs saved match: {vs_saved['bit_identical']}/{len(jobs)} pairs bit-identical; "
-          f"all arrays identical: {out['a_search_vs_saved']['bit_identical']}")
+          f"all arrays identical: {out['a_search_vs_saved']['all_arrays_identical']}")
     if args.write_reference is not None:
         np.savez(args.write_reference, **exact.pairs.arrays())
         print(f"wrote {args.write_reference}")
@@ -93,7 +93,7 @@ def main() -> int:
         out["a_search_vs_reference"] = {"reference": str(args.reference), **_common.public(vs_ref),
                                         **same_arrays(exact.pairs, ref)}
         print(f"(a) search vs {args.reference}: {vs_ref['bit_identical']}/{len(jobs)} pairs bit-identical; "
-              f"all arrays identical: {out['a_search_vs_reference']['bit_identical']}")
+              f"all arrays identical: {out['a_search_vs_reference']['all_arrays_identical']}")
     if args.only_a:
         _common.write_json(args.out, out)
         return 0
@@ -110,16 +110,17 @@ def main() -> int:
     common = sorted(set(exact.info) & set(re.info) - {"wall_s", "time_per_pair_ms"})
     out["b_info_keys_shared"] = common
     out["b_info_equal_on_shared_keys"] = all(exact.info[k] == re.info[k] for k in common)
-    print(f"(b) re-match vs search: identical {out['b_rematch_vs_search']['bit_identical']}; vs saved: "
-          f"{out['b_rematch_vs_saved']['bit_identical']}; shared info equal {out['b_info_equal_on_shared_keys']}")
+    print(f"(b) re-match vs search: identical {out['b_rematch_vs_search']['all_arrays_identical']}; vs saved: "
+          f"{out['b_rematch_vs_saved']['all_arrays_identical']}; shared info equal {out['b_info_equal_on_shared_keys']}")
 
     # (c) the inspector's γ change: the same pairs through both, timed alternately
     gamma = prm.replace(clipper={"min_pair_distance": prm.clipper.min_pair_distance + 0.1})
     rows: dict[str, list[float]] = {"search": [], "rematch": []}
+    cpu: dict[str, list[float]] = {"search": [], "rematch": []}
     results = {}
     for rep in range(args.repeats):
         for name in (("search", "rematch") if rep % 2 == 0 else ("rematch", "search")):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             if name == "search":
                 res = search(demo.mu_a, demo.mu_b, demo.sub_a, demo.sub_b, gamma, workers=workers, pairs=jobs,
                              sizes=sizes)
@@ -130,14 +131,21 @@ def main() -> int:
                 res = rm.search(gamma, on_partial=lambda _res, _prog: None, partial_every_s=1.0, pairs=jobs)
                 assert res.info["pairs_from_cache"] == 0
             rows[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
             results[name] = res
     per_pair = {k: 1000 * min(v) * workers / len(jobs) for k, v in rows.items()}
-    out["c_gamma_change"] = {"gamma_m": gamma.clipper.min_pair_distance, "wall_s": rows,
+    cpu_per_pair = {k: 1000 * min(v) / len(jobs) for k, v in cpu.items()}
+    out["c_gamma_change"] = {"gamma_m": gamma.clipper.min_pair_distance, "wall_s": rows, "cpu_s": cpu,
                              "ms_per_pair_per_core_best": per_pair,
                              "rematch_over_search": per_pair["rematch"] / per_pair["search"],
+                             "cpu_ms_per_pair_best": cpu_per_pair,
+                             "rematch_over_search_cpu": cpu_per_pair["rematch"] / cpu_per_pair["search"],
+                             "note": "cpu: this process's CPU time (all threads) per pair, less sensitive than the "
+                                     "wall to other load on the machine",
                              **same_arrays(results["rematch"].pairs, results["search"].pairs)}
     print(f"(c) γ + 0.1 m: search {per_pair['search']:.1f} ms, re-match {per_pair['rematch']:.1f} ms per pair per "
-          f"core (best of {args.repeats}); identical {out['c_gamma_change']['bit_identical']}")
+          f"core (best of {args.repeats}); CPU per pair: search {cpu_per_pair['search']:.1f} ms, re-match "
+          f"{cpu_per_pair['rematch']:.1f} ms; identical {out['c_gamma_change']['all_arrays_identical']}")
     _common.write_json(args.out, out)
     return 0
 
