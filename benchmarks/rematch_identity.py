@@ -16,9 +16,10 @@ plus every relevant pair:
     runs) on the same pairs under the same parameters: its PairSet against (a), every array
     but the measured times, and against the saved match;
 (c) the inspector's case, a γ change (+0.1 m): ``search.search`` and a Rematcher seeded with the
-    saved match (so that nothing comes from its cache: γ is in the key) on the same pairs, with
-    partial results every second as the inspector asks for them: the PairSets against each
-    other, and ms per pair per core of each (wall x threads / pairs), in alternating order.
+    saved match (so that nothing comes from its cache: γ is in the key; the seeding is not
+    timed) on the same pairs, with partial results every second as the inspector asks for
+    them: the PairSets against each other, and per pair of each the wall x threads and this
+    process's CPU time, in alternating order.
 """
 
 from __future__ import annotations
@@ -120,14 +121,15 @@ def main() -> int:
     results = {}
     for rep in range(args.repeats):
         for name in (("search", "rematch") if rep % 2 == 0 else ("rematch", "search")):
+            if name == "rematch":  # the inspector's state before the γ change: seeded with the saved match
+                rm = Rematcher(demo.mu_a, demo.mu_b, demo.run_a.camera_tilt_deg, demo.run_b.camera_tilt_deg,
+                               workers, sizes)
+                rm.seed(demo.match, prm)
             t0, c0 = time.perf_counter(), time.process_time()
             if name == "search":
                 res = search(demo.mu_a, demo.mu_b, demo.sub_a, demo.sub_b, gamma, workers=workers, pairs=jobs,
                              sizes=sizes)
             else:
-                rm = Rematcher(demo.mu_a, demo.mu_b, demo.run_a.camera_tilt_deg, demo.run_b.camera_tilt_deg,
-                               workers, sizes)
-                rm.seed(demo.match, prm)
                 res = rm.search(gamma, on_partial=lambda _res, _prog: None, partial_every_s=1.0, pairs=jobs)
                 assert res.info["pairs_from_cache"] == 0
             rows[name].append(time.perf_counter() - t0)
