@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from vista_core.matching import clipper
+from vista_core.matching import clipper_reference as clipper
 
 REF = Path(__file__).resolve().parent / "data" / "clipper-reference"  # PROVENANCE.md, LICENSE.md there
 
