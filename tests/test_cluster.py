@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -192,12 +193,22 @@ def test_the_rematch_on_a_local_cluster_is_the_search(small, slow, dask_client):
     # the selected pair runs here, from the cache once the search has it
     k = int(np.argmax(ref.pairs.size))
     assert r.match_pair(params, int(ref.pairs.sub_a[k]), int(ref.pairs.sub_b[k])).size == ref.pairs.size[k]
-    # a stale request stops the cluster's batches at once (seconds of work, stopped after half a second)
+    # a stale request stops the cluster's batches at once: it turns stale when the first batch is back
+    # (not after a fixed time, which a quiet machine can outrun), and the rest of the batches are dropped
     sa2, sb2 = SM.build(a2, slow_params.submaps), SM.build(b2, slow_params.submaps)
     r2 = Rematcher(a2, b2, executor=ex)
+    stale = threading.Event()
+    seen = []
+
+    def first_batch_back(p) -> None:
+        seen.append(p.done)
+        if p.done > 0:
+            stale.set()
+
     t0 = time.perf_counter()
     with pytest.raises(Cancelled):
-        r2.search(slow_params, pairs=slow_pairs, should_stop=lambda: time.perf_counter() - t0 > 0.5)
+        r2.search(slow_params, pairs=slow_pairs, should_stop=stale.is_set, on_progress=first_batch_back)
+    assert seen[-1] < len(slow_pairs)  # stopped before the last batch came back
     assert time.perf_counter() - t0 < 10  # the whole run takes seconds more; the machine may be busy
     deadline = time.monotonic() + 10
     while left := [k for k in dask_client.run_on_scheduler(_scheduler_keys) if k.startswith(("vista-", "PairInputs-"))]:
