@@ -7,21 +7,19 @@ transform) leaves B beside A and says why under the dropdown; an answer that may
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from vista_viewer import panels as P
 from vista_viewer import scene as S
+from vista_viewer.view_surface import ViewSurface
 
-if TYPE_CHECKING:
-    from vista_viewer.app import View
 
 
 class Placement:
     """Map B's placement for one view (its own choice; the answer it follows is shared)."""
 
-    def __init__(self, view: "View"):
+    def __init__(self, view: ViewSurface):
         self.view = view
 
     def transform_and_reason(self) -> tuple[np.ndarray, str]:

@@ -3,13 +3,11 @@ in view however far the panel is scrolled), the answer under the title, and the 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
 
 from vista_viewer import panels as P
 from vista_viewer import state as ST
+from vista_viewer.view_surface import ViewSurface
 
-if TYPE_CHECKING:
-    from vista_viewer.app import View
 
 
 def pr_title(snap: ST.Snapshot) -> str:
@@ -30,7 +28,7 @@ def _set(markdown, text: str) -> None:
 class Readout:
     """How current the figures are, the answer, hypotheses and precision-recall, for one view."""
 
-    def __init__(self, view: "View"):
+    def __init__(self, view: ViewSurface):
         self.view = view
         self._label = None
 

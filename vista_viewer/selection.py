@@ -16,16 +16,16 @@ from vista_core.errors import VistaError
 from vista_core.evaluation import protocol as evaluation
 from vista_viewer import scene as S
 from vista_viewer import state as ST
+from vista_viewer.view_surface import ViewSurface
 
 if TYPE_CHECKING:
     from vista_core.params import VistaParams
-    from vista_viewer.app import View
 
 
 class PairSelection:
     """The selected pair (i, j) of one view, or None, and everything drawn for it."""
 
-    def __init__(self, view: "View"):
+    def __init__(self, view: ViewSurface):
         self.view = view
         self.pair: tuple[int, int] | None = None
         self.windows = None      # the window thresholds (params.submaps) the pair's numbers refer to

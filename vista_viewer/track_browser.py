@@ -2,22 +2,20 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from vista_viewer import panels as P
 from vista_viewer import scene as S
 from vista_viewer import state as ST
+from vista_viewer.view_surface import ViewSurface
 
-if TYPE_CHECKING:
-    from vista_viewer.app import View
 
 
 class TrackBrowser:
     """Frames and tracks of either map, for one view."""
 
-    def __init__(self, view: "View"):
+    def __init__(self, view: ViewSurface):
         self.view = view
 
     def current_map(self) -> ST.MapData:
