@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, Callable, ClassVar, Mapping
 
 from vista_core.errors import VistaError
-from vista_core.data.files import atomic_write_text, read_bytes
+from vista_core.data.files import atomic_write_text, lf_line_ends, read_bytes
 
 
 class ParameterError(VistaError):
@@ -610,7 +610,7 @@ def load(path: str | os.PathLike, base: VistaParams | None = None) -> VistaParam
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ParameterError(f"{path}: not UTF-8 text (byte {exc.start})") from None
-    text = text.replace("\r\n", "\n").replace("\r", "\n")  # CRLF and old-Mac CR line ends (TOML allows neither lone CR)
+    text = lf_line_ends(text)  # TOML refuses a lone CR (old Mac line ends): read every file with LF
     try:
         if suffix == ".toml":
             import tomllib

@@ -156,6 +156,11 @@ def json_matrix(value: Any, rows: int = 4, cols: int = 4) -> "list[list[float]] 
     return out
 
 
+def lf_line_ends(text: str) -> str:
+    """``text`` with CRLF (Windows) and lone CR (old Mac) line ends turned into LF."""
+    return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
 def short(value: Any, limit: int = 80) -> str:
     """``str(value)`` on one line, cut short: an error message never prints a huge input."""
     text = " ".join(str(value).split())

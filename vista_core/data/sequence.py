@@ -16,7 +16,7 @@
       simulation.json        optional metadata (a JSON object), written by `vista simulate`
 
 Every refusal is a DatasetError whose message starts with the file (and line) at fault.
-Every file is read through ``io_utils.read_bytes`` (regular files of bounded size only), and
+Every file is read through ``data.files.read_bytes`` (regular files of bounded size only), and
 OpenCV and Pillow only ever see bytes whose PNG or JPEG signature was checked, never a path.
 """
 
@@ -37,7 +37,7 @@ import numpy as np
 
 from vista_core.errors import VistaError
 from vista_core.data.geometry import make_pose, matrix_to_quat, quat_to_matrix, roll_pitch_yaw, wrap_angle
-from vista_core.data.files import atomic_write_text, path_state, read_bytes
+from vista_core.data.files import atomic_write_text, lf_line_ends, path_state, read_bytes
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 QUAT_NORM_TOLERANCE = 1e-2  # deviations below this are normalised, above it refused
@@ -69,8 +69,8 @@ _SOF_ARITHMETIC = frozenset((0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
 # Fill for the truncation probe of ``check_sequence``: fixed bytes without 0xFF, so never a marker.
 _SCAN_PROBE = np.random.default_rng(20240601).integers(0, 255, 256, dtype=np.uint8).tobytes()
 
-# what io_utils.path_state found, said of a file, then of a folder
-_FILE_PROBLEM = {"missing": "is missing", "dangling": "is a symbolic link to nothing",
+# what data.files.path_state found, said of a file, then of a folder
+FILE_PROBLEM = {"missing": "is missing", "dangling": "is a symbolic link to nothing",
                  "loop": "is a loop of symbolic links", "dir": "is a folder, not a file",
                  "other": "is not a regular file (a FIFO, socket or device)"}
 _FOLDER_PROBLEM = {"missing": "folder is missing", "dangling": "is a symbolic link to nothing, not a folder",
@@ -198,8 +198,8 @@ class Sequence:
 
 # ----------------------------------------------------------------------------- reading files
 
-def _state(path: Path) -> str:
-    """``io_utils.path_state`` with its failures as DatasetErrors."""
+def entry_state(path: Path) -> str:
+    """``data.files.path_state`` with its failures as DatasetErrors."""
     try:
         return path_state(path)
     except OSError as exc:
@@ -217,7 +217,7 @@ def _line_of(raw: bytes, offset: int) -> int:
     return raw.count(b"\n", 0, offset) + raw.count(b"\r", 0, offset) - raw.count(b"\r\n", 0, offset) + 1
 
 
-def _read_text(path: Path, limit: int) -> str:
+def read_text_file(path: Path, limit: int) -> str:
     """The UTF-8 text of a regular file of at most ``limit`` bytes, with LF line ends.
 
     A leading byte-order mark is dropped; CRLF (Windows) and lone CR (old Mac) line ends become LF."""
@@ -233,7 +233,7 @@ def _read_text(path: Path, limit: int) -> str:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise DatasetError(path, f"not UTF-8 text (byte 0x{raw[exc.start]:02x})", _line_of(raw, exc.start)) from None
-    return text.replace("\r\n", "\n").replace("\r", "\n")
+    return lf_line_ends(text)
 
 
 def _json_int(text: str) -> int | float:
@@ -243,7 +243,7 @@ def _json_int(text: str) -> int | float:
 
 
 def _read_json(path: Path, limit: int) -> object:
-    text = _read_text(path, limit)
+    text = read_text_file(path, limit)
     try:
         return json.loads(text, parse_int=_json_int)
     except json.JSONDecodeError as exc:
@@ -289,7 +289,7 @@ def _real(value: object) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _reals(value: object, n: int) -> list[float] | None:
+def reals(value: object, n: int) -> list[float] | None:
     """A list of exactly ``n`` finite numbers as floats, else None."""
     if not isinstance(value, list) or len(value) != n:
         return None
@@ -344,7 +344,7 @@ def read_camera(path: str | os.PathLike) -> Camera:
     dist = data.get("distortion", [])
     if dist is None:
         dist = []
-    coeffs = _reals(dist, len(dist)) if isinstance(dist, list) and len(dist) in (0, 4, 5) else None
+    coeffs = reals(dist, len(dist)) if isinstance(dist, list) and len(dist) in (0, 4, 5) else None
     if coeffs is None:
         raise DatasetError(path, "field 'distortion' must be a list of 4 or 5 finite numbers [k1, k2, p1, p2, k3]")
     if any(abs(k) > MAX_DISTORTION for k in coeffs):
@@ -363,7 +363,7 @@ def read_camera(path: str | os.PathLike) -> Camera:
 def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Timestamps (N,) and camera-to-frame poses (N, 4, 4) from a TUM trajectory file."""
     path = Path(path)
-    text = _read_text(path, MAX_TRAJECTORY_BYTES)
+    text = read_text_file(path, MAX_TRAJECTORY_BYTES)
     if text.count("\n") >= MAX_TRAJECTORY_LINES:
         raise DatasetError(path, f"more than {MAX_TRAJECTORY_LINES} lines")
     rows, linenos = [], []
@@ -421,7 +421,7 @@ def format_tum(timestamps: np.ndarray, poses: np.ndarray, header: str = "") -> s
 
 def _rigid(path: Path, value: object) -> np.ndarray:
     rows = value if isinstance(value, list) and len(value) == 4 else None
-    cells = [_reals(r, 4) for r in rows] if rows is not None else [None]
+    cells = [reals(r, 4) for r in rows] if rows is not None else [None]
     if any(c is None for c in cells):
         raise DatasetError(path, "'T_world_odom' must be a 4x4 nested list of finite numbers")
     t = np.array(cells)
@@ -452,7 +452,7 @@ def read_groundtruth(path: str | os.PathLike) -> GroundTruth:
             raise DatasetError(path, f"object {k}: id must be an integer in 1..65535, got {_show(oid)}")
         if oid in seen:
             raise DatasetError(path, f"object {k}: duplicate id {oid}")
-        center, size = _reals(o["center"], 3), _reals(o["size"], 3)
+        center, size = reals(o["center"], 3), reals(o["size"], 3)
         for key, v in (("center", center), ("size", size)):
             if v is None:
                 raise DatasetError(path, f"object {k}: '{key}' must be a list of 3 finite numbers, got {_show(o[key])}")
@@ -527,7 +527,7 @@ def _jpeg_frame(path: Path, data: bytes) -> tuple[int, int, int]:
     raise DatasetError(path, "JPEG without a frame header")
 
 
-def _image_header(path: Path, data: bytes) -> tuple[int, int, str]:
+def image_header(path: Path, data: bytes) -> tuple[int, int, str]:
     """(width, height, kind) from a PNG or JPEG held in ``data``; refuses corrupt or truncated headers.
 
     kind is "png8", "png16" (single-channel 16-bit), "png-other", "jpeg" (Huffman-coded) or
@@ -558,7 +558,7 @@ def image_header_size(path: str | os.PathLike) -> tuple[int, int, str]:
     kind is "png8", "png16", "png-other", "jpeg" or "jpeg-arithmetic". Pixels are not decoded.
     """
     path = Path(path)
-    return _image_header(path, _read_image_file(path))
+    return image_header(path, _read_image_file(path))
 
 
 def _opencv_decode(path: Path, data: bytes, flags: int, what: str) -> np.ndarray:
@@ -621,7 +621,7 @@ def _verify_image(path: Path, camera: Camera, mask: bool, what: str = "") -> np.
     Returns a mask's (or depth image's) pixels (H, W), None for an image."""
     data = _read_image_file(path)
     what = what or ("mask" if mask else "image")
-    w, h, kind = _image_header(path, data)
+    w, h, kind = image_header(path, data)
     if mask and kind != "png16":
         raise DatasetError(path, f"{what} must be a single-channel 16-bit PNG")
     _check_size(path, what, (w, h), camera)  # before decoding: nothing allocated for a wrong size
@@ -637,10 +637,10 @@ def _verify_image(path: Path, camera: Camera, mask: bool, what: str = "") -> np.
     return ids
 
 
-def _list_images(folder: Path) -> list[Path]:
+def list_images(folder: Path) -> list[Path]:
     """The PNG and JPEG files of ``folder`` by sorted name; an entry with such a suffix that is
     not a regular file (a FIFO, a folder, a broken link) is refused, not skipped."""
-    state = _state(folder)
+    state = entry_state(folder)
     if state != "dir":
         raise DatasetError(folder, _FOLDER_PROBLEM[state])
     try:
@@ -652,9 +652,9 @@ def _list_images(folder: Path) -> list[Path]:
         p = folder / name
         if p.suffix.lower() not in IMAGE_SUFFIXES:
             continue
-        state = _state(p)
+        state = entry_state(p)
         if state != "file":
-            raise DatasetError(p, _FILE_PROBLEM[state])
+            raise DatasetError(p, FILE_PROBLEM[state])
         files.append(p)
     if len(files) > MAX_FRAMES:
         raise DatasetError(folder, f"more than {MAX_FRAMES} images")
@@ -666,14 +666,14 @@ def _list_images(folder: Path) -> list[Path]:
 def _present(path: Path) -> bool:
     """Whether an optional file or folder is there; a broken link or a FIFO counts as there
     (and is then refused by its reader), only a missing name as absent."""
-    return _state(path) != "missing"
+    return entry_state(path) != "missing"
 
 
 def _per_image_png16(root: Path, name: str, what: str, images: list[Path], camera: Camera) -> tuple[Path, ...]:
     """The 16-bit PNG of folder ``name`` (masks/, depth/) for each image, matched by stem."""
     folder = root / name
     by_stem: dict[str, Path] = {}
-    for p in _list_images(folder):
+    for p in list_images(folder):
         if p.stem in by_stem:
             raise DatasetError(p, f"a second {what} for stem {shown_path(p.stem)!r} (also {shown_path(by_stem[p.stem].name)})")
         by_stem[p.stem] = p
@@ -702,12 +702,12 @@ def load_sequence(root: str | os.PathLike) -> Sequence:
     ``check_sequence`` decodes everything.
     """
     root = Path(root)
-    state = _state(root)
+    state = entry_state(root)
     if state != "dir":
         raise DatasetError(root, "sequence folder does not exist" if state == "missing" else _FOLDER_PROBLEM[state])
     camera = read_camera(root / "camera.json")
     stamps, poses = read_tum(root / "poses.txt")
-    images = _list_images(root / "images")
+    images = list_images(root / "images")
     if not images:
         raise DatasetError(root / "images", "no PNG or JPEG images")
     if len(images) != len(poses):

@@ -216,7 +216,7 @@ def save(m: LandmarkMap, path: str | os.PathLike) -> int:
 
 
 def load(path: str | os.PathLike) -> LandmarkMap:
-    """The map file at ``path``; anything ``from_bytes`` or ``io_utils.read_bytes`` refuses is a MapFormatError."""
+    """The map file at ``path``; anything ``from_bytes`` or ``data.files.read_bytes`` refuses is a MapFormatError."""
     path = Path(path)
     data = read_bytes(path, MAX_FILE_BYTES, lambda msg: MapFormatError(f"{path}: {msg}"))
     return from_bytes(data, path)

@@ -22,8 +22,8 @@ import numpy as np
 from vista_core.data.files import atomic_directory
 from vista_core.data.geometry import make_pose, matrix_to_quat, quat_to_matrix
 from vista_core.data.sequence import (MAX_FRAMES, MAX_TIMESTAMP_S, MAX_TRAJECTORY_BYTES, MAX_TRAJECTORY_LINES,
-                                      Camera, DatasetError, _image_header, _read_text, format_tum,
-                                      load_sequence, read_camera, shown_path)
+                                      Camera, DatasetError, format_tum, image_header, load_sequence, read_camera,
+                                      read_text_file, read_tum, shown_path, write_camera)
 
 # Named cameras of public data sets. TUM RGB-D: the benchmark's published calibration of the
 # Kinects of its Freiburg 1, 2 and 3 groups (fr3's images are published undistorted).
@@ -62,7 +62,7 @@ def read_table(path: str | os.PathLike, columns: int, names: str, text_column: b
     further columns ignored if ``ignore_rest``); '#' lines and blank lines are skipped.
     ``names`` describes the columns for messages."""
     path = Path(path)
-    text = _read_text(path, MAX_TRAJECTORY_BYTES)
+    text = read_text_file(path, MAX_TRAJECTORY_BYTES)
     if text.count("\n") >= MAX_TRAJECTORY_LINES:
         raise DatasetError(path, f"more than {MAX_TRAJECTORY_LINES} lines")
     want = columns + (1 if text_column else 0)
@@ -122,14 +122,13 @@ def _stamp(value: float) -> str:
 
 def tum_line_numbers(path: Path) -> np.ndarray:
     """Line numbers of the data lines of a TUM file already read by ``read_tum`` (for messages)."""
-    text = _read_text(path, MAX_TRAJECTORY_BYTES)
+    text = read_text_file(path, MAX_TRAJECTORY_BYTES)
     return np.array([k for k, line in enumerate(text.split("\n"), start=1)
                      if line.strip() and not line.strip().startswith("#")])
 
 
 def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """A TUM trajectory (timestamps, camera-to-frame poses) with strictly increasing timestamps."""
-    from vista_core.data.sequence import read_tum
     stamps, poses = read_tum(path)
     if len(stamps) > 1 and not np.all(np.diff(stamps) > 0):
         check_timestamps(path, stamps, tum_line_numbers(path))
@@ -311,7 +310,7 @@ class SequenceWriter:
             data, suffix, size = enc.tobytes(), encode_as, (image.shape[1], image.shape[0])
         else:
             data = image
-            w, h, kind = _image_header(source, data)
+            w, h, kind = image_header(source, data)
             suffix, size = IMAGE_KINDS[kind], (w, h)
         if self.size is None:
             self.size = size
@@ -327,7 +326,6 @@ class SequenceWriter:
         self.poses.append(pose)
 
     def finish(self, camera: Camera, report: ImportReport, header: str = "") -> None:
-        from vista_core.data.sequence import write_camera
         if not self.stamps:
             raise DatasetError(Path(report.source), "no frame could be imported: " + report.line())
         if self.size != (camera.width, camera.height):

@@ -22,7 +22,7 @@ from vista_core.data.geometry import make_pose, quat_to_matrix
 from vista_core.data.importers.common import (ImportReport, camera_from_option, check_timestamps,
                                               interpolate_poses, open_output, positive_option, read_table, read_trajectory, timed)
 from vista_core.data.sequence import (MAX_IMAGE_BYTES, MAX_JSON_BYTES, QUAT_NORM_TOLERANCE, Camera, DatasetError,
-                                      _read_text, _reals, shown_path)
+                                      read_text_file, reals, shown_path)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def read_sensor_yaml(path: Path) -> tuple[Camera, np.ndarray]:
     """Intrinsics and T_BS (camera in body) from a Kalibr/ASL sensor.yaml."""
     import yaml
-    text = _read_text(path, MAX_JSON_BYTES)
+    text = read_text_file(path, MAX_JSON_BYTES)
     try:
         data = yaml.safe_load(text.replace("%YAML:1.0", "", 1))
     except yaml.YAMLError as exc:
@@ -52,15 +52,15 @@ def read_sensor_yaml(path: Path) -> tuple[Camera, np.ndarray]:
     model = data.get("distortion_model", "radial-tangential")
     if model not in ("radial-tangential", "radtan", "plumb_bob", "none"):
         raise DatasetError(path, f"distortion model {str(model)[:40]!r} is not supported (radial-tangential only)")
-    intr = _reals(data.get("intrinsics"), 4)
-    res = _reals(data.get("resolution"), 2)
+    intr = reals(data.get("intrinsics"), 4)
+    res = reals(data.get("resolution"), 2)
     dist = data.get("distortion_coefficients", [])
-    dist = _reals(dist, len(dist)) if isinstance(dist, list) and len(dist) in (0, 4, 5) else None
+    dist = reals(dist, len(dist)) if isinstance(dist, list) and len(dist) in (0, 4, 5) else None
     if intr is None or res is None or dist is None:
         raise DatasetError(path, "needs 'intrinsics' [fu, fv, cu, cv], 'resolution' [w, h] and "
                                  "'distortion_coefficients' [k1, k2, p1, p2] of finite numbers")
     tbs = data.get("T_BS", {})
-    cells = _reals(tbs.get("data") if isinstance(tbs, dict) else None, 16)
+    cells = reals(tbs.get("data") if isinstance(tbs, dict) else None, 16)
     if cells is None:
         raise DatasetError(path, "'T_BS' must hold 'data': 16 finite numbers (row-major 4x4)")
     T = np.array(cells).reshape(4, 4)

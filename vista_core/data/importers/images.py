@@ -53,7 +53,7 @@ from vista_core.data.geometry import make_pose
 from vista_core.data.importers.common import (ImportReport, add_camera_argument, camera_from_option, open_output,
                                               positive_option,
                                               scaled_camera, timed)
-from vista_core.data.sequence import (MAX_IMAGE_BYTES, Camera, DatasetError, _image_header, _list_images,
+from vista_core.data.sequence import (MAX_IMAGE_BYTES, Camera, DatasetError, image_header, list_images,
                                       load_sequence, shown_path)
 
 # Sensor width (mm) of camera bodies, by EXIF Model. 1/2.3" sensors are 6.17 x 4.55 mm, 1" ones 13.2 x 8.8 mm.
@@ -204,7 +204,7 @@ def read_photo(path: Path) -> Photo:
     def error(message: str) -> DatasetError:
         return DatasetError(path, message)
     data = read_bytes(path, MAX_IMAGE_BYTES, error)
-    w, h, kind = _image_header(path, data)
+    w, h, kind = image_header(path, data)
     if not kind.startswith("jpeg"):
         raise DatasetError(path, "not a JPEG: geotagged photos carry EXIF in a JPEG")
     exif, exif_ifd, gps, xmp = _exif(path, data)
@@ -266,7 +266,7 @@ def _origin(text: str) -> tuple[float, float, float]:
 def _list_photos(folder: Path) -> list[Path]:
     """The folder's PNG and JPEG files by name (the loader's listing: other entries with an image
     suffix, FIFOs and broken links, are refused)."""
-    files = _list_images(folder)
+    files = list_images(folder)
     if not files:
         raise DatasetError(folder, "no JPEG photos")
     return files
@@ -457,7 +457,7 @@ def _downscaled(path: Path, data: bytes, width: int, height: int) -> np.ndarray:
     """The photo resized to ``width`` x ``height`` (RGB): decoded at 1/2, 1/4 or 1/8 size by
     libjpeg where that stays at least as large, then resized by pixel-area averaging."""
     import cv2
-    w, _, _ = _image_header(path, data)
+    w, _, _ = image_header(path, data)
     reduced = {8: cv2.IMREAD_REDUCED_COLOR_8, 4: cv2.IMREAD_REDUCED_COLOR_4, 2: cv2.IMREAD_REDUCED_COLOR_2}
     flag = next((f for k, f in reduced.items() if w // k >= width), cv2.IMREAD_COLOR)
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), flag | cv2.IMREAD_IGNORE_ORIENTATION)

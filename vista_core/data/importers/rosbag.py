@@ -21,8 +21,8 @@ import numpy as np
 from vista_core.data.geometry import make_pose, quat_to_matrix
 from vista_core.data.importers.common import (ImportReport, camera_from_option, check_timestamps,
                                               interpolate_poses, open_output, positive_option, timed)
-from vista_core.data.sequence import (MAX_DISTORTION, QUAT_NORM_TOLERANCE, Camera, DatasetError, _state,
-                                      shown_path)
+from vista_core.data.sequence import (MAX_DISTORTION, QUAT_NORM_TOLERANCE, Camera, DatasetError, entry_state,
+                                      image_header, shown_path)
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 INFO_TYPES = ("sensor_msgs/msg/CameraInfo",)
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> ImportReport:
     start = time.perf_counter()
     positive_option("--max-gap", args.max_gap)
     bag = Path(args.source)
-    state = _state(bag)
+    state = entry_state(bag)
     if state not in ("file", "dir"):
         raise DatasetError(bag, "is missing" if state == "missing" else "is not a bag file or a ROS 2 bag folder")
     try:
@@ -196,8 +196,7 @@ def _import(args: argparse.Namespace, bag: Path, reader, start: float) -> Import
                 if isinstance(image, np.ndarray):
                     w, h = image.shape[1], image.shape[0]
                 else:
-                    from vista_core.data.sequence import _image_header
-                    w, h, _ = _image_header(bag / f"topic {image_topic.lstrip('/')}", image)
+                    w, h, _ = image_header(bag / f"topic {image_topic.lstrip('/')}", image)
                 camera = camera_from_option(args.camera, w, h, bag)
             writer.add(stamp, interp.poses[0], image, bag / f"topic {image_topic.lstrip('/')}", encode_as=".png")
         if camera is None:

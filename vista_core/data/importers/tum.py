@@ -22,7 +22,7 @@ from vista_core.data.importers.common import (CAMERA_PRESETS, ImportReport, add_
                                               camera_from_option, gravity_alignment, interpolate_poses,
                                               check_timestamps, nearest, open_output, positive_option, read_table,
                                               read_trajectory, timed)
-from vista_core.data.sequence import (MAX_IMAGE_BYTES, Camera, DatasetError, _image_header, _read_text, _state,
+from vista_core.data.sequence import (MAX_IMAGE_BYTES, Camera, DatasetError, image_header, read_text_file, entry_state,
                                       shown_path)
 
 TUM_DEPTH_SCALE = 5000.0  # TUM depth PNG units per metre
@@ -54,7 +54,7 @@ def _read_frame_bytes(path: Path, listed: Path, line: int) -> bytes:
 
 def _preset_from_header(rgb_txt: Path) -> str | None:
     """fr1/fr2/fr3 from the bag named in rgb.txt's comments ("# file: 'rgbd_dataset_freiburg1_rpy.bag'")."""
-    head = "\n".join(line for line in _read_text(rgb_txt, 1 << 27).split("\n", 20)[:20] if line.startswith("#"))
+    head = "\n".join(line for line in read_text_file(rgb_txt, 1 << 27).split("\n", 20)[:20] if line.startswith("#"))
     found = re.search(r"freiburg([123])", head)
     return f"fr{found[1]}" if found else None
 
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> ImportReport:
     poses = interp.poses
 
     depth_files: list[tuple[Path, int] | None] = [None] * len(stamps)
-    if args.depth == "auto" and _state(source / "depth.txt") != "missing":
+    if args.depth == "auto" and entry_state(source / "depth.txt") != "missing":
         d_stamps, d_lines, d_files, _ = _listing(source, "depth.txt")
         match = nearest(d_stamps, stamps)
         close = np.abs(d_stamps[match] - stamps) <= args.depth_tolerance
@@ -128,14 +128,14 @@ def run(args: argparse.Namespace) -> ImportReport:
         for pose, i in zip(poses, keep):
             data = _read_frame_bytes(files[i], rgb_txt, int(lines[i]))
             if camera is None:
-                w, h, _ = _image_header(files[i], data)
+                w, h, _ = image_header(files[i], data)
                 camera = _camera(args.camera, rgb_txt, w, h, files[i])
                 report.notes["camera"] = args.camera or _preset_from_header(rgb_txt)
             depth = None
             if depth_files[i] is not None:
                 dpath, dline = depth_files[i]
                 depth = _read_frame_bytes(dpath, source / "depth.txt", dline)
-                dw, dh, kind = _image_header(dpath, depth)
+                dw, dh, kind = image_header(dpath, depth)
                 if kind != "png16" or (dw, dh) != (camera.width, camera.height):
                     raise DatasetError(dpath, f"depth image must be a single-channel 16-bit PNG of "
                                               f"{camera.width}x{camera.height}, this is {kind} {dw}x{dh}")

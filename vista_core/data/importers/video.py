@@ -18,7 +18,7 @@ import numpy as np
 
 from vista_core.data.importers.common import (ImportReport, add_camera_argument, camera_from_option, nearest, open_output,
                                               read_trajectory, timed)
-from vista_core.data.sequence import _FILE_PROBLEM, DatasetError, _state, shown_path
+from vista_core.data.sequence import FILE_PROBLEM, DatasetError, entry_state, shown_path
 
 MAX_VIDEO_FRAMES = 1_000_000
 
@@ -34,9 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _open(path: Path, link_dir: Path):
     """cv2.VideoCapture of a regular file; a name OpenCV cannot take (not UTF-8) is opened through a link."""
     import cv2
-    state = _state(path)
+    state = entry_state(path)
     if state != "file":
-        raise DatasetError(path, _FILE_PROBLEM[state])
+        raise DatasetError(path, FILE_PROBLEM[state])
     target = path
     try:
         os.fsencode(path).decode("utf-8")
