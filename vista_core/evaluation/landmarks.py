@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from vista_core.errors import VistaError
+from vista_core.mapping.triangulation import undistort
 
 # a frame's depth counts for a landmark when this many of its mask pixels have a measurement
 MIN_DEPTH_PIXELS = 20
@@ -84,7 +85,6 @@ def depth_truth(run, seq, depth_of: Callable[[int], np.ndarray]) -> np.ndarray:
 
     ``depth_of(frame)``: (H, W) metres along the optical axis, NaN where none.
     """
-    from vista_core.mapping.triangulation import undistort
     tracks = run.tracks()
     row = {int(t): i for i, t in enumerate(tracks.track_id)}
     kinv = np.linalg.inv(seq.camera.K)

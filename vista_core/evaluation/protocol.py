@@ -14,6 +14,7 @@ from vista_core.data.geometry import roll_pitch_yaw
 from vista_core.matching.registration import transform_error
 from vista_core.params import EvaluationParams, VistaParams, from_dict
 from vista_core.errors import VistaError
+from vista_core.evaluation.landmarks import has_depth, landmark_accuracy
 from vista_core.data.files import atomic_write_bytes, atomic_write_text
 from vista_core.localization.answer import localization_error, localize, succeeded
 from vista_core.mapping.runs import load_run
@@ -253,7 +254,6 @@ def evaluate_localization(match, run_a, run_b, params: VistaParams, t_true: np.n
 
 def landmark_accuracies(run_a, run_b, seq_a, seq_b) -> dict | None:
     """Depth accuracy and calibration of both maps' landmarks when both sequences have depth images, else None."""
-    from vista_core.evaluation.landmarks import has_depth, landmark_accuracy
     if not (has_depth(seq_a) and has_depth(seq_b)):
         return None
     return {"a": landmark_accuracy(run_a, seq_a), "b": landmark_accuracy(run_b, seq_b)}

@@ -19,6 +19,7 @@ import numpy as np
 
 from vista_core.frontend import classical
 from vista_core.frontend.frames import Frame
+from vista_core.frontend.stills import warp_gray, warp_labels
 from vista_core.frontend.tracks import mask_centroids
 from vista_core.params import FlowParams, TrackingParams, VistaParams
 
@@ -58,7 +59,6 @@ class FlowPropagator:
 
     def step_warped(self, frame: Frame, labels: np.ndarray, H: np.ndarray) -> np.ndarray:
         """``step`` after moving the previous frame and its masks by homography ``H`` (previous -> next pixels)."""
-        from vista_core.frontend.stills import warp_gray, warp_labels
         if self._prev_gray is None:
             raise RuntimeError("FlowPropagator.step_warped before start")
         strict = classical.frame_regions(frame, self.regions_prm)[1]

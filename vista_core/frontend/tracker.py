@@ -19,6 +19,8 @@ import cv2
 import numpy as np
 
 from vista_core.frontend.backends import Propagator, Segmenter, make_propagator, make_segmenter
+from vista_core.frontend import stills
+from vista_core.frontend.flow import FlowPropagator
 from vista_core.frontend.frames import Frame, Segmentation
 from vista_core.frontend.tracks import Tracks, from_detections, mask_centroids
 from vista_core.errors import VistaError
@@ -52,7 +54,6 @@ class Tracker:
 
     def _far_apart(self, K: np.ndarray, T_prev: np.ndarray, T_next: np.ndarray, prev: Frame, frame: Frame):
         """The plane warp between two frames if they count as far apart (``tracking.stills``), else None."""
-        from vista_core.frontend import stills
         prm = self.prm
         if prm.stills == "never":
             return None
@@ -69,7 +70,6 @@ class Tracker:
         return warp if (prm.stills == "always" or warp.motion_px > prm.stills_min_motion) else None
 
     def _step_warped(self, prev: Frame, frame: Frame, labels: np.ndarray, H: np.ndarray) -> np.ndarray:
-        from vista_core.frontend.flow import FlowPropagator
         if isinstance(self.propagator, FlowPropagator):
             return self.propagator.step_warped(frame, labels, H)
         if self._stills is None:
