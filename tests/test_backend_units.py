@@ -290,14 +290,14 @@ def test_footprint_iou_and_map_accuracy():
 
 
 def test_footprint_iou_of_rotated_and_disjoint_hulls():
-    from vista_core.evaluation.protocol import _hull
+    from vista_core.evaluation.protocol import convex_hull
     rng = np.random.default_rng(7)
     pts = rng.uniform(0, 1, (200, 2))
     ang = 0.6
     rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
-    a = _hull(pts)
-    b = _hull((pts - 0.5) @ rot.T + 0.5)
-    c = _hull(pts + [5, 5])
+    a = convex_hull(pts)
+    b = convex_hull((pts - 0.5) @ rot.T + 0.5)
+    c = convex_hull(pts + [5, 5])
     iou = footprint_iou([a], [a, b, c], np.zeros(3, int), np.arange(3))
     assert iou[0] == pytest.approx(1.0)
     assert 0.6 < iou[1] < 0.95 and iou[2] == 0.0

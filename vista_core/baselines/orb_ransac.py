@@ -41,7 +41,7 @@ from vista_core.data.npz import Member, read_npz
 from vista_core.params import EvaluationParams, ParamSection, param
 from vista_core.data.files import atomic_directory, atomic_write_bytes, atomic_write_text, parse_json
 from vista_core.data.sequence import load_sequence
-from vista_core.evaluation.protocol import _hull, footprint_iou, pr_curve, recall_at_precision
+from vista_core.evaluation.protocol import convex_hull, footprint_iou, pr_curve, recall_at_precision
 from vista_core.matching.pairs import time_stats
 from vista_core.runtime.parallel import parallel_map, worker_count
 
@@ -271,7 +271,7 @@ def footprints(poses_world: np.ndarray, camera, max_range: float, per_side: int 
         t_hit = np.where(d[..., 2] < 0, -c[..., 2] / d[..., 2], np.inf)
     t = np.where((t_hit > 0) & (t_hit <= max_range), t_hit, max_range)
     xy = (c + t[..., None] * d)[..., :2]
-    return [_hull(p) for p in xy]
+    return [convex_hull(p) for p in xy]
 
 
 def keyframe_footprints(sequence, frames: np.ndarray, prm: OrbParams) -> list[np.ndarray]:

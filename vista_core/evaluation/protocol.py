@@ -34,8 +34,8 @@ def _signed_area(poly: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
-def _hull(xy: np.ndarray) -> np.ndarray:
-    """Convex hull, counter-clockwise, float64."""
+def convex_hull(xy: np.ndarray) -> np.ndarray:
+    """Convex hull of (N, 2) points, counter-clockwise, float64 (the footprints and submap extents of the protocol)."""
     h = cv2.convexHull(np.asarray(xy, np.float64).astype(np.float32))[:, 0, :].astype(float)
     return h[::-1] if len(h) >= 3 and _signed_area(h) < 0 else h
 
@@ -181,8 +181,8 @@ def pair_relevance(match, mu_a: np.ndarray, mu_b: np.ndarray, seq_a, seq_b, prm:
     pa, pb = world_points(mu_a, Twa), world_points(mu_b, Twb)
     sa, sb, pairs = match.submaps_a, match.submaps_b, match.pairs
     if protocol == "hull_iou":
-        hulls_a = [_hull(pa[m, :2]) for m in sa.members]
-        hulls_b = [_hull(pb[m, :2]) for m in sb.members]
+        hulls_a = [convex_hull(pa[m, :2]) for m in sa.members]
+        hulls_b = [convex_hull(pb[m, :2]) for m in sb.members]
         iou = footprint_iou(hulls_a, hulls_b, pairs.sub_a, pairs.sub_b)
         return iou, iou > prm.overlap_threshold
     if protocol == "shared_objects":
