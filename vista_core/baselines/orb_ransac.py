@@ -14,6 +14,9 @@ default, the two-view constraint that holds for any scene structure and any pair
 viewpoints (nadir vs oblique over objects that stand off the floor); ``model = homography``
 (``cv2.findHomography``, RANSAC) is the stricter planar-scene alternative.
 
+Where the camera does not look at the ground (a hand-held camera at a desk) the footprint says
+nothing; ``depth_overlaps`` is the same IoU over what two views see, from depth images.
+
 Output folder::
 
     OUT/
@@ -42,6 +45,7 @@ from vista_core.params import EvaluationParams, ParamSection, param
 from vista_core.data.files import atomic_directory, atomic_write_bytes, atomic_write_text, parse_json
 from vista_core.data.sequence import load_sequence
 from vista_core.evaluation.protocol import convex_hull, footprint_iou, pr_curve, recall_at_precision
+from vista_core.mapping.triangulation import undistort
 from vista_core.matching.pairs import time_stats
 from vista_core.runtime.parallel import parallel_map, worker_count
 
@@ -272,6 +276,69 @@ def footprints(poses_world: np.ndarray, camera, max_range: float, per_side: int 
     t = np.where((t_hit > 0) & (t_hit <= max_range), t_hit, max_range)
     xy = (c + t[..., None] * d)[..., :2]
     return [convex_hull(p) for p in xy]
+
+
+def depth_points(sequence, frame: int, step: int) -> np.ndarray:
+    """(N, 3) world points of ``frame``'s depth image on a ``step``-pixel grid (ground-truth pose), where it measures."""
+    depth = sequence.depth(frame)
+    v, u = np.mgrid[0:depth.shape[0]:step, 0:depth.shape[1]:step]
+    d = depth[v, u].ravel()
+    ok = np.isfinite(d) & (d > 0)
+    uv = undistort(sequence.camera, np.column_stack([u.ravel()[ok], v.ravel()[ok]]).astype(float))
+    pc = np.column_stack([(uv[:, 0] - sequence.camera.cx) / sequence.camera.fx,
+                          (uv[:, 1] - sequence.camera.cy) / sequence.camera.fy, np.ones(len(uv))]) * d[ok, None]
+    T = sequence.groundtruth_poses[frame]
+    return pc @ T[:3, :3].T + T[:3, 3]
+
+
+def seen_share(points_world: np.ndarray, sequence, frame: int, tolerance: float) -> float:
+    """Share of ``points_world`` that ``frame`` sees: in its image, in front, and within ``tolerance``
+    (relative) of its measured depth there (so not hidden behind a nearer surface)."""
+    import cv2
+    if not len(points_world):
+        return 0.0
+    T = np.linalg.inv(sequence.groundtruth_poses[frame])
+    pc = points_world @ T[:3, :3].T + T[:3, 3]
+    front = pc[:, 2] > 1e-6
+    if not front.any():
+        return 0.0
+    cam = sequence.camera
+    px, _ = cv2.projectPoints(pc[front], np.zeros(3), np.zeros(3), cam.K,
+                              np.array(cam.distortion if cam.distortion else [], float))
+    px = px.reshape(-1, 2)
+    depth = sequence.depth(frame)
+    # points far outside the view can project to nonsense under the distortion model: only finite, near ones
+    near = np.all(np.isfinite(px) & (np.abs(px) < 4 * max(depth.shape)), axis=1)
+    uv = np.where(near[:, None], np.round(np.where(near[:, None], px, 0)), -1).astype(np.int64)
+    u, v = uv[:, 0], uv[:, 1]
+    inside = (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
+    measured = np.full(len(u), np.nan)
+    measured[inside] = depth[v[inside], u[inside]]
+    with np.errstate(invalid="ignore"):
+        seen = np.abs(pc[front, 2] - measured) <= tolerance * measured
+    return float(seen.sum() / len(points_world))
+
+
+def depth_overlaps(seq_a, frames_a: np.ndarray, seq_b, frames_b: np.ndarray, ka: np.ndarray, kb: np.ndarray,
+                   step: int = 8, tolerance: float = 0.05) -> np.ndarray:
+    """Per keyframe pair, the IoU of what the two views see, from their depth images and ground-truth poses
+    (the footprint's analogue where the camera does not look at the ground, e.g. a hand-held camera at a desk).
+
+    Each view's depth pixels (a ``step`` grid) are put in the world and projected into the other view;
+    s_ab is the share of A's points that B sees (``seen_share``), s_ba the reverse, and the IoU is
+    I / (n_a + n_b - I) with I = (s_ab n_a + s_ba n_b) / 2.
+    """
+    pts_a = [depth_points(seq_a, int(f), step) for f in frames_a]
+    pts_b = [depth_points(seq_b, int(f), step) for f in frames_b]
+    out = np.zeros(len(ka))
+    for k, (i, j) in enumerate(zip(ka.tolist(), kb.tolist())):  # per keyframe pair: a few hundred at most
+        na, nb = len(pts_a[i]), len(pts_b[j])
+        if not na or not nb:
+            continue
+        inter = 0.5 * (seen_share(pts_a[i], seq_b, int(frames_b[j]), tolerance) * na
+                       + seen_share(pts_b[j], seq_a, int(frames_a[i]), tolerance) * nb)
+        out[k] = inter / (na + nb - inter)
+    return out
 
 
 def keyframe_footprints(sequence, frames: np.ndarray, prm: OrbParams) -> list[np.ndarray]:
