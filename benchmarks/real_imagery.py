@@ -138,8 +138,8 @@ def orb_halves(seq_dir: Path, work: Path, name: str, orb: OrbParams, truth: np.n
 
     r = res["recall_at_precision"]
     return {"command": f"python -m vista_core.baselines.orb_ransac {halves[0][0]} {halves[1][0]} {out} "
-                       f"--keyframe-every {orb.keyframe_every}" + (f"  # max_range {orb.max_range:g} m"
-                                                                   if overlap == "footprint" else ""),
+                       f"--keyframe-every {orb.keyframe_every} --max-range {orb.max_range:g}"
+                       + ("; the pairs then labelled by orb_ransac.depth_overlaps" if overlap == "depth" else ""),
             "overlap": overlap, "frames": {"a": f"{halves[0][1].start}-{halves[0][1].stop - 1}",
                                            "b": f"{halves[1][1].start}-{halves[1][1].stop - 1}"},
             "keyframes": res["keyframes"], "params": {"keyframe_every": orb.keyframe_every, "max_range": orb.max_range,

@@ -206,3 +206,26 @@ def test_sos_search_on_itself_saves_and_evaluates(gt_run, tmp_path):
     assert ev["n_pairs"] == 144 and ev["n_relevant"] >= 12
     assert all(0.0 <= v <= 1.0 for v in ev["recall_at_precision"].values())
     assert ev["recall_at_precision"]["100"] >= 0.5
+
+
+def test_depth_overlaps_of_a_wall_seen_shifted_turned_and_hidden(tmp_path):
+    import cv2
+    from vista_core.data.sequence import format_tum, write_camera
+    # a wall 2 m in front of frame 0; frame 1 moved by half the wall's visible width, frame 2 turned
+    # away (its own wall 2 m behind frame 0), frame 3 at frame 0's pose with something 1 m in front
+    shift = 0.5 * 640 * 2.0 / 500.0
+    turned = np.diag([-1.0, 1.0, -1.0])
+    poses = np.stack([make_pose(np.eye(3), [0.0, 0, 0]), make_pose(np.eye(3), [shift, 0, 0]),
+                      make_pose(turned, [0.0, 0, 0]), make_pose(np.eye(3), [0.0, 0, 0])])
+    (tmp_path / "images").mkdir()
+    (tmp_path / "depth").mkdir()
+    write_camera(tmp_path / "camera.json", CAMERA)
+    for k, metres in enumerate((2.0, 2.0, 2.0, 1.0)):
+        assert cv2.imwrite(str(tmp_path / "images" / f"{k:06d}.png"), np.zeros((480, 640, 3), np.uint8))
+        assert cv2.imwrite(str(tmp_path / "depth" / f"{k:06d}.png"), np.full((480, 640), 1000 * metres, np.uint16))
+    for name in ("poses.txt", "groundtruth_poses.txt"):
+        (tmp_path / name).write_text(format_tum(np.arange(4.0), poses))
+    seq = load_sequence(tmp_path)
+    iou = O.depth_overlaps(seq, np.array([0]), seq, np.arange(4), np.zeros(4, np.int64), np.arange(4))
+    assert iou[0] == pytest.approx(1.0) and iou[1] == pytest.approx(1 / 3, abs=0.02)
+    assert iou[2] == 0.0 and iou[3] == 0.0

@@ -424,10 +424,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("out")
     p.add_argument("--keyframe-every", type=int, default=OrbParams.keyframe_every)
     p.add_argument("--model", choices=("fundamental", "homography"), default=OrbParams.model)
+    p.add_argument("--max-range", type=float, default=OrbParams.max_range,
+                   help="footprint: border rays cut at this range (m); above the flight height for aerial photos")
     p.add_argument("--workers", type=int, default=0)
     p.add_argument("--overwrite", action="store_true")
     args = p.parse_args(argv)
-    res = run_orb(args.seq_a, args.seq_b, args.out, OrbParams(keyframe_every=args.keyframe_every, model=args.model),
+    res = run_orb(args.seq_a, args.seq_b, args.out, OrbParams(keyframe_every=args.keyframe_every, model=args.model,
+                                                                    max_range=args.max_range),
                   EvaluationParams(), args.workers, progress=True, overwrite=args.overwrite)
     r = res["recall_at_precision"]
     print(f"R@100/90/80/50 = {r['100']:.3f}/{r['90']:.3f}/{r['80']:.3f}/{r['50']:.3f} "
