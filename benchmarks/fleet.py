@@ -85,26 +85,33 @@ def costs(fleets: dict) -> dict:
             "batch_task_s": (min(256, sub) * ms / 1000) if sub and ms else None}
 
 
-def estimate(c: dict, n_maps: int = 100, machines=MACHINES, cores: int = CORES) -> dict:
+def estimate(c: dict, n_maps: int = 100, machines=MACHINES, cores: int = CORES, at_once: int = 1) -> dict:
     """Wall time of an N-map fleet on M machines of C cores, from the measured costs:
 
-    T(N, M) = N t_map / (M C) + P (t_cpu / (M C e) + t_serial),  P = N (N - 1) / 2,
+    T(N, M) = N t_map / (M C) + P max(t_cpu / (M C e), (t_serial + t_cpu / (M C e)) / K),  P = N (N - 1) / 2,
 
     t_map the mapping task, t_cpu the search's CPU seconds per map pair (submap pairs x time each),
-    e the measured parallel efficiency (at most 1) and t_serial the per-pair work done by the
-    command itself (loading, submaps, saving, localising), which does not spread. The pose graph
-    (seconds) is left out."""
+    e the measured parallel efficiency (at most 1), t_serial the per-pair work done by the command
+    itself (loading, submaps, saving, localising), which does not spread over the cluster, and K the
+    map pairs localised at once (``vista fleet --pairs-at-once``, each in its own process on the
+    command's machine, which needs K cores for them): K processes each go through t_serial and then
+    their search, so the pairs finish at K / (t_serial + search) per second until the cluster is
+    the bound (its cores busy all the time: t_cpu / (M C e) per pair). K = 1 is one pair after
+    another: T = N t_map / (M C) + P (t_cpu / (M C e) + t_serial). The pose graph (seconds) is
+    left out."""
     P = n_maps * (n_maps - 1) // 2
     eff = min(1.0, c["parallel_efficiency"] or 1.0)
+    serial = max(0.0, c["serial_s_per_map_pair"] or 0.0)
     rows = []
     for m in machines:
         mc = m * cores
-        t = n_maps * (c["map_task_s"] or 0.0) / mc + P * (c["search_cpu_s_per_map_pair"] / (mc * eff)
-                                                          + max(0.0, c["serial_s_per_map_pair"] or 0.0))
+        search = c["search_cpu_s_per_map_pair"] / (mc * eff)
+        t = n_maps * (c["map_task_s"] or 0.0) / mc + P * max(search, (serial + search) / max(1, at_once))
         rows.append({"machines": m, "cores_each": cores, "hours": round(t / 3600, 2)})
-    return {"n_maps": n_maps, "map_pairs": P, "formula": "T = N t_map/(M C) + P (t_cpu/(M C e) + t_serial)",
+    return {"n_maps": n_maps, "map_pairs": P, "pairs_at_once": at_once,
+            "formula": "T = N t_map/(M C) + P max(t_cpu/(M C e), (t_serial + t_cpu/(M C e))/K)",
             "inputs": {"t_map_s": c["map_task_s"], "t_cpu_s": c["search_cpu_s_per_map_pair"], "e": eff,
-                       "t_serial_s": c["serial_s_per_map_pair"]}, "table": rows}
+                       "t_serial_s": c["serial_s_per_map_pair"], "K": at_once}, "table": rows}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -95,9 +95,11 @@ def test_fleet_places_the_overlapping_maps_and_not_the_other_world(fleet_runs, l
 
 def test_fleet_on_a_local_dask_cluster_gives_the_same_frames(fleet_runs, local_fleet):
     out = fleet_runs["root"] / "fleet-dask"
-    assert _fleet_cmd(fleet_runs["runs"], out, fleet_runs["params"], "--cluster", "local:2") == 0
+    # three map pairs at once, each in its own process with its own client of the cluster
+    assert _fleet_cmd(fleet_runs["runs"], out, fleet_runs["params"], "--cluster", "local:2", "--pairs-at-once", "3") == 0
     got, want = F.load_fleet(out), F.load_fleet(local_fleet)
     assert got["cluster"] == "local:2" and want["cluster"] == "local"
+    assert got["timings"]["pairs_at_once"] == 3 and want["timings"]["pairs_at_once"] == 1
     assert _frames(got) == _frames(want)  # bit for bit: the search is, and the rest is deterministic
     assert [(p["verdict"], p["T_ab"], p["support"]) for p in got["pairs"]] == \
         [(p["verdict"], p["T_ab"], p["support"]) for p in want["pairs"]]
@@ -158,6 +160,14 @@ def test_fleet_experiment_on_a_cluster(tmp_path):
     assert (tmp_path / "fleets" / "highbay-1__2_nadir___1_oblique" / "fleet.json").is_file()
 
 
+def test_pairs_at_once_only_on_a_dask_cluster():
+    from vista_core.runtime.cluster import DaskExecutor, LocalExecutor, cores
+    dask = DaskExecutor.__new__(DaskExecutor)  # no client needed: the rule looks at the kind only
+    assert F.pairs_at_once(None, 4, 10) == F.pairs_at_once(LocalExecutor(2), 0, 10) == 1
+    assert F.pairs_at_once(dask, 4, 10) == 4 and F.pairs_at_once(dask, 4, 2) == 2 and F.pairs_at_once(dask, 1, 9) == 1
+    assert F.pairs_at_once(dask, 0, 100) == max(2, cores()) and F.pairs_at_once(dask, 0, 0) == 1
+
+
 def test_interrupted_fleet_resumes_only_what_is_missing(fleet_runs, local_fleet):
     out = fleet_runs["root"] / "fleet-resume"
     shutil.copytree(local_fleet, out)
@@ -184,6 +194,9 @@ def test_bad_fleets_are_refused_in_one_line(fleet_runs, tmp_path, capsys):
     runs, params = fleet_runs["runs"], fleet_runs["params"]
     assert _fleet_cmd(runs[:1], tmp_path / "f1", params) == 2
     assert "at least 2 runs" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        _fleet_cmd(runs[:2], tmp_path / "f0", params, "--pairs-at-once", "-1")
+    assert exc.value.code == 2 and "whole number" in capsys.readouterr().err
     assert _fleet_cmd([runs[0], runs[1], runs[0]], tmp_path / "f2", params) == 2
     err = capsys.readouterr().err
     assert "given twice" in err and str(runs[0]) in err

@@ -32,6 +32,13 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true")
 
 
+def _count_arg(text: str) -> int:
+    """A whole number 0..4096 (argparse type)."""
+    if not text.strip().isdigit() or int(text) > 4096:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number in 0..4096")
+    return int(text)
+
+
 def _add_allow_self(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-self", action="store_true",
                    help="accept RUN_A and RUN_B holding one map (the same folder, a copy, or the same sequence and "
@@ -169,14 +176,14 @@ def cmd_localize(args: argparse.Namespace) -> int:
 def cmd_fleet(args: argparse.Namespace) -> int:
     from vista_core.localization.fleet import run_fleet
     data = run_fleet(args.runs, args.out, load_params(args), args.cluster, args.workers, args.overwrite, args.quiet,
-                     progress=not args.quiet)
+                     progress=not args.quiet, at_once=args.pairs_at_once)
     used = sum(p["used"] for p in data["pairs"])
     rejected = sum(p["verdict"] == "rejected" for p in data["pairs"])
     t = data["timings"]
     print(f"wrote {args.out / 'fleet.json'}: {data['placed']} of {data['n_maps']} maps placed in map "
           f"{data['reference']}'s frame; {len(data['pairs'])} pairs: {used} used, {rejected} rejected, "
           f"{len(data['pairs']) - used - rejected} not localised; {t['pairs_computed']} pairs searched, "
-          f"{t['pairs_reused']} reused; {t['total_s']:.1f} s")
+          f"{t['pairs_reused']} reused ({t['pairs_at_once']} at once); {t['total_s']:.1f} s")
     return 0
 
 
@@ -374,6 +381,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="search every pair again (also for another run list)")
     p.add_argument("--quiet", action="store_true")
     add_cluster_argument(p)
+    p.add_argument("--pairs-at-once", type=_count_arg, default=0, metavar="N",
+                   help="with a Dask --cluster: map pairs localised at once, each in a process here with its own "
+                        "client of the cluster (0 = this machine's cores, at least 2; 1 = one after another); "
+                        "the answers are the same")
     p.set_defaults(func=cmd_fleet)
 
     from vista_core.experiments.registry import EXPERIMENTS

@@ -38,6 +38,7 @@ to solve the graph.
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import shutil
@@ -53,7 +54,8 @@ from vista_core.errors import VistaError
 from vista_core.localization.answer import LocalizationError, load_localization, run_localize
 from vista_core.mapping.runs import load_run
 from vista_core.params import FleetParams, VistaParams, to_dict
-from vista_core.runtime.cluster import executor_for
+from vista_core.runtime.cluster import DaskExecutor, connect, cores, executor_for
+from vista_core.runtime.parallel import imap
 
 RUNS_FILE = "runs.json"
 FLEET_FILE = "fleet.json"
@@ -405,36 +407,95 @@ def _log(msg: str, quiet: bool) -> None:
         print(f"[fleet] {msg}", flush=True)
 
 
+# per pair process: its own client of the fleet's cluster, by scheduler address, opened at its first pair
+_PAIR_CLIENTS: dict[str, DaskExecutor] = {}
+
+
+def _pair_executor(address: str) -> DaskExecutor:
+    """This process's executor on the scheduler at ``address`` (opened once, closed when the process ends)."""
+    ex = _PAIR_CLIENTS.get(address)
+    if ex is None:
+        ex = _PAIR_CLIENTS[address] = connect(address)
+        atexit.register(ex.close)
+    return ex
+
+
+def _localize_pair(shared: tuple[str, list[Path], Path, VistaParams, int], pair: tuple[int, int]
+                   ) -> tuple[int, int, dict, float]:
+    """In a pair process: map pair ``pair`` localised, its search on the cluster at the shared address."""
+    address, runs, out, params, workers = shared
+    i, j = pair
+    t0 = time.perf_counter()
+    info = run_localize(runs[i], runs[j], out / PAIRS_DIR / pair_name(i, j), params, overwrite=True, workers=workers,
+                        progress=False, cluster=_pair_executor(address))
+    return i, j, info, time.perf_counter() - t0
+
+
+def pairs_at_once(executor, requested: int, todo: int) -> int:
+    """Map pairs localised at once: 1 without a Dask cluster (the search already uses every thread here);
+    on one ``requested`` (0: this machine's cores, at least 2), at most the ``todo`` pairs."""
+    if not isinstance(executor, DaskExecutor):
+        return 1
+    return max(1, min(todo, requested if requested > 0 else max(2, cores())))
+
+
 def localize_pairs(runs: list[Path], out: Path, params: VistaParams, executor=None, workers: int = 0,
                    quiet: bool = True, progress: bool = False,
-                   on_pair: Callable[[int, int, dict, bool, float], None] | None = None) -> dict[tuple[int, int], dict]:
-    """Every pair's loc.json (reused when finished, else searched on ``executor`` and localised), in pair order."""
+                   on_pair: Callable[[int, int, dict, bool, float], None] | None = None,
+                   at_once: int = 0) -> tuple[dict[tuple[int, int], dict], int]:
+    """Every pair's loc.json (reused when finished, else searched on ``executor`` and localised), in pair
+    order, and how many pairs ran at once.
+
+    On a Dask cluster the pairs still to do run ``at_once`` at a time (``pairs_at_once``), each in a
+    process of this machine with its own client of the cluster: their searches share the cluster's
+    workers, and the work of a pair that does not spread (loading, submaps, saving, localising) runs
+    beside the others' searches instead of between them. The answers are those of one pair after
+    another: every search is bit for bit the same wherever its batches run.
+    """
     found: dict[tuple[int, int], dict] = {}
     pairs = all_map_pairs(len(runs))
-    for n, (i, j) in enumerate(pairs):
-        folder = out / PAIRS_DIR / pair_name(i, j)
-        t0 = time.perf_counter()
-        info = _pair_done(folder, runs[i], runs[j], params)
-        reused = info is not None
-        if info is None:
-            info = run_localize(runs[i], runs[j], folder, params, overwrite=True, workers=workers,
-                                progress=progress, cluster=executor)
-        dt = time.perf_counter() - t0
+    todo = []
+    done = 0
+
+    def finished(i: int, j: int, info: dict, reused: bool, dt: float) -> None:
+        nonlocal done
+        done += 1
         found[(i, j)] = info
         if on_pair is not None:
             on_pair(i, j, info, reused, dt)
-        _log(f"pair {n + 1}/{len(pairs)} {i}-{j}: {info['status']} (support {info['support']:.0f})"
+        _log(f"pair {done}/{len(pairs)} {i}-{j}: {info['status']} (support {info['support']:.0f})"
              + (" [finished before]" if reused else f" in {dt:.1f} s"), quiet)
-    return found
+
+    for i, j in pairs:
+        t0 = time.perf_counter()
+        info = _pair_done(out / PAIRS_DIR / pair_name(i, j), runs[i], runs[j], params)
+        if info is None:
+            todo.append((i, j))
+        else:
+            finished(i, j, info, True, time.perf_counter() - t0)
+    n_at_once = pairs_at_once(executor, at_once, len(todo))
+    if n_at_once > 1:
+        shared = (str(executor.client.scheduler.address), runs, out, params, workers)
+        for i, j, info, dt in imap(_localize_pair, todo, shared, n_at_once, min_jobs=2, chunksize=1,
+                                   ordered=False):
+            finished(i, j, info, False, dt)
+    else:
+        for i, j in todo:
+            t0 = time.perf_counter()
+            info = run_localize(runs[i], runs[j], out / PAIRS_DIR / pair_name(i, j), params, overwrite=True,
+                                workers=workers, progress=progress, cluster=executor)
+            finished(i, j, info, False, time.perf_counter() - t0)
+    return {k: found[k] for k in pairs}, n_at_once
 
 
 def run_fleet(runs: list[str | os.PathLike], out: str | os.PathLike, params: VistaParams,
               cluster=None, workers: int = 0, overwrite: bool = False, quiet: bool = False,
-              progress: bool = False) -> dict:
+              progress: bool = False, at_once: int = 0) -> dict:
     """``vista fleet``: localise every pair of runs, place them in one frame; returns fleet.json's content.
 
     ``cluster``: where the searches' submap pairs run (None: ``workers`` threads here; a spec
-    such as "local:2" or "tcp://HOST:PORT", or an open executor).
+    such as "local:2" or "tcp://HOST:PORT", or an open executor). ``at_once``: map pairs localised at
+    once on a Dask cluster (0: this machine's cores; see ``localize_pairs``).
     """
     t0 = time.perf_counter()
     paths = check_runs(list(runs))
@@ -449,7 +510,7 @@ def run_fleet(runs: list[str | os.PathLike], out: str | os.PathLike, params: Vis
     t_pairs = time.perf_counter()
     with executor_for(cluster, workers) as ex:
         label = getattr(ex, "label", "local")
-        answers = localize_pairs(paths, out, params, ex, workers, quiet, progress, note)
+        answers, n_at_once = localize_pairs(paths, out, params, ex, workers, quiet, progress, note, at_once)
     t_pairs = time.perf_counter() - t_pairs
     centroids = np.array([r.map.mu.mean(0) if len(r.map) else np.zeros(3) for r in loaded])
     edges = {k: Edge(k[0], k[1], np.asarray(a["T_ab"], float), float(a["support"]))
@@ -486,7 +547,7 @@ def run_fleet(runs: list[str | os.PathLike], out: str | os.PathLike, params: Vis
     data = {"maps": maps, "pairs": pair_rows, "reference": res.reference, "placed": len(res.poses),
             "n_maps": len(paths), "exports": exports, "graph": res.info, "cluster": label,
             "params": {"fleet": params.fleet.to_dict(), "all": to_dict(params)},
-            "timings": {"pairs_s": round(t_pairs, 3), "graph_s": round(t_graph, 3),
+            "timings": {"pairs_s": round(t_pairs, 3), "graph_s": round(t_graph, 3), "pairs_at_once": n_at_once,
                         "pairs_computed": len(computed), "pairs_reused": len(timings) - len(computed),
                         "seconds_per_computed_pair": round(float(np.mean(computed)), 3) if computed else None,
                         "total_s": round(time.perf_counter() - t0, 3)}}
