@@ -100,6 +100,8 @@ def test_fleet_on_a_local_dask_cluster_gives_the_same_frames(fleet_runs, local_f
     got, want = F.load_fleet(out), F.load_fleet(local_fleet)
     assert got["cluster"] == "local:2" and want["cluster"] == "local"
     assert got["timings"]["pairs_at_once"] == 3 and want["timings"]["pairs_at_once"] == 1
+    assert all(json.loads((out / p["folder"] / "match" / "match.json").read_text())["cluster"] == "local:2"
+               for p in got["pairs"])
     assert _frames(got) == _frames(want)  # bit for bit: the search is, and the rest is deterministic
     assert [(p["verdict"], p["T_ab"], p["support"]) for p in got["pairs"]] == \
         [(p["verdict"], p["T_ab"], p["support"]) for p in want["pairs"]]

@@ -32,8 +32,10 @@ connected to it get ``T_common_odom`` null.
       landmarks.glb      the same as one point cloud per map (glTF binary)
 
 A pair folder is reused when its loc.json was made from the same two runs with the same
-search and localisation parameters; otherwise it is made again. ``gtsam`` is imported only
-to solve the graph.
+search and localisation parameters; otherwise it is made again. On a Dask cluster the pairs
+still to do run several at once, each in a process of this machine with its own client of the
+cluster (``localize_pairs``); the answers are those of one pair after another. ``gtsam`` is
+imported only to solve the graph.
 """
 
 from __future__ import annotations
@@ -411,23 +413,25 @@ def _log(msg: str, quiet: bool) -> None:
 _PAIR_CLIENTS: dict[str, DaskExecutor] = {}
 
 
-def _pair_executor(address: str) -> DaskExecutor:
-    """This process's executor on the scheduler at ``address`` (opened once, closed when the process ends)."""
+def _pair_executor(address: str, label: str) -> DaskExecutor:
+    """This process's executor on the scheduler at ``address``, named ``label`` as the fleet's cluster is
+    (opened once, closed when the process ends)."""
     ex = _PAIR_CLIENTS.get(address)
     if ex is None:
         ex = _PAIR_CLIENTS[address] = connect(address)
+        ex.label = label
         atexit.register(ex.close)
     return ex
 
 
-def _localize_pair(shared: tuple[str, list[Path], Path, VistaParams, int], pair: tuple[int, int]
+def _localize_pair(shared: tuple[str, str, list[Path], Path, VistaParams, int], pair: tuple[int, int]
                    ) -> tuple[int, int, dict, float]:
     """In a pair process: map pair ``pair`` localised, its search on the cluster at the shared address."""
-    address, runs, out, params, workers = shared
+    address, label, runs, out, params, workers = shared
     i, j = pair
     t0 = time.perf_counter()
     info = run_localize(runs[i], runs[j], out / PAIRS_DIR / pair_name(i, j), params, overwrite=True, workers=workers,
-                        progress=False, cluster=_pair_executor(address))
+                        progress=False, cluster=_pair_executor(address, label))
     return i, j, info, time.perf_counter() - t0
 
 
@@ -475,7 +479,7 @@ def localize_pairs(runs: list[Path], out: Path, params: VistaParams, executor=No
             finished(i, j, info, True, time.perf_counter() - t0)
     n_at_once = pairs_at_once(executor, at_once, len(todo))
     if n_at_once > 1:
-        shared = (str(executor.client.scheduler.address), runs, out, params, workers)
+        shared = (str(executor.client.scheduler.address), executor.label, runs, out, params, workers)
         for i, j, info, dt in imap(_localize_pair, todo, shared, n_at_once, min_jobs=2, chunksize=1,
                                    ordered=False):
             finished(i, j, info, False, dt)
