@@ -27,7 +27,6 @@ calibrate the cost model, not the targets.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from dataclasses import replace
