@@ -216,6 +216,44 @@ class ClipperParams(ParamSection):
 
 
 @dataclass(frozen=True)
+class AssociationParams(ParamSection):
+    """Descriptor-proposed associations before CLIPPER (``matching.descriptors``): top_k = 0 keeps all-to-all."""
+
+    section: ClassVar[str] = "association"
+    top_k: int = param(0, "k", "landmarks", "each landmark's k most similar landmarks (by local descriptor) in the "
+                                            "other submap become its associations; 0: all-to-all, the paper's",
+                       0, 10**6, ui=(0, 20, 1), label="top-k")
+    mutual: str = param("off", "", "", "on: keep an association only when each of its landmarks is among the "
+                                       "other's top k; off: when either is", choices=("off", "on"))
+    ratio: float = param(1.0, "ρ", "ratio", "keep a proposal only when its descriptor distance is at most ρ times "
+                                            "the landmark's (k+1)-th smallest (Lowe's test at k = 1); 1: off; "
+                                            "in (0, 1]", 0.0, 1.0, ui=(0.05, 1.0, 0.05), label="ratio")
+    radius: float = param(1.0, "r", "m", "descriptor neighbourhood: the landmarks within r horizontally (and their "
+                                         "height offsets, clamped to ±r)", 1e-6, 1e6, ui=(0.25, 5.0, 0.25),
+                          label="descriptor radius")
+    radial_bins: int = param(6, "B_r", "bins", "descriptor bins of horizontal distance over [0, r] (soft)", 1, 64)
+    height_bins: int = param(3, "B_z", "bins", "descriptor bins of height offset over [-r, r] (soft)", 1, 64)
+    size_weight: float = param(10.0, "λ_s", "per log ratio", "weight of |log(size_a / size_b)| in the descriptor "
+                                                            "distance, where both sizes are known (0: geometry only)",
+                               0.0, 1e6)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.ratio > 0.0:
+            raise ParameterError(f"association.ratio must lie in (0, 1], got {_short(self.ratio)}")
+
+    @property
+    def proposes(self) -> bool:
+        """Whether associations are proposed (top_k > 0) instead of all-to-all."""
+        return self.top_k > 0
+
+    def effective(self) -> "AssociationParams":
+        """The section as far as it changes a search: with top_k = 0 (all-to-all) every other field is moot, so
+        the defaults stand for it (a cache key that is the same for every all-to-all setting)."""
+        return self if self.proposes else AssociationParams()
+
+
+@dataclass(frozen=True)
 class SearchParams(ParamSection):
     """All-to-all submap correspondence search (paper §III-B)."""
 
@@ -304,8 +342,8 @@ class FleetParams(ParamSection):
 
 # the stages' sections, in pipeline order
 STAGE_SECTIONS: dict[str, type[ParamSection]] = {
-    cls.section: cls for cls in (TrackingParams, MappingParams, SubmapParams, ClipperParams, SearchParams,
-                                 LocalizationParams, EvaluationParams, FleetParams)
+    cls.section: cls for cls in (TrackingParams, MappingParams, SubmapParams, ClipperParams, AssociationParams,
+                                 SearchParams, LocalizationParams, EvaluationParams, FleetParams)
 }
 
 # fields that moved; older parameter files, run.json and match.json still read
@@ -415,6 +453,7 @@ class VistaParams:
     mapping: MappingParams = field(default_factory=MappingParams)
     submaps: SubmapParams = field(default_factory=SubmapParams)
     clipper: ClipperParams = field(default_factory=ClipperParams)
+    association: AssociationParams = field(default_factory=AssociationParams)
     search: SearchParams = field(default_factory=SearchParams)
     localization: LocalizationParams = field(default_factory=LocalizationParams)
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
@@ -522,7 +561,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 
 
 # sections whose lengths (unit m) follow the scene's scale; the mapping and tracking sections are scale-free
-SCALED_SECTIONS = ("submaps", "clipper", "localization", "fleet", "evaluation")
+SCALED_SECTIONS = ("submaps", "clipper", "association", "localization", "fleet", "evaluation")
 
 
 def scaled_lengths(factor: float, base: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
@@ -703,6 +742,7 @@ def live_thresholds() -> list[tuple[str, dataclasses.Field]]:
     return [(s, f) for s, cls in STAGE_SECTIONS.items() for f in dataclasses.fields(cls) if f.metadata.get("ui")]
 
 
-__all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams", "SearchParams",
+__all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams", "AssociationParams",
+           "SearchParams",
            "LocalizationParams", "EvaluationParams", "FleetParams", "ParamSection", "ParameterError", "param", "check_field", "preset", "load", "save",
            "dumps", "describe", "describe_markdown", "from_dict", "to_dict", "validate", "live_thresholds", "PRESETS", "STAGE_SECTIONS"]

@@ -354,6 +354,57 @@ def candidates(pa, pb, epsilon, mindist, max_pairs, cancel):
 
 
 @njit(cache=True, nogil=True)
+def candidates_among(pa, pb, nodes, epsilon, mindist, max_pairs, cancel):
+    """``candidates`` restricted to the associations ``nodes`` (all-to-all numbers i * len(pb) + j, increasing):
+    the association pairs t < u of them that all-to-all would hold, numbered by position in ``nodes``, with the
+    same c. A pair is kept when its two landmarks of A differ, its two of B differ, both distances are at least
+    ``mindist`` (when > 0) and c lies within the window ``candidates`` searches (the caller keeps c < ε, as
+    there). Returns (p, q, c, count) as ``candidates`` does."""
+    n2 = len(pb)
+    d1, d2 = _distances(pa), _distances(pb)
+    m = len(nodes)
+    ai = nodes // n2
+    bj = nodes % n2
+    slack = epsilon * (1 + 1e-9) + 1e-12
+    total = 0
+    for t in range(m):
+        if t % 256 == 0 and cancel[0] != 0:
+            return np.empty(0, np.int32), np.empty(0, np.int32), np.empty(0), -1
+        i, j = ai[t], bj[t]
+        for u in range(t + 1, m):
+            k, l = ai[u], bj[u]
+            if k == i or l == j:
+                continue
+            v1, v2 = d1[i, k], d2[j, l]
+            if mindist > 0 and not (v1 >= mindist and v2 >= mindist):
+                continue
+            if abs(v1 - v2) <= slack:
+                total += 1
+    if total > max_pairs:
+        return np.empty(0, np.int32), np.empty(0, np.int32), np.empty(0), total
+    p = np.empty(total, np.int32)
+    q = np.empty(total, np.int32)
+    c = np.empty(total)
+    w = 0
+    for t in range(m):
+        i, j = ai[t], bj[t]
+        for u in range(t + 1, m):
+            k, l = ai[u], bj[u]
+            if k == i or l == j:
+                continue
+            v1, v2 = d1[i, k], d2[j, l]
+            if mindist > 0 and not (v1 >= mindist and v2 >= mindist):
+                continue
+            cv = abs(v1 - v2)
+            if cv <= slack:
+                p[w] = t
+                q[w] = u
+                c[w] = cv
+                w += 1
+    return p, q, c, total
+
+
+@njit(cache=True, nogil=True)
 def symmetric_graph(p, q, s, n, cancel):
     """The off-diagonal of the symmetric affinity as CSC (indptr, indices, data) from its strict upper
     triangle's (row, col, value) triplets. Column order within a column does not change any product

@@ -9,6 +9,11 @@ NumPy reference's (``clipper_reference.match_submaps``, for tests and benchmarks
 between the two compiled steps), the same iterates, the same rounding. A batch of pairs
 runs on threads that release the GIL, so the cores share one process and its arrays.
 
+With ``association.top_k`` > 0 the associations are descriptor-proposed (``descriptors``: each
+landmark's top k in the other submap) and the graph is the all-to-all graph restricted to them
+(``clipper_jit.candidates_among``: the same pairs, scores and node order); CLIPPER's affinity and
+solve are unchanged. top_k = 0 is the all-to-all path above, untouched.
+
 ``PairEngine.cancel()`` stops a running batch at once, from any thread, even inside a
 long solve. A pair whose consistency graph would exceed ``search.max_pair_edges`` is
 refused (``PairTooLarge``) before anything is allocated for it.
@@ -27,6 +32,7 @@ import scipy.sparse as sp
 
 from vista_core.errors import VistaError
 from vista_core.matching import clipper
+from vista_core.matching import descriptors as landmark_descriptors
 from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
 from vista_core.matching.registration import transform_of
 from vista_core.params import ClipperParams, VistaParams
@@ -64,6 +70,8 @@ class PairInputs:
     params: VistaParams
     sizes_a: np.ndarray | None = None
     sizes_b: np.ndarray | None = None
+    descriptors_a: np.ndarray | None = None  # (N_a, D) per-landmark descriptors when associations are proposed
+    descriptors_b: np.ndarray | None = None
 
 
 @dataclass
@@ -78,6 +86,7 @@ class EngineStats:
     gradients: int = 0
     entries_visited: int = 0
     edges: int = 0
+    associations: int = 0        # CLIPPER's nodes (after the proposals and the size term)
 
     def add(self, other: "EngineStats") -> None:
         for k, v in vars(other).items():
@@ -113,8 +122,12 @@ class PairEngine:
         ma, mb = inp.members_a[i], inp.members_b[j]
         sa = inp.sizes_a[ma] if self._size_term else None
         sb = inp.sizes_b[mb] if self._size_term else None
+        desc = None
+        if inp.params.association.proposes and inp.descriptors_a is not None and inp.descriptors_b is not None:
+            desc = (inp.descriptors_a[ma], inp.descriptors_b[mb],
+                    None if inp.sizes_a is None else inp.sizes_a[ma], None if inp.sizes_b is None else inp.sizes_b[mb])
         result, stats = match_points(inp.points_a[ma], inp.points_b[mb], inp.params, sa, sb, self._cancel,
-                                     self.skip_bounded, where=(i, j), warm=warm)
+                                     self.skip_bounded, where=(i, j), warm=warm, descriptors=desc)
         with self._lock:
             self.stats.add(stats)
         return result
@@ -184,12 +197,17 @@ def uses_size_term(params: VistaParams, sizes_a: np.ndarray | None, sizes_b: np.
 
 
 def size_term(p: np.ndarray, q: np.ndarray, s: np.ndarray, sizes_a: np.ndarray, sizes_b: np.ndarray,
-              c: ClipperParams) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+              c: ClipperParams, among: np.ndarray | None = None
+              ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
     """The object-size term on the consistency graph of all-to-all associations (node i n_b + j pairs point i
-    of A with point j of B): the nodes whose size ratio w = min / max is below ``min_size_ratio`` dropped
-    (``compact``), then with ``size_weighting = geometric`` each score s_pq times sqrt(w_p w_q), the
-    off-diagonal of D^1/2 S D^1/2, D = diag(w). Returns the kept nodes (None: all) and the edges."""
-    w = size_similarity(np.repeat(sizes_a, len(sizes_b)), np.tile(sizes_b, len(sizes_a)))
+    of A with point j of B; ``among``: of those associations only, node t being ``among[t]``): the nodes whose
+    size ratio w = min / max is below ``min_size_ratio`` dropped (``compact``), then with
+    ``size_weighting = geometric`` each score s_pq times sqrt(w_p w_q), the off-diagonal of D^1/2 S D^1/2,
+    D = diag(w). Returns the kept nodes (None: all) and the edges."""
+    if among is None:
+        w = size_similarity(np.repeat(sizes_a, len(sizes_b)), np.tile(sizes_b, len(sizes_a)))
+    else:
+        w = size_similarity(sizes_a[among // len(sizes_b)], sizes_b[among % len(sizes_b)])
     nodes, p, q, s = compact(p, q, s, w >= c.min_size_ratio)
     if c.size_weighting == "geometric":
         w = w if nodes is None else w[nodes]
@@ -205,6 +223,19 @@ def size_similarity(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(w), w, 1.0)
 
 
+def proposed(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams,
+             descriptors: tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None] | None = None
+             ) -> np.ndarray:
+    """A submap pair's proposed associations (all-to-all numbers i n_b + j, increasing): ``descriptors.proposals``
+    on the two submaps' landmark descriptors and sizes (None: the descriptors of these points alone)."""
+    prm = params.association
+    if descriptors is None:
+        descriptors = (landmark_descriptors.map_descriptors(points_a, prm),
+                       landmark_descriptors.map_descriptors(points_b, prm), None, None)
+    da, db, sa, sb = descriptors
+    return landmark_descriptors.proposals(landmark_descriptors.descriptor_distances(da, db, prm, sa, sb), prm)
+
+
 def _check(cancel: np.ndarray) -> None:
     if cancel[0]:
         raise Cancelled()
@@ -213,13 +244,16 @@ def _check(cancel: np.ndarray) -> None:
 def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams,
                  sizes_a: np.ndarray | None = None, sizes_b: np.ndarray | None = None,
                  cancel: np.ndarray | None = None, skip_bounded: bool = True,
-                 where: tuple[int, int] | None = None, warm: PairResult | None = None
+                 where: tuple[int, int] | None = None, warm: PairResult | None = None,
+                 descriptors: tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None] | None = None
                  ) -> tuple[PairResult, EngineStats]:
     """The compiled path on one pair of submaps (points in their own maps' frames): the NumPy reference's answer.
 
     The solver options of ``params.clipper`` (tolerance_scale, kcore_pruning) change the iterates;
     ``warm`` (the pair's result under other CLIPPER parameters) is the start point when
-    ``clipper.warm_start`` is on.
+    ``clipper.warm_start`` is on. With ``association.top_k`` > 0 CLIPPER runs on the proposed associations
+    (``descriptors.proposals``) instead of all-to-all; ``descriptors``: the two submaps' landmark
+    descriptors and object sizes (None: the descriptors of these points alone).
     """
     k = kernels()
     t0 = time.perf_counter()
@@ -230,7 +264,12 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
     pb = np.ascontiguousarray(points_b, float).reshape(-1, 3)
     n1, n2 = len(pa), len(pb)
     limit = params.search.max_pair_edges
-    p, q, cdiff, total = k.candidates(pa, pb, c.epsilon, c.min_pair_distance, limit, cancel)
+    among = None  # the proposed associations (all-to-all numbers), None: all-to-all
+    if params.association.proposes:
+        among = proposed(pa, pb, params, descriptors)
+        p, q, cdiff, total = k.candidates_among(pa, pb, among, c.epsilon, c.min_pair_distance, limit, cancel)
+    else:
+        p, q, cdiff, total = k.candidates(pa, pb, c.epsilon, c.min_pair_distance, limit, cancel)
     if total < 0:
         raise Cancelled()
     if total > limit:
@@ -248,9 +287,11 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
     _check(cancel)
     keep_assoc = None
     if sizes_a is not None and sizes_b is not None:
-        keep_assoc, p, q, s = size_term(p, q, s, sizes_a, sizes_b, c)
+        keep_assoc, p, q, s = size_term(p, q, s, sizes_a, sizes_b, c, among)
+    if among is not None:  # the nodes' all-to-all numbers
+        keep_assoc = among if keep_assoc is None else among[keep_assoc]
     n = n1 * n2 if keep_assoc is None else len(keep_assoc)
-    stats.edges = len(p)
+    stats.edges, stats.associations = len(p), n
     t1 = time.perf_counter()
     stats.affinity_s = t1 - t0
     counters = np.zeros(k.STATS, np.int64)

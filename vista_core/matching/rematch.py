@@ -1,11 +1,13 @@
 """Re-matching for interactive tuning: rerun only what a parameter change invalidates.
 
 The landmark filter and submaps depend on the ``submaps`` section; a pair's CLIPPER result
-on the ``clipper`` section and the two submaps' member sets; pruning on θ_RP only (from
+on the ``clipper`` section, the ``association`` section (as far as it changes a search:
+``AssociationParams.effective``) and the two submaps' member sets; the landmark descriptors on
+the ``association`` section; pruning on θ_RP only (from
 the cached roll and pitch); the hypotheses on S_max only. Caches are keyed by the frozen
 parameter sections themselves, so a field added to a section can never serve a stale
-result. Pair results are keyed by (clipper section, members of A's submap, members of B's
-submap): a change that leaves most windows as they were (Ω, n_max) reruns few pairs, and
+result. Pair results are keyed by (clipper section, association section, members of A's
+submap, members of B's submap), a warm start by the last three: a change that leaves most windows as they were (Ω, n_max) reruns few pairs, and
 going back to earlier values reruns none.
 
 The pairs a search still needs run through ``search.PairRunner``, as ``vista match``'s do: the
@@ -26,6 +28,7 @@ from typing import Callable
 import numpy as np
 
 from vista_core.matching import submaps as submaps_mod
+from vista_core.matching.descriptors import descriptor_settings, map_descriptors
 from vista_core.matching.engine import Cancelled
 from vista_core.matching.pairs import FILTERED, PairResult, PairSet
 from vista_core.matching.prefilter import candidate_mask
@@ -70,7 +73,7 @@ class Rematcher:
         self.workers = workers
         self.executor = executor
         self._pairs: dict[tuple, PairResult] = {}
-        self._latest: dict[tuple, PairResult] = {}  # by members only: the warm start of a pair
+        self._latest: dict[tuple, PairResult] = {}  # by association section and members: a pair's warm start
         self._submaps: dict[tuple, submaps_mod.Submaps] = {}
         self._lock = threading.Lock()
         self._runners: set[PairRunner] = set()
@@ -93,7 +96,7 @@ class Rematcher:
     # ------------------------------------------------------------------ the cache
     @staticmethod
     def _key(params: VistaParams, ma: np.ndarray, mb: np.ndarray) -> tuple:
-        return (params.clipper, ma.tobytes(), mb.tobytes())
+        return (params.clipper, params.association.effective(), ma.tobytes(), mb.tobytes())
 
     def cached(self, params: VistaParams, i: int, j: int) -> PairResult | None:
         """The cached result of pair (i, j) under ``params``, or None."""
@@ -132,8 +135,22 @@ class Rematcher:
         return hit
 
     # ------------------------------------------------------------------ running
+    def descriptors(self, params: VistaParams) -> tuple[np.ndarray, np.ndarray] | None:
+        """A's and B's landmark descriptors under ``params.association`` (cached), None when all-to-all."""
+        if not params.association.proposes:
+            return None
+        key = ("descriptors", descriptor_settings(params.association))
+        with self._lock:
+            hit = self._submaps.get(key)
+        if hit is None:
+            hit = (map_descriptors(self.points_a, params.association), map_descriptors(self.points_b, params.association))
+            with self._lock:
+                self._submaps[key] = hit
+        return hit
+
     def _runner(self, params: VistaParams, sa, sb, threads: int, executor: Executor | None) -> PairRunner:
-        runner = PairRunner(pair_inputs(self.points_a, self.points_b, sa, sb, params, self.sizes), threads, executor)
+        runner = PairRunner(pair_inputs(self.points_a, self.points_b, sa, sb, params, self.sizes,
+                                        self.descriptors(params)), threads, executor)
         with self._lock:
             self._runners.add(runner)
         return runner
@@ -188,7 +205,8 @@ class Rematcher:
         pairs = plan_pairs(sa, sb, params, pairs)
         # one bytes object per submap, shared by its pairs' keys
         bytes_a, bytes_b = [m.tobytes() for m in sa.members], [m.tobytes() for m in sb.members]
-        keys = [(params.clipper, bytes_a[i], bytes_b[j]) for i, j in pairs.tolist()]
+        assoc = params.association.effective()
+        keys = [(params.clipper, assoc, bytes_a[i], bytes_b[j]) for i, j in pairs.tolist()]
         with self._lock:
             results: list[PairResult | None] = [self._pairs.get(k) for k in keys]
             warm = [self._latest.get(k[1:]) if r is None else None for k, r in zip(keys, results)]

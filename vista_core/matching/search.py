@@ -13,7 +13,9 @@ id-order runs) and an optional object-size term on the associations
 share every step: the pairs (``plan_pairs``: size checks), the prefilter (``prefilter_run``),
 the per-pair engine on this process's threads or on a cluster's workers (``PairRunner``),
 and the info (``search_info``). The per-pair maths is ``engine`` (compiled); its NumPy
-reference, for tests and benchmarks, is ``clipper_reference``.
+reference, for tests and benchmarks, is ``clipper_reference``. With ``association.top_k`` > 0
+CLIPPER runs on descriptor-proposed associations instead of all-to-all (``descriptors``; the
+maps' descriptors are computed once, in ``pair_inputs``); top_k = 0 is the paper's all-to-all.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy as np
 
 from vista_core.errors import VistaError
 from vista_core.matching import submaps as submaps_mod
+from vista_core.matching.descriptors import map_descriptors
 from vista_core.matching.engine import Cancelled, PairEngine, PairInputs, match_points
 from vista_core.matching.pairs import FILTERED, PairResult, PairSet, time_stats
 from vista_core.matching.prefilter import candidate_mask
@@ -92,10 +95,17 @@ def prefilter_run(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod
 
 
 def pair_inputs(points_a: np.ndarray, points_b: np.ndarray, sub_a: submaps_mod.Submaps, sub_b: submaps_mod.Submaps,
-                params: VistaParams, sizes: tuple[np.ndarray, np.ndarray] | None = None) -> PairInputs:
-    """What every pair of a search reads."""
+                params: VistaParams, sizes: tuple[np.ndarray, np.ndarray] | None = None,
+                descriptors: tuple[np.ndarray, np.ndarray] | None = None) -> PairInputs:
+    """What every pair of a search reads; with ``association.top_k`` > 0 the maps' landmark descriptors too
+    (``descriptors``: already computed with ``params.association``, else computed here, once per map)."""
+    if params.association.proposes and descriptors is None:
+        descriptors = map_descriptors(points_a, params.association), map_descriptors(points_b, params.association)
+    if not params.association.proposes:
+        descriptors = None
     return PairInputs(np.ascontiguousarray(points_a, float), np.ascontiguousarray(points_b, float),
-                      sub_a.members, sub_b.members, params, *(sizes if sizes is not None else (None, None)))
+                      sub_a.members, sub_b.members, params, *(sizes if sizes is not None else (None, None)),
+                      *(descriptors if descriptors is not None else (None, None)))
 
 
 # ----------------------------------------------------------------------------- running the pairs
