@@ -222,12 +222,12 @@ class AssociationParams(ParamSection):
     section: ClassVar[str] = "association"
     top_k: int = param(0, "k", "landmarks", "each landmark's k most similar landmarks (by local descriptor) in the "
                                             "other submap become its associations; 0: all-to-all, the paper's",
-                       0, 10**6, ui=(0, 20, 1), label="top-k")
+                       0, 10**6, ui=(0, 20, 1), label="proposals")
     mutual: str = param("off", "", "", "on: keep an association only when each of its landmarks is among the "
                                        "other's top k; off: when either is", choices=("off", "on"))
     ratio: float = param(1.0, "ρ", "ratio", "keep a proposal only when its descriptor distance is at most ρ times "
                                             "the landmark's (k+1)-th smallest (Lowe's test at k = 1); 1: off; "
-                                            "in (0, 1]", 0.0, 1.0, ui=(0.05, 1.0, 0.05), label="ratio")
+                                            "in (0, 1]", 0.0, 1.0, ui=(0.05, 1.0, 0.05), label="ratio test")
     radius: float = param(1.0, "r", "m", "descriptor neighbourhood: the landmarks within r horizontally (and their "
                                          "height offsets, clamped to ±r)", 1e-6, 1e6, ui=(0.25, 5.0, 0.25),
                           label="descriptor radius")
