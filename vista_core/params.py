@@ -552,6 +552,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "submaps": {"inlier_percentile": 95.0, "inlier_percentile_oblique": 90.0,
                     "window_size": 40.0, "window_step": 20.0},
         "clipper": {"sigma": 0.75, "epsilon": 1.5, "min_pair_distance": 3.0},
+        "association": {"radius": 15.0},
         "localization": {"translation_tolerance": 8.0, "inlier_distance": 4.0},
         "fleet": {"translation_sigma": 0.5, "cycle_translation": 3.0, "residual_translation": 3.0},
         "evaluation": {"max_translation_error": 20.0, "max_association_error": 4.0, "max_center_distance": 15.0,

@@ -15,9 +15,12 @@ from vista_core.params import VistaParams, preset
 
 SEED_OFFSET_B = 1000
 WORLD_OFFSET = 100
-METHODS = ("vista", "vista-size", "vista-prefilter", "vista-box", "vista-point", "id-order", "sos-match", "orb")
+METHODS = ("vista", "vista-size", "vista-prefilter", "vista-topk", "vista-box", "vista-point", "id-order", "sos-match",
+           "orb")
 PREFILTER_K = 10  # candidates of B per submap of A: about 10 % of B's windows indoors, a quarter in the forest
+ASSOCIATION_K = 3  # descriptor-proposed associations per landmark (benchmarks/association_speed.json)
 METHOD_LABELS = {"vista": "VISTA", "vista-size": "VISTA + size term", "vista-prefilter": f"VISTA, prefilter K = {PREFILTER_K}",
+                 "vista-topk": f"VISTA, descriptor top-k = {ASSOCIATION_K}",
                  "vista-box": "VISTA, box prompts",
                  "vista-point": "VISTA, point prompts", "id-order": "VISTA, id-ordered submaps",
                  "sos-match": "SOS-Match (style)", "orb": "ORB + RANSAC"}

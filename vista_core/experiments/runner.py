@@ -9,6 +9,7 @@ every answer there is a false localisation. Methods:
     vista        the paper's method (geometric windows, plain consistency)
     vista-size   VISTA with the object-size term (sizes from the maps, ``clipper.size_weighting``)
     vista-prefilter  VISTA with the approximate prefilter (``search.prefilter_top_k`` = PREFILTER_K)
+    vista-topk   VISTA on descriptor-proposed associations (``association.top_k`` = ASSOCIATION_K)
     vista-box, vista-point   the ablation's prompts
     id-order     SOS-Match's id-ordered submaps with VISTA's plain consistency
     sos-match    SOS-Match style: id-ordered submaps and the size term

@@ -23,7 +23,7 @@ from vista_core.baselines.orb_ransac import OrbParams, run_orb
 from vista_core.baselines.sos_match import SosParams, id_order_submaps, sos_search
 from vista_core.data.files import atomic_write_bytes, atomic_write_text
 from vista_core.evaluation.protocol import evaluate_labelled
-from vista_core.experiments.model import METHOD_LABELS, PREFILTER_K, PROTOCOLS, Condition, Flight
+from vista_core.experiments.model import ASSOCIATION_K, METHOD_LABELS, PREFILTER_K, PROTOCOLS, Condition, Flight
 from vista_core.mapping.runs import load_run, run_map
 from vista_core.matching.match_files import load_match, save_run_match, search_runs
 from vista_core.params import VistaParams
@@ -92,6 +92,8 @@ def method_params(method: str, params: VistaParams) -> VistaParams:
         return params.replace(clipper={"size_weighting": "geometric", "min_size_ratio": 0.5})
     if method == "vista-prefilter":
         return params.replace(search={"prefilter_top_k": PREFILTER_K})
+    if method == "vista-topk":
+        return params.replace(association={"top_k": ASSOCIATION_K})
     return params
 
 
