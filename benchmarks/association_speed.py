@@ -13,10 +13,13 @@ For every k of ``--k`` (0 is the paper's all-to-all):
     bit against the demo's saved all-to-all match on the sample.
 (b) for the k of ``--full``, the whole search (``search.search``, the ``vista match`` path, ``--workers``
     threads) on every demo pair: wall time, ms per pair per core (wall x threads / pairs), the pair-level
-    R@100/90/80 (the demo's hull-IoU protocol, ``_common.Labels``) and the map-level answer
+    R@100/90/80 (the demo's hull-IoU protocol, ``_common.Labels``; under ``by_protocol`` also the
+    shared-objects and centre-distance protocols) and the map-level answer
     (``localization.answer.localize``: status, T_AB, its difference from all-to-all's, its error against the
     ground truth). All-to-all's answers are those of the saved match (the same, bit for bit: (a) checks a
     sample, ``benchmarks/shipped_identity.py`` more), its whole-search time the estimate from (a).
+    Then the inspector's full re-match after a γ change (γ + 0.1 m; ``rematch.Rematcher`` seeded with that
+    search, as ``vista view`` seeds it with the saved match).
 
 The whole demo search estimate on 2 cores is (a)'s ms per pair per core (CPU time of the one thread: the
 machine is shared, so its wall time is not one core's; the wall figures are beside it) x pairs / 2 +
@@ -27,6 +30,7 @@ The machine is shared: the load average at the start is in ``machine``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -38,10 +42,12 @@ from vista_core.localization.answer import localize, localization_error
 from vista_core.matching import descriptors as D
 from vista_core.matching.engine import PairEngine
 from vista_core.matching.pairs import PairSet
+from vista_core.matching.rematch import Rematcher
 from vista_core.matching.search import pair_inputs, search
 from vista_core.runtime.parallel import worker_count
 
 TARGET_WHOLE_S, TARGET_MS_PER_PAIR = 30.0, 5.0
+PROTOCOLS = ("hull_iou", "shared_objects", "center_distance")
 
 
 def true_partners(demo, max_error: float) -> np.ndarray:
@@ -102,6 +108,7 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=300, help="(a): pairs sampled (0: every pair)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=0, help="(b): threads (0: every core)")
+    ap.add_argument("--rematch", type=int, nargs="*", default=[3], help="k of --full whose re-match is timed")
     ap.add_argument("--full-k0", action="store_true", help="(b) also for k = 0 (a whole all-to-all search, slow)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "association_speed.json")
     args = ap.parse_args()
@@ -115,9 +122,11 @@ def main() -> int:
     jobs = _common.with_jobs(_common.sample_jobs(n_a, n_b, args.pairs, args.seed), rel, n_b)
     saved = demo.match.pairs
     t_true = evaluation.true_transform(demo.seq_a, demo.seq_b)
-    labels = _common.Labels(demo, demo.match)
+    labels = {proto: _common.Labels(dataclasses.replace(demo, params=base.replace(evaluation={"relevance": proto})),
+                                    demo.match) for proto in PROTOCOLS}
     partner = true_partners(demo, base.evaluation.max_association_error)
-    ref_fig = labels.figures(saved)
+    ref_figs = {proto: lab.figures(saved) for proto, lab in labels.items()}
+    ref_fig = ref_figs["hull_iou"]
     ref_answer = answer_of(demo, demo.match, base, t_true)
     out: dict = {"benchmark": "association_speed", "machine": _common.machine(), "command": _common.command(),
                  "workers": workers, "demo_pairs": P, "relevant_pairs": int(len(rel)),
@@ -125,6 +134,8 @@ def main() -> int:
                             "note": f"{args.pairs} pairs drawn with seed {args.seed} plus every relevant pair, one thread"},
                  "targets": {"whole_demo_search_s_on_2_cores": TARGET_WHOLE_S, "ms_per_pair_per_core": TARGET_MS_PER_PAIR},
                  "all_to_all": {"recall_at_precision": ref_fig["recall_at_precision"], "answer": ref_answer,
+                                "by_protocol": {proto: {"recall_at_precision": f["recall_at_precision"],
+                                                        "n_relevant": f["n_relevant"]} for proto, f in ref_figs.items()},
                                 "source": "the demo's saved match"},
                  "by_k": {}}
 
@@ -171,17 +182,36 @@ def main() -> int:
             t0, c0 = time.perf_counter(), time.process_time()
             res = search(demo.mu_a, demo.mu_b, demo.sub_a, demo.sub_b, params, workers=workers, sizes=sizes)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-            fig = labels.figures(res.pairs)
+            figs = {proto: lab.figures(res.pairs) for proto, lab in labels.items()}
+            fig = figs["hull_iou"]
             ans = answer_of(demo, res, params, t_true)
             row["whole_search"] = {
                 "wall_s": wall, "cpu_s": cpu, "threads": workers, "ms_per_pair_per_core_wall": 1000 * wall * workers / P,
                 "ms_per_pair_per_core_cpu": 1000 * cpu / P, "whole_search_s_on_2_free_cores_from_cpu": cpu / 2,
                 "recall_at_precision": fig["recall_at_precision"], "recall_change": _common.recall_delta(fig, ref_fig),
                 "hypotheses_at_s_max": fig["hypotheses_at_s_max"], "n_correct": fig["n_correct"],
+                "by_protocol": {proto: {"recall_at_precision": f["recall_at_precision"], "n_relevant": f["n_relevant"],
+                                        "recall_change": _common.recall_delta(f, ref_figs[proto])}
+                                for proto, f in figs.items()},
                 "answer": ans, "same_status_as_all_to_all": ans["status"] == ref_answer["status"],
                 "T_ab_vs_all_to_all": t_difference(ans["T_ab"], ref_answer["T_ab"], demo.mu_b)}
+        if k and k in args.full and k in args.rematch:
+            # the inspector's full re-match after a γ change, the search above seeding its cache
+            rm = Rematcher(demo.mu_a, demo.mu_b, demo.run_a.camera_tilt_deg, demo.run_b.camera_tilt_deg,
+                           workers=workers, sizes=sizes)
+            rm.seed(res, params)
+            gamma = params.replace(clipper={"min_pair_distance": params.clipper.min_pair_distance + 0.1})
+            t0, c0 = time.perf_counter(), time.process_time()
+            again = rm.search(gamma)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            row["whole_search"]["rematch_after_gamma_change"] = {
+                "wall_s": wall, "cpu_s": cpu, "s_on_2_free_cores_from_cpu": cpu / 2,
+                "pairs_from_cache": again.info["pairs_from_cache"], "gamma_m": gamma.clipper.min_pair_distance}
+            print(f"  re-match after a γ change: {wall:.1f} s wall, {cpu:.1f} s CPU", flush=True)
+        if "whole_search" in row:
+            ans, fig = row["whole_search"]["answer"], row["whole_search"]
             r = fig["recall_at_precision"]
-            print(f"  whole search {wall:.1f} s on {workers} threads; R@100/90/80 {r['100']:.3f}/{r['90']:.3f}/"
+            print(f"  whole search {fig['wall_s']:.1f} s on {workers} threads ({fig['cpu_s']:.1f} s CPU); R@100/90/80 {r['100']:.3f}/{r['90']:.3f}/"
                   f"{r['80']:.3f} (all-to-all {ref_fig['recall_at_precision']['90']:.3f} at 90); answer "
                   f"{ans['status']} (all-to-all {ref_answer['status']}); T_AB vs all-to-all "
                   f"{row['whole_search']['T_ab_vs_all_to_all']}", flush=True)

@@ -85,6 +85,7 @@ def map_descriptors(points: np.ndarray, prm: AssociationParams) -> np.ndarray:
     xy, z = pts[:, :2], pts[:, 2]
     for lo in range(0, n, CHUNK):  # blocks of rows, vectorised over every landmark
         rows = np.arange(lo, min(lo + CHUNK, n))
+        block = np.zeros(len(rows) * br * bz)
         d = xy[rows, None, :] - xy[None, :, :]
         horiz = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
         near = horiz < r
@@ -94,10 +95,11 @@ def map_descriptors(points: np.ndarray, prm: AssociationParams) -> np.ndarray:
         dz = z[j] - z[rows[i]]
         ri = _tent(rho / (r / br), br, fade=True)
         zi = _tent((np.clip(dz, -r, r) + r) / (2 * r) * (bz - 1), bz, fade=False)  # B_z = 1: all in one bin
-        base = rows[i] * (br * bz)
+        base = i * (br * bz)
         for rb, rw in ((ri[0], ri[1]), (ri[2], ri[3])):
             for zb, zw in ((zi[0], zi[1]), (zi[2], zi[3])):
-                out += np.bincount(base + rb * bz + zb, rw * zw, minlength=len(out))
+                block += np.bincount(base + rb * bz + zb, rw * zw, minlength=len(block))
+        out[lo * br * bz:(lo + len(rows)) * br * bz] = block
     return np.sqrt(out.reshape(n, br * bz))
 
 
