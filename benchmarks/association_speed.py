@@ -134,6 +134,7 @@ def main() -> int:
                             "note": f"{args.pairs} pairs drawn with seed {args.seed} plus every relevant pair, one thread"},
                  "targets": {"whole_demo_search_s_on_2_cores": TARGET_WHOLE_S, "ms_per_pair_per_core": TARGET_MS_PER_PAIR},
                  "all_to_all": {"recall_at_precision": ref_fig["recall_at_precision"], "answer": ref_answer,
+                                "hypotheses_at_s_max": ref_fig["hypotheses_at_s_max"], "n_correct": ref_fig["n_correct"],
                                 "by_protocol": {proto: {"recall_at_precision": f["recall_at_precision"],
                                                         "n_relevant": f["n_relevant"]} for proto, f in ref_figs.items()},
                                 "source": "the demo's saved match"},
