@@ -138,3 +138,16 @@ def test_the_rematch_cache_is_keyed_by_the_association_section(viewer_pair):
     # a descriptor field changes the k = 3 proposals: recomputed
     assert rm.search(k3.replace(association={"radius": 2.5})).info["pairs_from_cache"] == 0
     assert rm.search(k3).info["pairs_from_cache"] == got.info["n_pairs"]
+
+
+def test_the_proposal_path_refuses_a_huge_graph_and_stops_when_cancelled():
+    from vista_core.matching.engine import Cancelled, PairTooLarge
+    rng = np.random.default_rng(5)
+    a, b = rng.uniform(0, 2, (30, 3)), rng.uniform(0, 2, (30, 3))
+    prm = VistaParams().replace(association={"top_k": 5})
+    _, st = match_points(a, b, prm)
+    assert st.edges > 10
+    with pytest.raises(PairTooLarge, match="max_pair_edges"):
+        match_points(a, b, prm.replace(search={"max_pair_edges": 10}))
+    with pytest.raises(Cancelled):
+        match_points(a, b, prm, cancel=np.ones(1, np.int64))
