@@ -11,8 +11,10 @@ runs on threads that release the GIL, so the cores share one process and its arr
 
 With ``association.top_k`` > 0 the associations are descriptor-proposed (``descriptors``: each
 landmark's top k in the other submap) and the graph is the all-to-all graph restricted to them
-(``clipper_jit.candidates_among``: the same pairs, scores and node order); CLIPPER's affinity and
-solve are unchanged. top_k = 0 is the all-to-all path above, untouched.
+(``clipper_jit.candidates_among``: the same pairs and scores, the nodes in all-to-all order, only
+the edges listed in another order, which no product of the solve depends on; the k-core pruning's
+greedy clique may break ties differently). CLIPPER's affinity and solve are unchanged. top_k = 0
+is the all-to-all path above, untouched.
 
 ``PairEngine.cancel()`` stops a running batch at once, from any thread, even inside a
 long solve. A pair whose consistency graph would exceed ``search.max_pair_edges`` is
