@@ -105,6 +105,7 @@ def main() -> int:
     ap.add_argument("--full", type=int, nargs="*", default=[3, 5, 8, 12], help="k of a whole search (k > 0)")
     ap.add_argument("--mutual", choices=("off", "on"), default="off")
     ap.add_argument("--ratio", type=float, default=1.0)
+    ap.add_argument("--prior", type=float, default=0.0, help="association.prior_scale τ (0: no prior)")
     ap.add_argument("--pairs", type=int, default=300, help="(a): pairs sampled (0: every pair)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=0, help="(b): threads (0: every core)")
@@ -147,7 +148,8 @@ def main() -> int:
     PairEngine(warm).match_batch(jobs[:4])  # numba's cached kernels loaded (both paths)
     PairEngine(pair_inputs(demo.mu_a, demo.mu_b, demo.sub_a, demo.sub_b, base, sizes)).match_batch(jobs[:2])
     for k in args.k:
-        params = base.replace(association={"top_k": k, "mutual": args.mutual, "ratio": args.ratio}) if k else base
+        params = base.replace(association={"top_k": k, "mutual": args.mutual, "ratio": args.ratio,
+                                           "prior_scale": args.prior}) if k else base
         t0 = time.perf_counter()
         inputs = pair_inputs(demo.mu_a, demo.mu_b, demo.sub_a, demo.sub_b, params, sizes)
         desc_s = time.perf_counter() - t0

@@ -237,6 +237,11 @@ class AssociationParams(ParamSection):
                                                             "distance, where both sizes are known (0: geometry only)",
                                0.0, 1e6)
 
+    prior_scale: float = param(0.0, "τ", "descriptor distance", "optional association-weight prior (ROMAN-style): "
+                                                                 "each proposed association weighted by "
+                                                                 "w = exp(-distance / τ), the pairwise scores s_pq "
+                                                                 "times sqrt(w_p w_q); 0: off", 0.0, 1e9)
+
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.ratio > 0.0:

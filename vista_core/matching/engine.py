@@ -227,15 +227,18 @@ def size_similarity(size_a: np.ndarray, size_b: np.ndarray) -> np.ndarray:
 
 def proposed(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams,
              descriptors: tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None] | None = None
-             ) -> np.ndarray:
-    """A submap pair's proposed associations (all-to-all numbers i n_b + j, increasing): ``descriptors.proposals``
-    on the two submaps' landmark descriptors and sizes (None: the descriptors of these points alone)."""
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """A submap pair's proposed associations (all-to-all numbers i n_b + j, increasing: ``descriptors.proposals``
+    on the two submaps' landmark descriptors and sizes; None: the descriptors of these points alone) and their
+    descriptor distances."""
     prm = params.association
     if descriptors is None:
         descriptors = (landmark_descriptors.map_descriptors(points_a, prm),
                        landmark_descriptors.map_descriptors(points_b, prm), None, None)
     da, db, sa, sb = descriptors
-    return landmark_descriptors.proposals(landmark_descriptors.descriptor_distances(da, db, prm, sa, sb), prm)
+    dist = landmark_descriptors.descriptor_distances(da, db, prm, sa, sb)
+    nodes = landmark_descriptors.proposals(dist, prm)
+    return nodes, dist.ravel()[nodes]
 
 
 def _check(cancel: np.ndarray) -> None:
@@ -268,7 +271,7 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
     limit = params.search.max_pair_edges
     among = None  # the proposed associations (all-to-all numbers), None: all-to-all
     if params.association.proposes:
-        among = proposed(pa, pb, params, descriptors)
+        among, among_dist = proposed(pa, pb, params, descriptors)
         p, q, cdiff, total = k.candidates_among(pa, pb, among, c.epsilon, c.min_pair_distance, limit, cancel)
     else:
         p, q, cdiff, total = k.candidates(pa, pb, c.epsilon, c.min_pair_distance, limit, cancel)
@@ -290,8 +293,11 @@ def match_points(points_a: np.ndarray, points_b: np.ndarray, params: VistaParams
     keep_assoc = None
     if sizes_a is not None and sizes_b is not None:
         keep_assoc, p, q, s = size_term(p, q, s, sizes_a, sizes_b, c, among)
-    if among is not None:  # the nodes' all-to-all numbers
-        keep_assoc = among if keep_assoc is None else among[keep_assoc]
+    if among is not None:
+        if params.association.prior_scale > 0:  # the descriptor prior: s_pq sqrt(w_p w_q), w = exp(-distance / τ)
+            w = np.exp(-(among_dist if keep_assoc is None else among_dist[keep_assoc]) / params.association.prior_scale)
+            s = s * np.sqrt(w[p] * w[q])
+        keep_assoc = among if keep_assoc is None else among[keep_assoc]  # the nodes' all-to-all numbers
     n = n1 * n2 if keep_assoc is None else len(keep_assoc)
     stats.edges, stats.associations = len(p), n
     t1 = time.perf_counter()
