@@ -33,6 +33,7 @@ from vista_core.data.files import atomic_write_text  # noqa: E402
 from vista_core.data.geometry import make_pose  # noqa: E402
 from vista_core.data.sequence import format_tum, load_sequence, read_tum  # noqa: E402
 from vista_core.evaluation.landmarks import calibration, depth_truth, track_centres  # noqa: E402
+from vista_core.frontend.tracker import track_sequence  # noqa: E402
 from vista_core.localization.answer import localization_error  # noqa: E402
 from vista_core.mapping.runs import build_map, load_run  # noqa: E402
 from vista_core.params import from_dict, preset  # noqa: E402
@@ -60,14 +61,20 @@ def tum(data: Path, work: Path) -> dict:
     out = {"commands": [f"vista import tum {data / 'tum-fr1-rpy-part'} --camera fr1 --out {seq_dir}",
                         f"vista map {seq_dir} --out {run_dir} --preset desk",
                         f"vista track-quality {run_dir}"], "variants": {}}
-    variants = {"default": {}, "fixed_sigma": {"noise_model": "fixed"},
-                "no_parallax_gate": {"noise_model": "fixed", "min_parallax": 0.0}}
-    for name, mapping in variants.items():
-        lm, stats = build_map(seq, tracks, from_dict({"mapping": mapping}, preset("desk")), workers=1)
-        view = types.SimpleNamespace(map=lm, tracks=lambda: tracks, labels=run.labels, info=run.info)
+    # the same masks with the paper's centroid detections (the desk preset anchors them)
+    centroid_params = from_dict({"tracking": {"detection_point": "centroid"}}, preset("desk"))
+    centroid_tracks = track_sequence(seq, centroid_params)[0]
+    variants = {"default": ({}, tracks), "fixed_sigma": ({"noise_model": "fixed"}, tracks),
+                "no_parallax_gate": ({"noise_model": "fixed", "min_parallax": 0.0}, tracks),
+                "centroid_detections": ({}, centroid_tracks)}
+    for name, (mapping, variant_tracks) in variants.items():
+        lm, stats = build_map(seq, variant_tracks, from_dict({"mapping": mapping}, preset("desk")), workers=1)
+        view = types.SimpleNamespace(map=lm, tracks=lambda t=variant_tracks: t, labels=run.labels, info=run.info)
         truth = depth_truth(view, seq, seq.depth)
         cal = calibration(lm.mu, lm.cov, truth, track_centres(view, seq.poses))
-        out["variants"][name] = {"mapping": mapping, "triangulation": stats["triangulation"], "accuracy": cal}
+        out["variants"][name] = {"mapping": mapping,
+                                 "detection_point": variant_tracks.meta.get("detection_point", "centroid"),
+                                 "triangulation": stats["triangulation"], "accuracy": cal}
     out["seconds"] = round(time.perf_counter() - t0, 1)
     return out
 

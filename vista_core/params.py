@@ -142,6 +142,11 @@ class TrackingParams(ParamSection):
                                         "pose (a ground-plane warp, then the flow propagator): auto, when the warp "
                                         "moves the image more than stills_min_motion; always; never (optical flow only)",
                         choices=("auto", "always", "never"))
+    detection_point: str = param("centroid", "", "", "a track's detection in each frame: centroid, its mask's "
+                                                    "centroid (the paper); anchored, its first centroid carried by "
+                                                    "the corners tracked inside the mask, so that it follows one "
+                                                    "surface point while the mask changes shape (preset desk)",
+                                 choices=("centroid", "anchored"))
     stills_min_motion: float = param(150.0, "", "px", "stills auto: the pose warp's median image motion above which "
                                                      "two frames count as far apart", 0.0, 1e6)
 
@@ -544,7 +549,7 @@ def scaled_lengths(factor: float, base: Mapping[str, Mapping[str, Any]] | None =
 # field: a park or forest seen from ~40 m, the forest preset with n_min = 2 (below).
 PRESETS["room"] = {}
 # the real-imagery presets gate on parallax: a hand-held camera's centroids are far noisier than the renderer's
-PRESETS["desk"] = {**scaled_lengths(0.25), "mapping": {"min_parallax": 2.0}}
+PRESETS["desk"] = {**scaled_lengths(0.25), "mapping": {"min_parallax": 2.0}, "tracking": {"detection_point": "anchored"}}
 # field also takes survey photos: at 60-80 % forward overlap an object is in two consecutive photos, rarely three
 PRESETS["field"] = {**PRESETS["forest"], "mapping": {"min_detections": 2, "min_parallax": 2.0}}
 

@@ -18,6 +18,7 @@ import time
 import cv2
 import numpy as np
 
+from vista_core.frontend.anchors import Anchors
 from vista_core.frontend.backends import Propagator, Segmenter, make_propagator, make_segmenter
 from vista_core.frontend import stills
 from vista_core.frontend.flow import FlowPropagator
@@ -147,14 +148,22 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None, progress: bool
     t0 = time.perf_counter()
     prm = params.tracking
     tracker = Tracker(params)
-    frames = (sequence.image(i) for i in range(len(sequence)))
-    it = tracker.run(frames, sequence.poses, sequence.camera.K)
+    current: list[np.ndarray] = []
+
+    def frames():
+        for i in range(len(sequence)):
+            current[:] = [sequence.image(i)]
+            yield current[0]
+    it = tracker.run(frames(), sequence.poses, sequence.camera.K)
+    anchors = Anchors() if prm.detection_point == "anchored" else None
     if progress:
         it = wrap(it, len(sequence), f"tracking {sequence.root.name}", "frame")
     cols: list[list[np.ndarray]] = [[], [], [], []]
     for k, labels in it:
         ids, c, area, edge = mask_centroids(labels)
         keep = ~edge & (area >= prm.min_track_area)
+        if anchors is not None:
+            c = anchors.update(cv2.cvtColor(current[0], cv2.COLOR_RGB2GRAY), labels, ids, c)
         cols[0].append(ids[keep])
         cols[1].append(np.full(int(keep.sum()), k))
         cols[2].append(c[keep])
@@ -162,7 +171,8 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None, progress: bool
         if masks_dir is not None:
             cv2.imwrite(str(masks_dir / f"{k:06d}.png"), labels.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 3])
     meta = {"tracker": "auto", "segmenter": prm.segmenter, "propagator": prm.propagator, "frames": len(sequence), "width": sequence.camera.width,
-            "height": sequence.camera.height, "prompt": prm.prompt}
+            "height": sequence.camera.height, "prompt": prm.prompt,
+            "detection_point": prm.detection_point}
     tracks = from_detections(np.concatenate(cols[0]), np.concatenate(cols[1]), np.concatenate(cols[2]).reshape(-1, 2),
                              np.concatenate(cols[3]), None, meta)
     timing = dict(tracker.timing)
