@@ -114,6 +114,10 @@ def cmd_map(args: argparse.Namespace) -> int:
               f"{tri['noise_model']}: sequence σ {tri['sequence_pixel_sigma']:.2f} px"
               + (f", kept tracks' σ median {sig['median']:.2f} px" if sig else "")
               + (f"; parallax of kept tracks median {par['median']:.1f}° (p10 {par['p10']:.1f}°)" if par else ""))
+        shutter = tri.get("rolling_shutter") or {}
+        if shutter.get("readout_s"):
+            print(f"rolling shutter: readout {1000 * shutter['readout_s']:.1f} ms"
+                  + (" (estimated from the tracks' residuals)" if shutter.get("mode") == "estimate" else " (camera.json)"))
     return 0
 
 

@@ -83,3 +83,34 @@ def roll_pitch_yaw(r: np.ndarray) -> np.ndarray:
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Angles wrapped to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def interpolate_poses(timestamps: np.ndarray, poses: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Poses (M, 4, 4) at times ``query``: rotation along the geodesic and position linearly between the two
+    neighbouring poses (N, 4, 4) at sorted ``timestamps`` (N,); continued from the end segments outside them."""
+    from scipy.spatial.transform import Rotation
+
+    timestamps = np.asarray(timestamps, float)
+    poses = np.asarray(poses, float)
+    query = np.asarray(query, float)
+    if len(poses) < 2:
+        return np.repeat(poses[:1], len(query), axis=0)
+    i = np.clip(np.searchsorted(timestamps, query, side="right") - 1, 0, len(poses) - 2)
+    span = timestamps[i + 1] - timestamps[i]
+    u = np.where(span > 0, (query - timestamps[i]) / np.where(span > 0, span, 1.0), 0.0)
+    r0, r1 = poses[i, :3, :3], poses[i + 1, :3, :3]
+    step = Rotation.from_matrix(np.einsum("nji,njk->nik", r0, r1)).as_rotvec()       # r0ᵀ r1
+    rot = r0 @ Rotation.from_rotvec(step * u[:, None]).as_matrix()
+    pos = poses[i, :3, 3] + u[:, None] * (poses[i + 1, :3, 3] - poses[i, :3, 3])
+    return make_pose(rot, pos)
+
+
+def rolling_shutter_poses(timestamps: np.ndarray, poses: np.ndarray, frames: np.ndarray, rows: np.ndarray,
+                          height: int, readout_s: float) -> np.ndarray:
+    """The camera pose (M, 4, 4) when each detection's image row was read: a frame's timestamp is taken as the
+    middle row's, row v read (v / height - 1/2) * ``readout_s`` later; 0 readout gives the frames' poses."""
+    frames = np.asarray(frames, np.int64)
+    if readout_s == 0.0:
+        return np.asarray(poses, float)[frames]
+    t = np.asarray(timestamps, float)[frames] + (np.asarray(rows, float) / height - 0.5) * readout_s
+    return interpolate_poses(timestamps, poses, t)

@@ -4,7 +4,9 @@
 
     <sequence>/
       camera.json            {"model": "pinhole", "width", "height", "fx", "fy", "cx", "cy",
-                              "distortion": [k1, k2, p1, p2, k3] (optional, OpenCV order)}
+                              "distortion": [k1, k2, p1, p2, k3] (optional, OpenCV order),
+                              "depth_scale" (optional, see depth/), "readout_s" (optional: a rolling
+                              shutter's readout time, first row to last, s; 0 or absent: global shutter)}
       poses.txt              TUM: "timestamp tx ty tz qx qy qz qw" per image, camera-to-odometry
       images/                one PNG or JPEG per pose line, matched by sorted file name
       groundtruth.json       optional: {"T_world_odom": 4x4, "objects": [{"id", "center", "size", "label"}]}
@@ -56,6 +58,7 @@ FOCAL_RANGE = (0.05, 100.0)           # fx / width and fy / height: ~170 deg to 
 PRINCIPAL_MARGIN = 0.5                # cx may lie half an image width outside the image, cy likewise
 MAX_DISTORTION = 100.0                # |k1|, |k2|, |p1|, |p2|, |k3|
 MAX_COORDINATE_M = 1e6                # translations, object centres and sizes
+MAX_READOUT_S = 1.0                  # s: a rolling shutter reads a frame in milliseconds
 MAX_TIMESTAMP_S = 1e12                # TUM timestamps are seconds; 1e12 s is ~31700 years
 MAX_LABEL_CHARS = 256
 DEPTH_SCALE_RANGE = (1.0, 1e6)        # depth PNG units per metre: metres .. micrometres
@@ -105,6 +108,7 @@ class Camera:
     cy: float
     distortion: tuple[float, ...] = ()
     depth_scale: float | None = None  # depth/ PNG units per metre; None: not given (DEFAULT_DEPTH_SCALE)
+    readout_s: float = 0.0            # rolling shutter: s from the first row to the last; 0: global shutter
 
     @property
     def K(self) -> np.ndarray:
@@ -117,6 +121,8 @@ class Camera:
             d["distortion"] = list(self.distortion)
         if self.depth_scale is not None:
             d["depth_scale"] = self.depth_scale
+        if self.readout_s:
+            d["readout_s"] = self.readout_s
         return d
 
 
@@ -355,7 +361,13 @@ def read_camera(path: str | os.PathLike) -> Camera:
         if not DEPTH_SCALE_RANGE[0] <= depth_scale <= DEPTH_SCALE_RANGE[1]:
             raise DatasetError(path, f"field 'depth_scale' = {depth_scale:g} units per metre is outside "
                                      f"{DEPTH_SCALE_RANGE[0]:g}..{DEPTH_SCALE_RANGE[1]:g}")
-    return Camera(int(w), int(h), fx, fy, cx, cy, tuple(coeffs), depth_scale)
+    readout = 0.0
+    if data.get("readout_s") is not None:
+        readout = _number(path, data, "readout_s")
+        if not 0.0 <= readout <= MAX_READOUT_S:
+            raise DatasetError(path, f"field 'readout_s' = {readout:g} s is outside 0..{MAX_READOUT_S:g} "
+                                     "(a rolling shutter's readout time, first row to last)")
+    return Camera(int(w), int(h), fx, fy, cx, cy, tuple(coeffs), depth_scale, readout)
 
 
 # ----------------------------------------------------------------------------- TUM poses

@@ -132,7 +132,7 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
               progress: bool = False) -> tuple[landmark_map.LandmarkMap, dict]:
     """Triangulate the tracks; the map keeps those that pass every check."""
     tri = triangulate_tracks(tracks, seq.poses, seq.camera, params.mapping, workers,
-                             f"triangulating {seq.root.name}" if progress else False)
+                             f"triangulating {seq.root.name}" if progress else False, seq.timestamps)
     keep = tri.status == OK
     idx = np.flatnonzero(keep)
     lengths = tracks.lengths

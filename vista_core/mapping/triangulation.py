@@ -18,10 +18,11 @@ tests a track's residuals against σ_seq.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace as dataclass_replace
 
 import numpy as np
 
+from vista_core.data.geometry import rolling_shutter_poses
 from vista_core.data.sequence import Camera
 from vista_core.runtime.parallel import parallel_map
 from vista_core.params import MappingParams
@@ -44,6 +45,9 @@ class TriangulationResult:
     sequence_sigma: float     # px, σ_seq (σ_px when noise_model is fixed)
     noise_model: str
     seconds: float
+    readout_s: float = 0.0    # s, the rolling-shutter readout time used (0: global shutter)
+    rolling_shutter: str = "camera"
+    readout_search: list = ()  # (readout s, median mean squared residual px²) per candidate, when estimated
 
     def counts(self) -> dict[str, int]:
         return {name: int((self.status == k).sum()) for k, name in enumerate(REASONS)}
@@ -62,7 +66,9 @@ class TriangulationResult:
                 "dropped": {k: v for k, v in counts.items() if k != "ok"},
                 "noise_model": self.noise_model, "sequence_pixel_sigma": round(float(self.sequence_sigma), 4),
                 "kept_pixel_sigma": quantiles(self.pixel_sigma[ok]),
-                "kept_parallax_deg": quantiles(self.parallax[ok])}
+                "kept_parallax_deg": quantiles(self.parallax[ok]),
+                "rolling_shutter": {"mode": self.rolling_shutter, "readout_s": round(float(self.readout_s), 5),
+                                    "search": [[round(r, 5), round(v, 4)] for r, v in self.readout_search]}}
 
 
 def undistort(camera: Camera, uv: np.ndarray) -> np.ndarray:
@@ -154,22 +160,68 @@ def triangulate_track(poses: np.ndarray, K: np.ndarray, uv: np.ndarray, prm: Map
     return OK, x, cov, chi2
 
 
-def _work(shared: tuple[np.ndarray, np.ndarray, MappingParams], job: tuple[np.ndarray, np.ndarray]):
+def _work(shared: tuple[np.ndarray, np.ndarray, MappingParams], job: tuple[np.ndarray, np.ndarray, np.ndarray | None]):
     poses, K, prm = shared
-    frames, uv = job
-    return triangulate_track(poses[frames], K, uv, prm)
+    frames, uv, job_poses = job
+    return triangulate_track(poses[frames] if job_poses is None else job_poses, K, uv, prm)
+
+
+def track_jobs(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, readout_s: float,
+               rows: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
+    """Per track (or per track in ``rows``) its frames, undistorted pixels and, under a rolling shutter
+    (``readout_s`` > 0), each detection's own camera pose (else None: the frames' poses)."""
+    jobs = []
+    for t in (range(len(tracks)) if rows is None else rows):
+        frames, uv = tracks.detections(t)
+        frames = frames.astype(np.int64)
+        own = None
+        if readout_s > 0 and timestamps is not None:
+            own = rolling_shutter_poses(timestamps, poses, frames, uv[:, 1], camera.height, readout_s)
+        jobs.append((frames, undistort(camera, uv), own))
+    return jobs
+
+
+# the readout search: times the median frame interval, and how many of the longest tracks it fits
+READOUT_GRID = np.linspace(0.0, 1.5, 16)
+READOUT_TRACKS = 300
+
+
+def estimate_readout(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray, prm: MappingParams
+                     ) -> tuple[float, list[tuple[float, float]]]:
+    """The rolling-shutter readout time (s) under which the longest tracks reproject best, and the search
+    (readout, median over tracks of the mean squared residual in px²). A global shutter gives about 0."""
+    dt = np.diff(np.asarray(timestamps, float))
+    dt = dt[dt > 0]
+    if len(dt) == 0 or len(tracks) == 0:
+        return 0.0, []
+    lengths = tracks.lengths
+    eligible = np.flatnonzero(lengths >= max(prm.min_detections, 5))
+    rows = eligible[np.argsort(-lengths[eligible], kind="stable")][:READOUT_TRACKS]
+    if len(rows) == 0:
+        return 0.0, []
+    gate_free = dataclass_replace(prm, min_parallax=0.0, noise_model="fixed")
+    curve = []
+    for readout in READOUT_GRID * float(np.median(dt)):
+        scores = []
+        for frames, uv, own in track_jobs(tracks, poses, camera, timestamps, readout, rows):
+            status, _, _, chi2 = triangulate_track(poses[frames] if own is None else own, camera.K, uv, gate_free)
+            if np.isfinite(chi2):
+                scores.append(chi2 * prm.pixel_sigma ** 2 / max(2 * len(frames) - 3, 1))
+        curve.append((float(readout), float(np.median(scores)) if scores else float("inf")))
+    best = min(range(len(curve)), key=lambda k: curve[k][1])
+    return curve[best][0], curve
 
 
 def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
-                       workers: int = 0, progress: bool | str = False) -> TriangulationResult:
-    """Triangulate every track; poses are camera-to-odometry (N, 4, 4). ``progress``: a bar (its label, if a string)."""
+                       workers: int = 0, progress: bool | str = False,
+                       timestamps: np.ndarray | None = None) -> TriangulationResult:
+    """Triangulate every track; poses are camera-to-odometry (N, 4, 4) at ``timestamps`` (s; needed for a
+    rolling shutter). ``progress``: a bar (its label, if a string)."""
     import time
     t0 = time.perf_counter()
     K = camera.K
-    jobs = []
-    for t in range(len(tracks)):
-        frames, uv = tracks.detections(t)
-        jobs.append((frames.astype(np.int64), undistort(camera, uv)))
+    readout, curve = resolve_readout(tracks, poses, camera, timestamps, prm)
+    jobs = track_jobs(tracks, poses, camera, timestamps, readout)
     out = parallel_map(_work, jobs, (poses, K, prm), workers, min_jobs=200, chunksize=32,
                        progress=progress if isinstance(progress, str) else ("triangulating" if progress else None),
                        unit="track")
@@ -181,10 +233,21 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     dof = np.array([2 * len(j[0]) - 3 for j in jobs], float).reshape(n)
     parallax = np.full(n, np.nan)
     for t in np.flatnonzero(np.isfinite(pos[:, 0])):
-        parallax[t] = subtended_angle(poses[jobs[t][0], :3, 3], pos[t])
+        centres = (poses[jobs[t][0]] if jobs[t][2] is None else jobs[t][2])[:, :3, 3]
+        parallax[t] = subtended_angle(centres, pos[t])
     status, cov, chi2, sigma, seq_sigma = calibrate_noise(status, cov, chi2, dof, prm)
     return TriangulationResult(status, pos, cov, chi2, parallax, sigma, seq_sigma, prm.noise_model,
-                               time.perf_counter() - t0)
+                               time.perf_counter() - t0, readout, prm.rolling_shutter, curve)
+
+
+def resolve_readout(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, prm: MappingParams
+                    ) -> tuple[float, list[tuple[float, float]]]:
+    """The readout time the triangulation uses (``mapping.rolling_shutter``) and the search that chose it."""
+    if prm.rolling_shutter == "estimate":
+        if timestamps is None:
+            raise ValueError("mapping.rolling_shutter estimate needs the frames' timestamps")
+        return estimate_readout(tracks, poses, camera, timestamps, prm)
+    return float(camera.readout_s), []
 
 
 def sequence_sigma(ssr: np.ndarray, dof: np.ndarray) -> float:

@@ -247,7 +247,7 @@ def scaled_camera(camera: Camera, width: int, height: int) -> Camera:
     """``camera`` for images resized to ``width`` x ``height`` (pixel-centre convention)."""
     sx, sy = width / camera.width, height / camera.height
     return Camera(width, height, camera.fx * sx, camera.fy * sy, (camera.cx + 0.5) * sx - 0.5,
-                  (camera.cy + 0.5) * sy - 0.5, camera.distortion, camera.depth_scale)
+                  (camera.cy + 0.5) * sy - 0.5, camera.distortion, camera.depth_scale, camera.readout_s)
 
 
 # ----------------------------------------------------------------------------- output
