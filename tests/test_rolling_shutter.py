@@ -1,0 +1,103 @@
+"""Rolling shutter: poses at each row's read time, and the readout recovered from the tracks."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from vista_core.data.geometry import interpolate_poses, make_pose, rolling_shutter_poses
+from vista_core.data.sequence import Camera, DatasetError, read_camera
+from vista_core.frontend.tracks import from_detections
+from vista_core.mapping.triangulation import OK, estimate_readout, triangulate_track, triangulate_tracks
+from vista_core.params import VistaParams, preset
+from scipy.spatial.transform import Rotation
+
+CAM = Camera(640, 480, 500.0, 500.0, 319.5, 239.5)
+FPS = 30.0
+
+
+def trajectory(n: int = 40, omega: float = 1.2, seed: int = 0):
+    """A hand-held camera at 1 m from a scene, turning about its vertical axis at ``omega`` rad/s with a
+    small sideways sway (a few cm), looking along +z."""
+    t = np.arange(n) / FPS
+    yaw = 0.35 * np.sin(omega * t)
+    rot = Rotation.from_euler("y", yaw[:, None]).as_matrix()
+    pos = np.stack([0.04 * np.sin(2.1 * t), 0.01 * np.cos(1.3 * t), 0.02 * t], 1)
+    return t, make_pose(rot, pos)
+
+
+def observe(points, t, poses, readout):
+    """Each point's pixel in every frame, projected with the pose at the time its row was read."""
+    track, frame, uv = [], [], []
+    ones = np.ones((len(points), 1))
+    for k in range(len(t)):
+        v = np.full(len(points), 240.0)
+        for _ in range(5):  # the row decides the time, the time the row
+            T = rolling_shutter_poses(t, poses, np.full(len(points), k), v, CAM.height, readout)
+            pc = np.einsum("nij,nj->ni", np.linalg.inv(T), np.hstack([points, ones]))[:, :3]
+            px = pc @ CAM.K.T
+            u_, v = px[:, 0] / px[:, 2], px[:, 1] / px[:, 2]
+        seen = (pc[:, 2] > 0) & (u_ >= 0) & (u_ < 640) & (v >= 0) & (v < 480)
+        track += list(np.flatnonzero(seen) + 1)
+        frame += [k] * int(seen.sum())
+        uv += list(zip(u_[seen], v[seen]))
+    return from_detections(np.array(track), np.array(frame), np.array(uv), np.full(len(track), 400))
+
+
+def scene(n: int = 80, seed: int = 1):
+    rng = np.random.default_rng(seed)
+    return np.stack([rng.uniform(-0.6, 0.6, n), rng.uniform(-0.4, 0.4, n), rng.uniform(0.8, 1.5, n)], 1)
+
+
+def test_interpolation_hits_the_samples_and_halves_between_them():
+    t, poses = trajectory(5)
+    assert np.allclose(interpolate_poses(t, poses, t), poses, atol=1e-12)
+    mid = interpolate_poses(t, poses, np.array([(t[1] + t[2]) / 2]))[0]
+    assert np.allclose(mid[:3, 3], (poses[1, :3, 3] + poses[2, :3, 3]) / 2)
+    half = Rotation.from_matrix(poses[1, :3, :3].T @ mid[:3, :3]).magnitude()
+    full = Rotation.from_matrix(poses[1, :3, :3].T @ poses[2, :3, :3]).magnitude()
+    assert half == pytest.approx(full / 2, rel=1e-9)
+    assert np.allclose(rolling_shutter_poses(t, poses, np.array([0, 3]), np.array([0.0, 479.0]), 480, 0.0),
+                       poses[[0, 3]])
+
+
+def test_the_readout_is_recovered_and_modelling_it_removes_the_depth_bias():
+    t, poses = trajectory()
+    points = scene()
+    tracks = observe(points, t, poses, readout=0.030)
+    prm = dataclasses.replace(VistaParams().mapping, pixel_sigma=0.5)
+    readout, curve = estimate_readout(tracks, poses, CAM, t, prm)
+    step = 1.5 / 15 / FPS
+    assert abs(readout - 0.030) <= step + 1e-9, curve
+    errors = {}
+    for name, r in (("global", 0.0), ("rolling", readout)):
+        res = triangulate_tracks(tracks, poses, dataclasses.replace(CAM, readout_s=r), prm, timestamps=t)
+        ok = res.status == OK
+        truth = points[tracks.track_id - 1]
+        errors[name] = np.median(np.linalg.norm(res.position[ok] - truth[ok], axis=1))
+    assert errors["rolling"] < 0.2 * errors["global"], errors
+
+
+def test_a_global_shutter_is_estimated_as_one():
+    t, poses = trajectory(seed=2)
+    tracks = observe(scene(seed=3), t, poses, readout=0.0)
+    readout, _ = estimate_readout(tracks, poses, CAM, t, dataclasses.replace(VistaParams().mapping, pixel_sigma=0.5))
+    assert readout <= 1.5 / 15 / FPS + 1e-9
+
+
+def test_camera_json_readout_is_validated(tmp_path):
+    base = {"model": "pinhole", "width": 640, "height": 480, "fx": 500, "fy": 500, "cx": 320, "cy": 240}
+    path = tmp_path / "camera.json"
+    path.write_text(json.dumps({**base, "readout_s": 0.03}))
+    assert read_camera(path).readout_s == 0.03
+    assert read_camera(path).to_json()["readout_s"] == 0.03
+    for bad in (-0.01, 5.0, "fast", float("nan")):
+        path.write_text(json.dumps({**base, "readout_s": bad}).replace("NaN", "NaN"))
+        with pytest.raises(DatasetError, match="readout_s"):
+            read_camera(path)
+
+
+def test_presets():
+    assert VistaParams().mapping.rolling_shutter == "camera"
+    assert preset("desk").mapping.rolling_shutter == "estimate"
