@@ -67,23 +67,44 @@ def test_the_readout_is_recovered_and_modelling_it_removes_the_depth_bias():
     points = scene()
     tracks = observe(points, t, poses, readout=0.030)
     prm = dataclasses.replace(VistaParams().mapping, pixel_sigma=0.5)
-    readout, curve = estimate_readout(tracks, poses, CAM, t, prm)
+    readout, sigma, curve = estimate_readout(tracks, poses, CAM, t, prm)
     step = 1.5 / 15 / FPS
-    assert abs(readout - 0.030) <= step + 1e-9, curve
+    assert abs(readout - 0.030) <= step, curve
+    assert 0.0 <= sigma <= step
     errors = {}
     for name, r in (("global", 0.0), ("rolling", readout)):
         res = triangulate_tracks(tracks, poses, dataclasses.replace(CAM, readout_s=r), prm, timestamps=t)
+        assert res.readout_s == r and res.readout_sigma_s == 0.0   # camera.json's readout is exact
         ok = res.status == OK
         truth = points[tracks.track_id - 1]
         errors[name] = np.median(np.linalg.norm(res.position[ok] - truth[ok], axis=1))
     assert errors["rolling"] < 0.2 * errors["global"], errors
 
 
+def test_an_estimated_readout_widens_the_covariances_by_its_own_uncertainty():
+    t, poses = trajectory(seed=4)
+    points = scene(seed=5)
+    rng = np.random.default_rng(6)
+    tracks = observe(points, t, poses, readout=0.030)
+    tracks = dataclasses.replace(tracks, uv=(tracks.uv + rng.normal(0, 1.0, tracks.uv.shape)).astype(np.float32))
+    prm = dataclasses.replace(VistaParams().mapping, pixel_sigma=1.0, noise_model="fixed")
+    est = triangulate_tracks(tracks, poses, CAM, dataclasses.replace(prm, rolling_shutter="estimate"), timestamps=t)
+    assert est.readout_sigma_s > 0
+    known = triangulate_tracks(tracks, poses, dataclasses.replace(CAM, readout_s=est.readout_s), prm, timestamps=t)
+    ok = (est.status == OK) & (known.status == OK)
+    assert np.allclose(est.position[ok], known.position[ok])
+    extra = est.covariance[ok] - known.covariance[ok]
+    assert np.all(np.linalg.eigvalsh(extra)[:, 0] > -1e-12)          # only ever adds
+    assert np.median(np.trace(extra, axis1=1, axis2=2)) > 0
+    summary = est.summary()["rolling_shutter"]
+    assert summary["mode"] == "estimate" and summary["readout_sigma_s"] > 0 and len(summary["search"]) == 16
+
+
 def test_a_global_shutter_is_estimated_as_one():
     t, poses = trajectory(seed=2)
     tracks = observe(scene(seed=3), t, poses, readout=0.0)
-    readout, _ = estimate_readout(tracks, poses, CAM, t, dataclasses.replace(VistaParams().mapping, pixel_sigma=0.5))
-    assert readout <= 1.5 / 15 / FPS + 1e-9
+    readout, sigma, _ = estimate_readout(tracks, poses, CAM, t, dataclasses.replace(VistaParams().mapping, pixel_sigma=0.5))
+    assert readout <= 0.5 / 15 / FPS and sigma <= 1.5 / 15 / FPS
 
 
 def test_camera_json_readout_is_validated(tmp_path):

@@ -48,6 +48,7 @@ class TriangulationResult:
     readout_s: float = 0.0    # s, the rolling-shutter readout time used (0: global shutter)
     rolling_shutter: str = "camera"
     readout_search: list = ()  # (readout s, median mean squared residual px²) per candidate, when estimated
+    readout_sigma_s: float = 0.0  # s, the estimated readout's standard error (its share is in the covariances)
 
     def counts(self) -> dict[str, int]:
         return {name: int((self.status == k).sum()) for k, name in enumerate(REASONS)}
@@ -68,6 +69,7 @@ class TriangulationResult:
                 "kept_pixel_sigma": quantiles(self.pixel_sigma[ok]),
                 "kept_parallax_deg": quantiles(self.parallax[ok]),
                 "rolling_shutter": {"mode": self.rolling_shutter, "readout_s": round(float(self.readout_s), 5),
+                                    "readout_sigma_s": round(float(self.readout_sigma_s), 5),
                                     "search": [[round(r, 5), round(v, 4)] for r, v in self.readout_search]}}
 
 
@@ -184,32 +186,62 @@ def track_jobs(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray
 # the readout search: times the median frame interval, and how many of the longest tracks it fits
 READOUT_GRID = np.linspace(0.0, 1.5, 16)
 READOUT_TRACKS = 300
+READOUT_BOOTSTRAP = 200
 
 
 def estimate_readout(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray, prm: MappingParams
-                     ) -> tuple[float, list[tuple[float, float]]]:
-    """The rolling-shutter readout time (s) under which the longest tracks reproject best, and the search
-    (readout, median over tracks of the mean squared residual in px²). A global shutter gives about 0."""
+                     ) -> tuple[float, float, list[tuple[float, float]]]:
+    """The rolling-shutter readout time (s) under which the longest tracks reproject best (the lowest median over
+    tracks of the mean squared residual, averaged over the tracks resampled with replacement), its standard error
+    (the spread over those resamples), and the search (readout, median mean squared residual in px²). A global
+    shutter gives about 0."""
     dt = np.diff(np.asarray(timestamps, float))
     dt = dt[dt > 0]
     if len(dt) == 0 or len(tracks) == 0:
-        return 0.0, []
+        return 0.0, 0.0, []
     lengths = tracks.lengths
     eligible = np.flatnonzero(lengths >= max(prm.min_detections, 5))
     rows = eligible[np.argsort(-lengths[eligible], kind="stable")][:READOUT_TRACKS]
     if len(rows) == 0:
-        return 0.0, []
+        return 0.0, 0.0, []
     gate_free = dataclass_replace(prm, min_parallax=0.0, noise_model="fixed")
-    curve = []
-    for readout in READOUT_GRID * float(np.median(dt)):
-        scores = []
-        for frames, uv, own in track_jobs(tracks, poses, camera, timestamps, readout, rows):
-            status, _, _, chi2 = triangulate_track(poses[frames] if own is None else own, camera.K, uv, gate_free)
-            if np.isfinite(chi2):
-                scores.append(chi2 * prm.pixel_sigma ** 2 / max(2 * len(frames) - 3, 1))
-        curve.append((float(readout), float(np.median(scores)) if scores else float("inf")))
-    best = min(range(len(curve)), key=lambda k: curve[k][1])
-    return curve[best][0], curve
+    grid = READOUT_GRID * float(np.median(dt))
+    scores = np.full((len(grid), len(rows)), np.nan)   # mean squared residual, px², per candidate and track
+    for g, readout in enumerate(grid):
+        for j, (frames, uv, own) in enumerate(track_jobs(tracks, poses, camera, timestamps, readout, rows)):
+            _, _, _, chi2 = triangulate_track(poses[frames] if own is None else own, camera.K, uv, gate_free)
+            scores[g, j] = chi2 * prm.pixel_sigma ** 2 / max(2 * len(frames) - 3, 1)
+    solved = np.all(np.isfinite(scores), axis=0)
+    if not solved.any():
+        return 0.0, 0.0, []
+    scores = scores[:, solved]
+    curve = np.median(scores, axis=1)
+    rng = np.random.default_rng(0)
+    picks = rng.integers(0, scores.shape[1], (READOUT_BOOTSTRAP, scores.shape[1]))
+    resampled = grid[np.argmin(np.stack([np.median(scores[:, p], axis=1) for p in picks]), axis=1)]
+    # the mean over the resamples (bagging): the median residual is flat near its minimum, and its argmin jumps
+    return float(resampled.mean()), float(resampled.std()), [(float(r), float(v)) for r, v in zip(grid, curve)]
+
+
+def readout_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray, readout: float,
+                       sigma: float, solved: np.ndarray, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(T, 3, 3): what the readout's own uncertainty ``sigma`` adds to each solved track's covariance,
+    J Jᵀ σ² with J the track's solution's change per second of readout, re-solved at readout ± sigma."""
+    out = np.zeros((len(tracks), 3, 3))
+    rows = np.flatnonzero(solved)
+    if sigma <= 0 or len(rows) == 0:
+        return out
+    gate_free = dataclass_replace(prm, min_parallax=0.0)
+    lo, hi = max(readout - sigma, 0.0), readout + sigma
+    ends = []
+    for r in (lo, hi):
+        res = parallel_map(_work, track_jobs(tracks, poses, camera, timestamps, r, rows), (poses, camera.K, gate_free),
+                           workers, min_jobs=200, chunksize=32)
+        ends.append(np.array([x[1] for x in res], float).reshape(-1, 3))
+    step = (ends[1] - ends[0]) * (sigma / (hi - lo))
+    step = np.where(np.isfinite(step), step, 0.0)
+    out[rows] = np.einsum("ni,nj->nij", step, step)
+    return out
 
 
 def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
@@ -220,7 +252,7 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     import time
     t0 = time.perf_counter()
     K = camera.K
-    readout, curve = resolve_readout(tracks, poses, camera, timestamps, prm)
+    readout, readout_sigma, curve = resolve_readout(tracks, poses, camera, timestamps, prm)
     jobs = track_jobs(tracks, poses, camera, timestamps, readout)
     out = parallel_map(_work, jobs, (poses, K, prm), workers, min_jobs=200, chunksize=32,
                        progress=progress if isinstance(progress, str) else ("triangulating" if progress else None),
@@ -236,18 +268,22 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
         centres = (poses[jobs[t][0]] if jobs[t][2] is None else jobs[t][2])[:, :3, 3]
         parallax[t] = subtended_angle(centres, pos[t])
     status, cov, chi2, sigma, seq_sigma = calibrate_noise(status, cov, chi2, dof, prm)
+    if readout_sigma > 0:  # an estimated readout is uncertain, and every landmark inherits it
+        cov = cov + readout_covariance(tracks, poses, camera, timestamps, readout, readout_sigma,
+                                       np.all(np.isfinite(cov), axis=(1, 2)), prm, workers)
     return TriangulationResult(status, pos, cov, chi2, parallax, sigma, seq_sigma, prm.noise_model,
-                               time.perf_counter() - t0, readout, prm.rolling_shutter, curve)
+                               time.perf_counter() - t0, readout, prm.rolling_shutter, curve, readout_sigma)
 
 
 def resolve_readout(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, prm: MappingParams
-                    ) -> tuple[float, list[tuple[float, float]]]:
-    """The readout time the triangulation uses (``mapping.rolling_shutter``) and the search that chose it."""
+                    ) -> tuple[float, float, list[tuple[float, float]]]:
+    """The readout time the triangulation uses (``mapping.rolling_shutter``), its standard error and the
+    search that chose it (camera.json's readout: exact, no search)."""
     if prm.rolling_shutter == "estimate":
         if timestamps is None:
             raise ValueError("mapping.rolling_shutter estimate needs the frames' timestamps")
         return estimate_readout(tracks, poses, camera, timestamps, prm)
-    return float(camera.readout_s), []
+    return float(camera.readout_s), 0.0, []
 
 
 def sequence_sigma(ssr: np.ndarray, dof: np.ndarray) -> float:
