@@ -9,7 +9,7 @@ import pytest
 from vista_core.data.geometry import interpolate_poses, make_pose, rolling_shutter_poses
 from vista_core.data.sequence import Camera, DatasetError, read_camera
 from vista_core.frontend.tracks import from_detections
-from vista_core.mapping.triangulation import OK, estimate_readout, triangulate_track, triangulate_tracks
+from vista_core.mapping.triangulation import OK, ImageTiming, estimate_timing, triangulate_tracks
 from vista_core.params import VistaParams, preset
 from scipy.spatial.transform import Rotation
 
@@ -17,24 +17,25 @@ CAM = Camera(640, 480, 500.0, 500.0, 319.5, 239.5)
 FPS = 30.0
 
 
-def trajectory(n: int = 40, omega: float = 1.2, seed: int = 0):
-    """A hand-held camera at 1 m from a scene, turning about its vertical axis at ``omega`` rad/s with a
-    small sideways sway (a few cm), looking along +z."""
+def trajectory(n: int = 24, omega: float = 1.2, seed: int = 0):
+    """A hand-held camera at 1 m from a scene, turning in yaw, pitch and roll (about ``omega`` rad/s) with a
+    small sway (a few cm), looking along +z."""
     t = np.arange(n) / FPS
-    yaw = 0.35 * np.sin(omega * t)
-    rot = Rotation.from_euler("y", yaw[:, None]).as_matrix()
+    angles = np.stack([0.35 * np.sin(omega * t), 0.2 * np.sin(1.7 * omega * t + seed), 0.15 * np.cos(1.3 * omega * t)], 1)
+    rot = Rotation.from_euler("yxz", angles).as_matrix()
     pos = np.stack([0.04 * np.sin(2.1 * t), 0.01 * np.cos(1.3 * t), 0.02 * t], 1)
     return t, make_pose(rot, pos)
 
 
-def observe(points, t, poses, readout):
-    """Each point's pixel in every frame, projected with the pose at the time its row was read."""
+def observe(points, t, poses, readout, offset=0.0):
+    """Each point's pixel in every frame, projected with the pose at the time its row was read (``offset`` after
+    the frame's timestamp for its middle row)."""
     track, frame, uv = [], [], []
     ones = np.ones((len(points), 1))
     for k in range(len(t)):
         v = np.full(len(points), 240.0)
         for _ in range(5):  # the row decides the time, the time the row
-            T = rolling_shutter_poses(t, poses, np.full(len(points), k), v, CAM.height, readout)
+            T = rolling_shutter_poses(t, poses, np.full(len(points), k), v, CAM.height, readout, offset)
             pc = np.einsum("nij,nj->ni", np.linalg.inv(T), np.hstack([points, ones]))[:, :3]
             px = pc @ CAM.K.T
             u_, v = px[:, 0] / px[:, 2], px[:, 1] / px[:, 2]
@@ -45,7 +46,7 @@ def observe(points, t, poses, readout):
     return from_detections(np.array(track), np.array(frame), np.array(uv), np.full(len(track), 400))
 
 
-def scene(n: int = 80, seed: int = 1):
+def scene(n: int = 40, seed: int = 1):
     rng = np.random.default_rng(seed)
     return np.stack([rng.uniform(-0.6, 0.6, n), rng.uniform(-0.4, 0.4, n), rng.uniform(0.8, 1.5, n)], 1)
 
@@ -67,14 +68,17 @@ def test_the_readout_is_recovered_and_modelling_it_removes_the_depth_bias():
     points = scene()
     tracks = observe(points, t, poses, readout=0.030)
     prm = dataclasses.replace(VistaParams().mapping, pixel_sigma=0.5)
-    readout, sigma, curve = estimate_readout(tracks, poses, CAM, t, prm)
+    timing, searches = estimate_timing(tracks, poses, CAM, t, prm)
     step = 1.5 / 15 / FPS
-    assert abs(readout - 0.030) <= step, curve
-    assert 0.0 <= sigma <= step
+    assert abs(timing.readout_s - 0.030) <= step, searches
+    # the offset is the mean detection row's, which a readout alone moves by (centre - 1/2) * readout
+    assert abs(timing.offset_s - (timing.row_centre - 0.5) * 0.030) <= 1.0 / 16 / FPS, searches
+    assert 0.0 <= timing.readout_sigma_s <= step
+    readout = timing.readout_s
     errors = {}
     for name, r in (("global", 0.0), ("rolling", readout)):
         res = triangulate_tracks(tracks, poses, dataclasses.replace(CAM, readout_s=r), prm, timestamps=t)
-        assert res.readout_s == r and res.readout_sigma_s == 0.0   # camera.json's readout is exact
+        assert res.timing == ImageTiming(0.0, r)   # camera.json's readout is taken as exact
         ok = res.status == OK
         truth = points[tracks.track_id - 1]
         errors[name] = np.median(np.linalg.norm(res.position[ok] - truth[ok], axis=1))
@@ -88,23 +92,38 @@ def test_an_estimated_readout_widens_the_covariances_by_its_own_uncertainty():
     tracks = observe(points, t, poses, readout=0.030)
     tracks = dataclasses.replace(tracks, uv=(tracks.uv + rng.normal(0, 1.0, tracks.uv.shape)).astype(np.float32))
     prm = dataclasses.replace(VistaParams().mapping, pixel_sigma=1.0, noise_model="fixed")
-    est = triangulate_tracks(tracks, poses, CAM, dataclasses.replace(prm, rolling_shutter="estimate"), timestamps=t)
-    assert est.readout_sigma_s > 0
-    known = triangulate_tracks(tracks, poses, dataclasses.replace(CAM, readout_s=est.readout_s), prm, timestamps=t)
+    est = triangulate_tracks(tracks, poses, CAM, dataclasses.replace(prm, image_timing="estimate"), timestamps=t)
+    assert est.timing.readout_sigma_s > 0
+    # the same timing given as known: same solutions, narrower covariances
+    known = triangulate_tracks(tracks, poses, CAM, prm, timestamps=t,
+                               timing=ImageTiming(est.timing.offset_s, est.timing.readout_s,
+                                                  row_centre=est.timing.row_centre))
     ok = (est.status == OK) & (known.status == OK)
-    assert np.allclose(est.position[ok], known.position[ok])
+    assert ok.sum() > 25
+    assert np.allclose(est.position[ok], known.position[ok], atol=1e-9)
     extra = est.covariance[ok] - known.covariance[ok]
     assert np.all(np.linalg.eigvalsh(extra)[:, 0] > -1e-12)          # only ever adds
     assert np.median(np.trace(extra, axis1=1, axis2=2)) > 0
-    summary = est.summary()["rolling_shutter"]
-    assert summary["mode"] == "estimate" and summary["readout_sigma_s"] > 0 and len(summary["search"]) == 16
+    summary = est.summary()["image_timing"]
+    assert summary["mode"] == "estimate" and summary["readout_sigma_s"] > 0
+    assert len(summary["search"]["readout"]) == 16 and len(summary["search"]["offset"]) == 17
+
+
+def test_an_image_time_offset_is_recovered():
+    t, poses = trajectory(seed=7)
+    late = 0.25 / FPS                                      # each image was seen 8.3 ms after its timestamp
+    tracks = observe(scene(seed=8), t, poses, readout=0.0, offset=late)
+    timing, searches = estimate_timing(tracks, poses, CAM, t, dataclasses.replace(VistaParams().mapping, pixel_sigma=0.5))
+    # the offset is the mean detection row's: with no readout, the images' own
+    assert abs(timing.offset_s - late) <= 1.0 / 16 / FPS, searches
+    assert timing.readout_s <= 1.5 / 15 / FPS
 
 
 def test_a_global_shutter_is_estimated_as_one():
     t, poses = trajectory(seed=2)
     tracks = observe(scene(seed=3), t, poses, readout=0.0)
-    readout, sigma, _ = estimate_readout(tracks, poses, CAM, t, dataclasses.replace(VistaParams().mapping, pixel_sigma=0.5))
-    assert readout <= 0.5 / 15 / FPS and sigma <= 1.5 / 15 / FPS
+    timing, _ = estimate_timing(tracks, poses, CAM, t, dataclasses.replace(VistaParams().mapping, pixel_sigma=0.5))
+    assert timing.readout_s <= 0.5 / 15 / FPS and abs(timing.offset_s) <= 1.0 / 16 / FPS
 
 
 def test_camera_json_readout_is_validated(tmp_path):
@@ -120,5 +139,5 @@ def test_camera_json_readout_is_validated(tmp_path):
 
 
 def test_presets():
-    assert VistaParams().mapping.rolling_shutter == "camera"
-    assert preset("desk").mapping.rolling_shutter == "estimate"
+    assert VistaParams().mapping.image_timing == "camera"
+    assert preset("desk").mapping.image_timing == "estimate"

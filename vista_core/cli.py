@@ -114,10 +114,13 @@ def cmd_map(args: argparse.Namespace) -> int:
               f"{tri['noise_model']}: sequence σ {tri['sequence_pixel_sigma']:.2f} px"
               + (f", kept tracks' σ median {sig['median']:.2f} px" if sig else "")
               + (f"; parallax of kept tracks median {par['median']:.1f}° (p10 {par['p10']:.1f}°)" if par else ""))
-        shutter = tri.get("rolling_shutter") or {}
-        if shutter.get("readout_s"):
-            print(f"rolling shutter: readout {1000 * shutter['readout_s']:.1f} ms"
-                  + (" (estimated from the tracks' residuals)" if shutter.get("mode") == "estimate" else " (camera.json)"))
+        timing = tri.get("image_timing") or {}
+        if timing.get("mode") == "estimate":
+            print(f"image timing (estimated from the tracks' residuals): offset {1000 * timing['offset_s']:.1f} "
+                  f"± {1000 * timing['offset_sigma_s']:.1f} ms, rolling-shutter readout {1000 * timing['readout_s']:.1f} "
+                  f"± {1000 * timing['readout_sigma_s']:.1f} ms")
+        elif timing.get("readout_s"):
+            print(f"rolling-shutter readout {1000 * timing['readout_s']:.1f} ms (camera.json)")
     return 0
 
 

@@ -170,11 +170,11 @@ class MappingParams(ParamSection):
     noise_prior_dof: float = param(6.0, "ν_0", "degrees of freedom", "noise_model track: weight of σ_seq in a "
                                                                      "track's σ (a track of n detections brings "
                                                                      "2n - 3)", 0.0, 1e6)
-    rolling_shutter: str = param("camera", "", "", "the camera's rolling-shutter readout time: camera, camera.json's "
-                                                 "readout_s (absent: a global shutter); estimate, the readout that "
-                                                 "best explains the tracks (the lowest median reprojection residual "
-                                                 "over 0 to 1.5 frame intervals; preset desk)",
-                                 choices=("camera", "estimate"))
+    image_timing: str = param("camera", "", "", "when each image row was seen against the poses' clock: camera, at "
+                                              "the image's timestamp, with camera.json's rolling-shutter readout_s "
+                                              "(absent: a global shutter); estimate, the time offset and readout "
+                                              "under which the tracks reproject best, their uncertainty carried "
+                                              "into the covariances (preset desk)", choices=("camera", "estimate"))
     chi2_quantile: float = param(0.999, "", "probability", "chi-square gate on the reprojection error", 0.5, 1.0 - 1e-12)
     max_iterations: int = param(50, "", "iterations", "Levenberg-Marquardt iteration limit", 1, 10**5)
 
@@ -554,7 +554,7 @@ def scaled_lengths(factor: float, base: Mapping[str, Mapping[str, Any]] | None =
 # field: a park or forest seen from ~40 m, the forest preset with n_min = 2 (below).
 PRESETS["room"] = {}
 # the real-imagery presets gate on parallax: a hand-held camera's centroids are far noisier than the renderer's
-PRESETS["desk"] = {**scaled_lengths(0.25), "mapping": {"min_parallax": 2.0, "rolling_shutter": "estimate"},
+PRESETS["desk"] = {**scaled_lengths(0.25), "mapping": {"min_parallax": 2.0, "image_timing": "estimate"},
                    "tracking": {"detection_point": "anchored"}}
 # field also takes survey photos: at 60-80 % forward overlap an object is in two consecutive photos, rarely three
 PRESETS["field"] = {**PRESETS["forest"], "mapping": {"min_detections": 2, "min_parallax": 2.0}}

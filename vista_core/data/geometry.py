@@ -106,11 +106,12 @@ def interpolate_poses(timestamps: np.ndarray, poses: np.ndarray, query: np.ndarr
 
 
 def rolling_shutter_poses(timestamps: np.ndarray, poses: np.ndarray, frames: np.ndarray, rows: np.ndarray,
-                          height: int, readout_s: float) -> np.ndarray:
-    """The camera pose (M, 4, 4) when each detection's image row was read: a frame's timestamp is taken as the
-    middle row's, row v read (v / height - 1/2) * ``readout_s`` later; 0 readout gives the frames' poses."""
+                          height: int, readout_s: float, offset_s: float = 0.0, row_centre: float = 0.5) -> np.ndarray:
+    """The camera pose (M, 4, 4) when each detection's image row was read: a frame's timestamp plus ``offset_s``
+    is taken as the time of its row ``row_centre`` * height (the middle one by default), row v read
+    (v / height - row_centre) * ``readout_s`` later; with both 0 the frames' poses."""
     frames = np.asarray(frames, np.int64)
-    if readout_s == 0.0:
+    if readout_s == 0.0 and offset_s == 0.0:
         return np.asarray(poses, float)[frames]
-    t = np.asarray(timestamps, float)[frames] + (np.asarray(rows, float) / height - 0.5) * readout_s
+    t = np.asarray(timestamps, float)[frames] + offset_s + (np.asarray(rows, float) / height - row_centre) * readout_s
     return interpolate_poses(timestamps, poses, t)

@@ -18,7 +18,7 @@ tests a track's residuals against σ_seq.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace as dataclass_replace
+from dataclasses import dataclass, field, replace as dataclass_replace
 
 import numpy as np
 
@@ -45,10 +45,9 @@ class TriangulationResult:
     sequence_sigma: float     # px, σ_seq (σ_px when noise_model is fixed)
     noise_model: str
     seconds: float
-    readout_s: float = 0.0    # s, the rolling-shutter readout time used (0: global shutter)
-    rolling_shutter: str = "camera"
-    readout_search: list = ()  # (readout s, median mean squared residual px²) per candidate, when estimated
-    readout_sigma_s: float = 0.0  # s, the estimated readout's standard error (its share is in the covariances)
+    timing: "ImageTiming | None" = None   # the images' time offset and readout used (None: read at the timestamps)
+    timing_mode: str = "camera"
+    timing_search: dict = field(default_factory=dict)  # per sweep (value s, median mean squared residual px²)
 
     def counts(self) -> dict[str, int]:
         return {name: int((self.status == k).sum()) for k, name in enumerate(REASONS)}
@@ -68,9 +67,14 @@ class TriangulationResult:
                 "noise_model": self.noise_model, "sequence_pixel_sigma": round(float(self.sequence_sigma), 4),
                 "kept_pixel_sigma": quantiles(self.pixel_sigma[ok]),
                 "kept_parallax_deg": quantiles(self.parallax[ok]),
-                "rolling_shutter": {"mode": self.rolling_shutter, "readout_s": round(float(self.readout_s), 5),
-                                    "readout_sigma_s": round(float(self.readout_sigma_s), 5),
-                                    "search": [[round(r, 5), round(v, 4)] for r, v in self.readout_search]}}
+                "image_timing": self.timing_summary()}
+
+    def timing_summary(self) -> dict:
+        t = self.timing or ImageTiming()
+        return {"mode": self.timing_mode, "offset_s": round(t.offset_s, 5), "readout_s": round(t.readout_s, 5),
+                "offset_row": round(t.row_centre, 4),
+                "offset_sigma_s": round(t.offset_sigma_s, 5), "readout_sigma_s": round(t.readout_sigma_s, 5),
+                "search": {k: [[round(a, 5), round(b, 4)] for a, b in v] for k, v in self.timing_search.items()}}
 
 
 def undistort(camera: Camera, uv: np.ndarray) -> np.ndarray:
@@ -168,92 +172,156 @@ def _work(shared: tuple[np.ndarray, np.ndarray, MappingParams], job: tuple[np.nd
     return triangulate_track(poses[frames] if job_poses is None else job_poses, K, uv, prm)
 
 
-def track_jobs(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, readout_s: float,
+@dataclass(frozen=True)
+class ImageTiming:
+    """When an image's rows were read against the poses' clock: row v of frame k at
+    t_k + offset + (v / height - row_centre) * readout (s); with each estimate's standard error (0: taken as
+    known). An estimate puts ``row_centre`` at its tracks' mean row, where offset and readout do not trade off."""
+
+    offset_s: float = 0.0
+    readout_s: float = 0.0
+    offset_sigma_s: float = 0.0
+    readout_sigma_s: float = 0.0
+    row_centre: float = 0.5
+
+    @property
+    def exact(self) -> bool:
+        return self.offset_s == 0.0 and self.readout_s == 0.0
+
+    def moved(self, offset: float = 0.0, readout: float = 0.0) -> "ImageTiming":
+        """The same timing with its offset and readout moved by these amounts (readout at least 0)."""
+        return ImageTiming(self.offset_s + offset, max(self.readout_s + readout, 0.0), row_centre=self.row_centre)
+
+
+def track_jobs(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, timing: ImageTiming,
                rows: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
-    """Per track (or per track in ``rows``) its frames, undistorted pixels and, under a rolling shutter
-    (``readout_s`` > 0), each detection's own camera pose (else None: the frames' poses)."""
+    """Per track (or per track in ``rows``) its frames, undistorted pixels and, unless the images are read at
+    their timestamps in one instant, each detection's own camera pose (else None: the frames' poses)."""
     jobs = []
     for t in (range(len(tracks)) if rows is None else rows):
         frames, uv = tracks.detections(t)
         frames = frames.astype(np.int64)
         own = None
-        if readout_s > 0 and timestamps is not None:
-            own = rolling_shutter_poses(timestamps, poses, frames, uv[:, 1], camera.height, readout_s)
+        if not timing.exact and timestamps is not None:
+            own = rolling_shutter_poses(timestamps, poses, frames, uv[:, 1], camera.height, timing.readout_s,
+                                        timing.offset_s, timing.row_centre)
         jobs.append((frames, undistort(camera, uv), own))
     return jobs
 
 
-# the readout search: times the median frame interval, and how many of the longest tracks it fits
+# the timing search, in median frame intervals: readouts from 0 to 1.5, offsets within half an interval;
+# how many of the longest tracks it fits, and how many resamples of them give the estimate and its error
 READOUT_GRID = np.linspace(0.0, 1.5, 16)
-READOUT_TRACKS = 300
-READOUT_BOOTSTRAP = 200
+OFFSET_GRID = np.linspace(-0.5, 0.5, 17)
+TIMING_TRACKS = 300
+TIMING_BOOTSTRAP = 200
+TIMING_SWEEPS = 6
 
 
-def estimate_readout(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray, prm: MappingParams
-                     ) -> tuple[float, float, list[tuple[float, float]]]:
-    """The rolling-shutter readout time (s) under which the longest tracks reproject best (the lowest median over
-    tracks of the mean squared residual, averaged over the tracks resampled with replacement), its standard error
-    (the spread over those resamples), and the search (readout, median mean squared residual in px²). A global
-    shutter gives about 0."""
+def _residual_scores(tracks, poses, camera, timestamps, timings: list[ImageTiming], rows, prm,
+                     workers: int = 0) -> np.ndarray:
+    """(candidates, tracks): each row track's mean squared reprojection residual (px²) under each timing."""
+    gate_free = dataclass_replace(prm, min_parallax=0.0, noise_model="fixed")
+    jobs = [job for timing in timings for job in track_jobs(tracks, poses, camera, timestamps, timing, rows)]
+    out = parallel_map(_work, jobs, (poses, camera.K, gate_free), workers, min_jobs=200, chunksize=64)
+    chi2 = np.array([r[3] for r in out], float)
+    dof = np.array([max(2 * len(j[0]) - 3, 1) for j in jobs], float)
+    return (chi2 * prm.pixel_sigma ** 2 / dof).reshape(len(timings), len(rows))
+
+
+def _bagged_minimum(values: np.ndarray, scores: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """The candidate value of the lowest median score, averaged over the tracks resampled with replacement
+    (the median is flat near its minimum and its argmin jumps), that average's spread, and the median curve."""
+    scores = scores[:, np.all(np.isfinite(scores), axis=0)]
+    if scores.shape[1] == 0:
+        return float("nan"), 0.0, np.full(len(values), np.nan)
+    rng = np.random.default_rng(0)
+    picks = rng.integers(0, scores.shape[1], (TIMING_BOOTSTRAP, scores.shape[1]))
+    best = values[np.argmin(np.stack([np.median(scores[:, p], axis=1) for p in picks]), axis=1)]
+    return float(best.mean()), float(best.std()), np.median(scores, axis=1)
+
+
+def estimate_timing(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray, prm: MappingParams,
+                    workers: int = 0) -> tuple[ImageTiming, dict]:
+    """The images' time offset to the poses and their rolling-shutter readout under which the longest tracks
+    reproject best, with standard errors; and the final searches (value, median over tracks of the mean squared
+    residual in px²). The offset is that of the tracks' mean row (``row_centre``), where it does not trade off
+    against the readout; coordinate descent on the median residual until neither moves, then each estimate
+    bagged over resampled tracks at the other's value. A global shutter read at its timestamps gives about zero
+    for both."""
     dt = np.diff(np.asarray(timestamps, float))
     dt = dt[dt > 0]
-    if len(dt) == 0 or len(tracks) == 0:
-        return 0.0, 0.0, []
     lengths = tracks.lengths
     eligible = np.flatnonzero(lengths >= max(prm.min_detections, 5))
-    rows = eligible[np.argsort(-lengths[eligible], kind="stable")][:READOUT_TRACKS]
-    if len(rows) == 0:
-        return 0.0, 0.0, []
-    gate_free = dataclass_replace(prm, min_parallax=0.0, noise_model="fixed")
-    grid = READOUT_GRID * float(np.median(dt))
-    scores = np.full((len(grid), len(rows)), np.nan)   # mean squared residual, px², per candidate and track
-    for g, readout in enumerate(grid):
-        for j, (frames, uv, own) in enumerate(track_jobs(tracks, poses, camera, timestamps, readout, rows)):
-            _, _, _, chi2 = triangulate_track(poses[frames] if own is None else own, camera.K, uv, gate_free)
-            scores[g, j] = chi2 * prm.pixel_sigma ** 2 / max(2 * len(frames) - 3, 1)
-    solved = np.all(np.isfinite(scores), axis=0)
-    if not solved.any():
-        return 0.0, 0.0, []
-    scores = scores[:, solved]
-    curve = np.median(scores, axis=1)
-    rng = np.random.default_rng(0)
-    picks = rng.integers(0, scores.shape[1], (READOUT_BOOTSTRAP, scores.shape[1]))
-    resampled = grid[np.argmin(np.stack([np.median(scores[:, p], axis=1) for p in picks]), axis=1)]
-    # the mean over the resamples (bagging): the median residual is flat near its minimum, and its argmin jumps
-    return float(resampled.mean()), float(resampled.std()), [(float(r), float(v)) for r, v in zip(grid, curve)]
+    rows = eligible[np.argsort(-lengths[eligible], kind="stable")][:TIMING_TRACKS]
+    if len(dt) == 0 or len(rows) == 0:
+        return ImageTiming(), {}
+    frame_s = float(np.median(dt))
+    grids = {"readout": READOUT_GRID * frame_s, "offset": OFFSET_GRID * frame_s}
+    value = {"readout": 0.0, "offset": 0.0}
+    centre = float(np.mean(np.concatenate([tracks.detections(t)[1][:, 1] for t in rows]))) / camera.height
+
+    def sweep(name: str) -> np.ndarray:
+        other = value["offset" if name == "readout" else "readout"]
+        timings = [ImageTiming(other, float(v), row_centre=centre) if name == "readout"
+                   else ImageTiming(float(v), other, row_centre=centre) for v in grids[name]]
+        return _residual_scores(tracks, poses, camera, timestamps, timings, rows, prm, workers)
+
+    moved, last = True, {}
+    for _ in range(TIMING_SWEEPS):
+        if not moved:
+            break
+        moved = False
+        for name in ("readout", "offset"):
+            scores = sweep(name)
+            last[name] = scores
+            ok = np.all(np.isfinite(scores), axis=0)
+            if not ok.any():
+                return ImageTiming(), {}
+            best = float(grids[name][int(np.argmin(np.median(scores[:, ok], axis=1)))])
+            moved |= best != value[name]
+            value[name] = best
+    sigma, searches = {}, {}
+    for name in ("readout", "offset"):
+        value[name], sigma[name], curve = _bagged_minimum(grids[name], sweep(name) if moved else last[name])
+        searches[name] = [(float(v), float(c)) for v, c in zip(grids[name], curve)]
+    return ImageTiming(value["offset"], value["readout"], sigma["offset"], sigma["readout"], centre), searches
 
 
-def readout_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray, readout: float,
-                       sigma: float, solved: np.ndarray, prm: MappingParams, workers: int = 0) -> np.ndarray:
-    """(T, 3, 3): what the readout's own uncertainty ``sigma`` adds to each solved track's covariance,
-    J Jᵀ σ² with J the track's solution's change per second of readout, re-solved at readout ± sigma."""
+def timing_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray, timing: ImageTiming,
+                      solved: np.ndarray, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(T, 3, 3): what the estimated timing's own uncertainty adds to each solved track's covariance,
+    Σ_k J_k J_kᵀ σ_k² over offset and readout, J_k from the track re-solved at the estimate ± σ_k."""
     out = np.zeros((len(tracks), 3, 3))
     rows = np.flatnonzero(solved)
-    if sigma <= 0 or len(rows) == 0:
-        return out
     gate_free = dataclass_replace(prm, min_parallax=0.0)
-    lo, hi = max(readout - sigma, 0.0), readout + sigma
-    ends = []
-    for r in (lo, hi):
-        res = parallel_map(_work, track_jobs(tracks, poses, camera, timestamps, r, rows), (poses, camera.K, gate_free),
-                           workers, min_jobs=200, chunksize=32)
-        ends.append(np.array([x[1] for x in res], float).reshape(-1, 3))
-    step = (ends[1] - ends[0]) * (sigma / (hi - lo))
-    step = np.where(np.isfinite(step), step, 0.0)
-    out[rows] = np.einsum("ni,nj->nij", step, step)
+    for name, sigma in (("offset", timing.offset_sigma_s), ("readout", timing.readout_sigma_s)):
+        if sigma <= 0 or len(rows) == 0:
+            continue
+        ends, values = [], []
+        for sign in (-1.0, 1.0):
+            moved = timing.moved(**{name: sign * sigma})
+            values.append(moved.offset_s if name == "offset" else moved.readout_s)
+            res = parallel_map(_work, track_jobs(tracks, poses, camera, timestamps, moved, rows),
+                               (poses, camera.K, gate_free), workers, min_jobs=200, chunksize=32)
+            ends.append(np.array([x[1] for x in res], float).reshape(-1, 3))
+        step = (ends[1] - ends[0]) * (sigma / max(values[1] - values[0], 1e-12))
+        step = np.where(np.isfinite(step), step, 0.0)
+        out[rows] += np.einsum("ni,nj->nij", step, step)
     return out
 
 
 def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
                        workers: int = 0, progress: bool | str = False,
-                       timestamps: np.ndarray | None = None) -> TriangulationResult:
-    """Triangulate every track; poses are camera-to-odometry (N, 4, 4) at ``timestamps`` (s; needed for a
-    rolling shutter). ``progress``: a bar (its label, if a string)."""
+                       timestamps: np.ndarray | None = None, timing: ImageTiming | None = None) -> TriangulationResult:
+    """Triangulate every track; poses are camera-to-odometry (N, 4, 4) at ``timestamps`` (s; needed unless the
+    images are read at their timestamps in one instant). ``timing``: the image timing to use, instead of the
+    one ``mapping.image_timing`` names. ``progress``: a bar (its label, if a string)."""
     import time
     t0 = time.perf_counter()
     K = camera.K
-    readout, readout_sigma, curve = resolve_readout(tracks, poses, camera, timestamps, prm)
-    jobs = track_jobs(tracks, poses, camera, timestamps, readout)
+    timing, searches = (timing, {}) if timing is not None else resolve_timing(tracks, poses, camera, timestamps, prm, workers)
+    jobs = track_jobs(tracks, poses, camera, timestamps, timing)
     out = parallel_map(_work, jobs, (poses, K, prm), workers, min_jobs=200, chunksize=32,
                        progress=progress if isinstance(progress, str) else ("triangulating" if progress else None),
                        unit="track")
@@ -268,22 +336,22 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
         centres = (poses[jobs[t][0]] if jobs[t][2] is None else jobs[t][2])[:, :3, 3]
         parallax[t] = subtended_angle(centres, pos[t])
     status, cov, chi2, sigma, seq_sigma = calibrate_noise(status, cov, chi2, dof, prm)
-    if readout_sigma > 0:  # an estimated readout is uncertain, and every landmark inherits it
-        cov = cov + readout_covariance(tracks, poses, camera, timestamps, readout, readout_sigma,
-                                       np.all(np.isfinite(cov), axis=(1, 2)), prm, workers)
+    if timing.offset_sigma_s > 0 or timing.readout_sigma_s > 0:  # an estimated timing is uncertain, and so each landmark
+        cov = cov + timing_covariance(tracks, poses, camera, timestamps, timing,
+                                      np.all(np.isfinite(cov), axis=(1, 2)), prm, workers)
     return TriangulationResult(status, pos, cov, chi2, parallax, sigma, seq_sigma, prm.noise_model,
-                               time.perf_counter() - t0, readout, prm.rolling_shutter, curve, readout_sigma)
+                               time.perf_counter() - t0, timing, prm.image_timing, searches)
 
 
-def resolve_readout(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, prm: MappingParams
-                    ) -> tuple[float, float, list[tuple[float, float]]]:
-    """The readout time the triangulation uses (``mapping.rolling_shutter``), its standard error and the
-    search that chose it (camera.json's readout: exact, no search)."""
-    if prm.rolling_shutter == "estimate":
+def resolve_timing(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, prm: MappingParams,
+                   workers: int = 0) -> tuple[ImageTiming, dict]:
+    """The image timing the triangulation uses (``mapping.image_timing``) and the searches that chose it
+    (camera: camera.json's readout, read at the timestamps, taken as exact)."""
+    if prm.image_timing == "estimate":
         if timestamps is None:
-            raise ValueError("mapping.rolling_shutter estimate needs the frames' timestamps")
-        return estimate_readout(tracks, poses, camera, timestamps, prm)
-    return float(camera.readout_s), 0.0, []
+            raise ValueError("mapping.image_timing estimate needs the frames' timestamps")
+        return estimate_timing(tracks, poses, camera, timestamps, prm, workers)
+    return ImageTiming(0.0, float(camera.readout_s)), {}
 
 
 def sequence_sigma(ssr: np.ndarray, dof: np.ndarray) -> float:
