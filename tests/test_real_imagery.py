@@ -30,6 +30,9 @@ def test_track_quality_measures_the_landmarks_against_depth(tmp_path, capsys):
     info = json.loads((run / "run.json").read_text())
     tri = info["triangulation"]
     assert tri["kept"] == info["landmarks"] and tri["kept"] + sum(tri["dropped"].values()) == tri["tracks"]
+    timing = tri["image_timing"]                  # desk estimates the Kinect's timing from the tracks
+    assert timing["mode"] == "estimate" and 0.0 <= timing["readout_s"] <= 0.06 and abs(timing["offset_s"]) <= 0.02
+    assert "image timing" in printed
     assert main(["track-quality", str(run), "--json", str(tmp_path / "q.json")]) == 0
     acc = json.loads((tmp_path / "q.json").read_text())["landmark_accuracy"]
     assert acc["truth"] == "depth" and acc["landmarks"] > 0
