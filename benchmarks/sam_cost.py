@@ -104,13 +104,13 @@ def bench_video(folder: Path, rgb: np.ndarray, repeats: int) -> dict:
     prop = Sam2Propagator(str(folder), TrackingParams(min_track_area=1))
     load_s = time.perf_counter() - t0
     frames = [Frame(rgb), Frame(np.ascontiguousarray(rgb[:, ::-1]))]
-    encoder = timed(lambda: prop._encode(Frame(rgb)), repeats)
+    encoder = timed(lambda: prop._encoded(Frame(rgb)), repeats)
     h, w = rgb.shape[:2]
     # one object with a full memory bank: conditioning frame + 6 recent, 16 pointers
     lab = np.zeros((h, w), np.int32)
     lab[h // 4:h // 2, w // 4:w // 2] = 1
     prop.start(frames[0], lab)
-    enc = prop._encode(frames[1])
+    enc = prop._encoded(frames[1])
     track = prop._tracks[1]
     mem = track.cond
     for _ in range(prop._n_recent()):

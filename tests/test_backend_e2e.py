@@ -10,7 +10,7 @@ from vista_core.mapping import landmark_map as LM
 from vista_core.matching import submaps as SM
 from vista_core.cli import main
 from vista_core.evaluation.protocol import evaluate, world_points
-from vista_core.mapping.runs import load_run
+from vista_core.mapping.runs import RunError, load_run
 from vista_core.params import VistaParams
 from vista_core.matching.match_files import load_match, save_match
 from vista_core.matching.search import search
@@ -29,7 +29,7 @@ def runs(make_sequence, tmp_path_factory):
 def test_map_is_accurate_compact_and_exported(runs):
     run = load_run(runs / "a")
     info = json.loads((runs / "a" / "run.json").read_text())
-    assert info["landmarks"] > 1200 and info["map_bytes_per_landmark"] <= 64
+    assert info["landmarks"] > 1200 and info["map_bytes_per_landmark"] <= 64 and info["status"] == "ok"
     assert sum(v for k, v in info["discarded"].items() if k != "ok") == info["tracks"] - info["landmarks"]
     for f in ("tracks.npz", "map.ply", "map_ellipsoids.glb"):
         assert (runs / "a" / f).stat().st_size > 0
@@ -137,8 +137,27 @@ def test_map_refuses_sequences_where_nothing_triangulates(small_sequence, tmp_pa
     for m in (seq / "masks").iterdir():
         cv2.imwrite(str(m), np.zeros((480, 640), np.uint16))
     assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet", "--tracker", "groundtruth"]) == 2
-    assert "no track could be triangulated" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no track could be triangulated (no tracks)" in err and "--allow-empty" in err
     assert not (tmp_path / "r").exists()
+    # --allow-empty: the run is written, marked empty, with a warning; the loader takes it, a search refuses it
+    assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet", "--tracker", "groundtruth",
+                 "--allow-empty"]) == 0
+    out, err = capsys.readouterr()
+    assert "warning" in err and "has no landmarks" in err and "0 landmarks from 0 tracks" in out
+    run = load_run(tmp_path / "r")
+    assert run.info["status"] == "empty" and run.info["empty_reason"] == "no tracks" and len(run.map) == 0
+    assert len(run.tracks()) == 0
+    import trimesh   # the exports of an empty map are valid, empty files
+    assert len(trimesh.load(tmp_path / "r" / "map_ellipsoids.glb").geometry) == 0
+    assert b"element vertex 0\n" in (tmp_path / "r" / "map.ply").read_bytes()
+    assert main(["match", str(tmp_path / "r"), str(tmp_path / "r"), "--out", str(tmp_path / "m"), "--quiet",
+                 "--allow-self"]) == 2
+    assert "fewer than the 3 a submap needs" in capsys.readouterr().err and not (tmp_path / "m").exists()
+    info = json.loads((tmp_path / "r" / "run.json").read_text())
+    (tmp_path / "r" / "run.json").write_text(json.dumps({**info, "status": "done"}))
+    with pytest.raises(RunError, match="status must be one of ok, empty, got 'done'"):
+        load_run(tmp_path / "r")
     (seq / "masks" / sorted(p.name for p in (seq / "masks").iterdir())[0]).unlink()
     assert main(["map", str(seq), "--out", str(tmp_path / "r"), "--quiet", "--tracker", "groundtruth"]) == 2
     assert "no mask for image" in capsys.readouterr().err

@@ -503,6 +503,9 @@ def test_segmenter_finds_the_discs(models, layout):
     check_two_discs(seg, a, b)
     st = s.last_stats
     assert st["prompts"] == 64 and st["decoder_runs"] == (1 if batched else 64)
+    # every decoder mask is counted once: by the first filter it fails, or as kept
+    assert st["below_pred_iou"] + st["below_stability"] + st["outside_area"] + st["after_filters"] == st["masks"]
+    assert st["max_pred_iou"] >= s.pred_iou_threshold and st["max_stability"] >= 0.95
     # duplicates (several prompts per disc, several multimask outputs) were suppressed
     assert st["after_filters"] > st["after_nms"] >= 2
 
@@ -765,6 +768,34 @@ def test_tracker_end_to_end(models):
         green_ids.add(gid)
     assert len(red_ids) == 1 and len(green_ids) == 1 and red_ids != green_ids
     assert tracker.timing["frames"] == 5
+    # the discs cover far less than area_threshold: every frame is segmented again, no new track
+    c = tracker.counts
+    assert c["segmentations"] == 5 and c["segmenter"]["prompts"] == 5 * 64 and c["tracks_started"] == 2
+    assert c["segments"] >= 10 and c["segmenter"]["after_nms"] >= 10
+
+
+def test_tracker_counts_say_why_a_map_is_empty(models):
+    """Masks the segmenter's filters reject are counted by filter, and the empty-map reason names them."""
+    from vista_core.frontend.tracker import Tracker
+    from vista_core.mapping.runs import why_empty
+    from vista_core.params import VistaParams
+    params = VistaParams().replace(tracking={"segmenter": "sam", "propagator": "sam2", "grid_points": 4,
+                                             "max_mask_area_fraction": 0.001},
+                                   sam={"encoder": str(models["sam1_enc"]), "decoder": str(models["sam1_dec"])},
+                                   sam2={"models": str(models["video"])})
+    tracker = Tracker(params)
+    rgb = two_discs()[0]
+    assert all(not labels.any() for _, labels in tracker.run([rgb, rgb, rgb]))
+    c = tracker.counts
+    seg = c["segmenter"]
+    assert c["segmentations"] == 3 and c["segments"] == c["tracks_started"] == 0
+    assert seg["prompts"] == 48 and seg["masks"] == 3 * 48 and seg["after_nms"] == 0 and seg["outside_area"] > 0
+    assert seg["below_pred_iou"] + seg["below_stability"] + seg["outside_area"] == seg["masks"]
+    text = why_empty({"discarded": {"too_few_detections": 0}},
+                     {**c, "detections": 0, "masks_at_border": 0, "masks_below_min_track_area": 0})
+    assert text.startswith("no tracks; 3 segmentations gave 0 masks; the segmenter kept 0 of its decoder's 144 masks "
+                           f"(below the predicted-IoU threshold {seg['below_pred_iou']}, best {seg['max_pred_iou']}")
+    assert f"then outside the area limits {seg['outside_area']})" in text and "0 tracks began" in text
 
 
 # ---------------------------------------------------------------------------------------
@@ -807,7 +838,7 @@ def test_propagator_passes_object_pointers(models, prompt, first):
     p.start(Frame(frames[0][0]), labels)
     counts = []
     for rgb, red, _ in frames[1:]:
-        enc = p._encode(Frame(rgb))
+        enc = p._encoded(Frame(rgb))
         counts.append(float(p._attend(enc, p._tracks[5])[0, POINTER_CHANNEL].mean()))
         labels = p.step(Frame(rgb), labels)
         assert iou(labels == 5, red) > 0.75

@@ -102,7 +102,10 @@ def cmd_map(args: argparse.Namespace) -> int:
     _announce(args, f"{args.sequence} -> {args.out} ({args.tracker} tracker)")
     from vista_core.mapping.runs import run_map
     info = run_map(args.sequence, args.out, load_params(args), args.tracker, args.overwrite, args.workers,
-                   progress=not args.quiet)
+                   progress=not args.quiet, allow_empty=args.allow_empty)
+    if info["status"] == "empty":
+        print(f"vista map: warning: {args.out} has no landmarks (run.json status empty): no track could be "
+              f"triangulated ({info['empty_reason']})", file=sys.stderr)
     reasons = ", ".join(f"{k} {v}" for k, v in info["discarded"].items() if v and k != "ok") or "none"
     print(f"wrote {args.out}: {info['landmarks']} landmarks from {info['tracks']} tracks "
           f"(discarded: {reasons}); map {info['map_bytes']} bytes ({info['map_bytes_per_landmark']:.1f} per landmark); "
@@ -336,6 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tracker", default="auto", choices=TRACKERS,
                    help="auto: the auto-segmentation tracker with the backends the parameters name (default); "
                         "groundtruth: tracks from the sequence's masks/")
+    p.add_argument("--allow-empty", action="store_true",
+                   help="write the run even if no track triangulates (run.json status empty, a warning, exit 0); "
+                        "without it such a map is an error (exit 2, nothing written)")
     _add_stage_args(p)
     p.set_defaults(func=cmd_map)
 

@@ -324,14 +324,17 @@ class SamSegmenter:
         stabs: list[float] = []
         max_area = prm.max_mask_area_fraction * h * w
         step = self._batch_limit(h, w)
-        runs = n_masks = 0
+        runs = n_masks = low_iou = unstable = bad_area = 0
+        best_iou, best_stab = -np.inf, 0.0
         for start in range(0, len(pts_model), step):
             iou, logits = self._decode(feats, pts_model[start:start + step], h, w)
             runs += 1
             n_masks += iou.size
             flat_iou = iou.reshape(-1)
             flat = logits.reshape(-1, *logits.shape[-2:])
+            best_iou = max(best_iou, float(flat_iou.max(initial=-np.inf)))
             sel = np.flatnonzero(flat_iou >= self.pred_iou_threshold)
+            low_iou += flat_iou.size - len(sel)
             full = flat.shape[-2:] == (h, w)
             chunk = max(1, min(128, UPSAMPLE_MEMORY // (4 * h * w)))
             for c0 in range(0, len(sel), chunk):
@@ -347,14 +350,23 @@ class SamSegmenter:
                 strict = np.count_nonzero(up > MASK_THRESHOLD + STABILITY_OFFSET, axis=(0, 1))
                 loose = np.count_nonzero(up > MASK_THRESHOLD - STABILITY_OFFSET, axis=(0, 1))
                 stab = strict / np.maximum(loose, 1)
-                ok = (stab >= prm.stability_threshold) & (area >= prm.min_mask_area) & (area <= max_area) & (area > 0)
+                stable = stab >= prm.stability_threshold
+                ok = stable & (area >= prm.min_mask_area) & (area <= max_area) & (area > 0)
+                best_stab = max(best_stab, float(stab.max(initial=0.0)))
+                unstable += int(np.count_nonzero(~stable))
+                bad_area += int(np.count_nonzero(stable & ~ok))
                 for k in np.flatnonzero(ok):   # per kept mask, not per pixel
                     store.add(up[..., k] > MASK_THRESHOLD)
                     ious.append(float(flat_iou[idx[k]]))
                     stabs.append(float(stab[k]))
         keep = mask_nms(store, np.asarray(ious), prm.nms_iou)
+        # masks by the first filter they fail (predicted IoU, then stability, then area), and the best
+        # predicted IoU and stability met: why a frame has no masks (e.g. untrained weights)
         self.last_stats = {"prompts": len(pts), "decoder_runs": runs, "masks": n_masks,
-                           "after_filters": len(store), "after_nms": len(keep)}
+                           "below_pred_iou": low_iou, "below_stability": unstable, "outside_area": bad_area,
+                           "after_filters": len(store), "after_nms": len(keep),
+                           "max_pred_iou": round(best_iou, 4) if np.isfinite(best_iou) else None,
+                           "max_stability": round(best_stab, 4)}
         if len(keep) == 0:
             self.last_stats["painted"] = 0
             return Segmentation(np.zeros((h, w), np.int32), np.zeros(1), np.zeros(1, np.int64))

@@ -229,6 +229,7 @@ class Sam2Propagator:
         self._shared_pos: np.ndarray | None = None
         self._tracks: dict[int, _Track] = {}
         self._enc: _Encoded | None = None
+        self._frame: Frame | None = None   # the frame the current labels belong to
 
     @classmethod
     def from_params(cls, params: VistaParams) -> "Sam2Propagator":
@@ -236,14 +237,16 @@ class Sam2Propagator:
         return cls(own.models, params.tracking, max_recent=own.max_recent, provider=own.execution_provider)
 
     # ---------------------------------------------------------------- models
-    def _encode(self, frame: Frame) -> _Encoded:
+    def _encoded(self, frame: Frame) -> _Encoded:
+        """The frame's encoder outputs; the encoder runs once per frame (the last frame's are kept)."""
         if self._enc is not None and self._enc.frame is frame:
             return self._enc
         rgb = rgb_uint8(frame.rgb)
         s = self.input_size
         x = normalise(resize_rgb(rgb, s, s))
         out = self.encoder.run({"image": x})
-        return _Encoded(frame, out["pix"], out["curr"], out["pos"], out["hr0"], out["hr1"])
+        self._enc = _Encoded(frame, out["pix"], out["curr"], out["pos"], out["hr0"], out["hr1"])
+        return self._enc
 
     def _decode(self, enc: _Encoded, embed: np.ndarray, coords: np.ndarray | None = None,
                 labels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float | None, np.ndarray | None]:
@@ -358,25 +361,33 @@ class Sam2Propagator:
     def start(self, frame: Frame, labels: np.ndarray) -> None:
         """Begin a group: every object of ``labels`` is prompted on ``frame``."""
         self._tracks = {}
-        self._enc = self._encode(frame)
-        self._add_objects(self._enc, labels)
+        self._frame = frame
+        if labels.any():
+            self._add_objects(self._encoded(frame), labels)
 
     def add(self, frame: Frame, labels: np.ndarray) -> None:
         """Objects of ``labels`` (this frame's) not yet tracked are prompted on ``frame``."""
-        self._enc = self._encode(frame)
-        self._add_objects(self._enc, labels)
+        self._frame = frame
+        if labels.any():
+            self._add_objects(self._encoded(frame), labels)
 
     def step(self, frame: Frame, labels: np.ndarray) -> np.ndarray:
-        """The objects of ``labels`` (the previous frame's) in ``frame``, same ids; 0 = none."""
-        if self._enc is None:
+        """The objects of ``labels`` (the previous frame's) in ``frame``, same ids; 0 = none.
+
+        Without objects to carry the frame is not encoded here (``add`` encodes it if objects enter)."""
+        if self._frame is None:
             raise RuntimeError("Sam2Propagator.step before start")
         present = set(int(i) for i in np.unique(labels) if i > 0)
         for tid in [t for t in self._tracks if t not in present]:   # ended or dropped by the tracker
             del self._tracks[tid]
-        self._add_objects(self._enc, labels)   # ids the previous frame has but we were not given
-        enc = self._encode(frame)
+        if present - set(self._tracks):   # ids the previous frame has but we were not given
+            self._add_objects(self._encoded(self._frame), labels)
         h, w = frame.shape
         out = np.zeros((h, w), np.int32)
+        self._frame = frame
+        if not self._tracks:
+            return out
+        enc = self._encoded(frame)
         best = np.zeros((h, w), np.float32)
         for tid in list(self._tracks):
             track = self._tracks[tid]
@@ -391,7 +402,6 @@ class Sam2Propagator:
             win = fg & ((out == 0) | (logits > best))
             best[win] = logits[win]
             out[win] = tid
-        self._enc = enc
         return out
 
     @property

@@ -43,6 +43,9 @@ class Tracker:
         self.segmenter = segmenter if segmenter is not None else make_segmenter(params)
         self.propagator = propagator if propagator is not None else make_propagator(params)
         self.timing = {"segmentation_s": 0.0, "propagation_s": 0.0, "frames": 0, "pose_warped_frames": 0}
+        # segmentations run, the masks (segments) they gave, tracks begun, and under ``segmenter`` the sums
+        # of the segmenter's own ``last_stats`` counts (the SAM segmenter's mask filters), maxima for ``max_*``
+        self.counts: dict = {"segmentations": 0, "segments": 0, "tracks_started": 0, "segmenter": {}}
         self._stills = None
         self._plane_depth_ratio: float | None = None
 
@@ -50,6 +53,10 @@ class Tracker:
         t0 = time.perf_counter()
         s = self.segmenter.segment(frame)
         self.timing["segmentation_s"] += time.perf_counter() - t0
+        self.counts["segmentations"] += 1
+        self.counts["segments"] += s.count
+        own = getattr(self.segmenter, "last_stats", None) or {}
+        self.counts["segmenter"] = {**self.counts["segmenter"], **_accumulate(self.counts["segmenter"], own)}
         return s
 
     def _far_apart(self, K: np.ndarray, T_prev: np.ndarray, T_next: np.ndarray, prev: Frame, frame: Frame):
@@ -112,11 +119,26 @@ class Tracker:
                         self.propagator.add(frame, labels)
                         self.timing["propagation_s"] += time.perf_counter() - t0
                     next_id = added
+            self.counts["tracks_started"] = next_id - 1
             if next_id > MAX_TRACKS:
                 raise TrackingError(f"more than {MAX_TRACKS} tracks: use a larger group size")
             self.timing["frames"] += 1
             prev = frame
             yield k, labels
+
+
+def _accumulate(total: dict, stats: dict) -> dict:
+    """``total``'s entries updated with one call's ``stats``: counts summed, ``max_*`` entries maximised."""
+    out = {}
+    for key, v in stats.items():
+        if isinstance(v, bool) or not (v is None or isinstance(v, (int, float))):
+            continue
+        old = total.get(key)
+        if key.startswith("max_"):
+            out[key] = v if old is None else old if v is None else max(old, v)
+        elif v is not None:
+            out[key] = (old or 0) + v
+    return out
 
 
 def _drop_collapsed(labels: np.ndarray, min_area: int) -> np.ndarray:
@@ -142,8 +164,12 @@ def _add_new(labels: np.ndarray, s: Segmentation, next_id: int, max_overlap: flo
     return out, next_id + len(new)
 
 
-def track_sequence(sequence, params: VistaParams, masks_dir=None, progress: bool = False) -> tuple[Tracks, dict]:
-    """Track a sequence with the backends ``params`` names; optionally write per-frame label PNGs."""
+def track_sequence(sequence, params: VistaParams, masks_dir=None,
+                   progress: bool = False) -> tuple[Tracks, dict, dict]:
+    """Track a sequence with the backends ``params`` names; optionally write per-frame label PNGs.
+
+    Returns the tracks, the timings and the counts (the tracker's, see ``Tracker.counts``, and the
+    per-frame masks dropped from the tracks: touching the image border, below ``min_track_area``)."""
     t0 = time.perf_counter()
     prm = params.tracking
     tracker = Tracker(params)
@@ -152,9 +178,12 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None, progress: bool
     if progress:
         it = wrap(it, len(sequence), f"tracking {sequence.root.name}", "frame")
     cols: list[list[np.ndarray]] = [[], [], [], []]
+    at_border = small = 0
     for k, labels in it:
         ids, c, area, edge = mask_centroids(labels)
         keep = ~edge & (area >= prm.min_track_area)
+        at_border += int(edge.sum())
+        small += int((~edge & ~keep).sum())
         cols[0].append(ids[keep])
         cols[1].append(np.full(int(keep.sum()), k))
         cols[2].append(c[keep])
@@ -167,4 +196,6 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None, progress: bool
                              np.concatenate(cols[3]), None, meta)
     timing = dict(tracker.timing)
     timing["total_s"] = time.perf_counter() - t0
-    return tracks, timing
+    counts = {**tracker.counts, "detections": len(tracks.frame), "masks_at_border": at_border,
+              "masks_below_min_track_area": small}
+    return tracks, timing, counts

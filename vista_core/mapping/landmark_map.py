@@ -224,11 +224,17 @@ def load(path: str | os.PathLike) -> LandmarkMap:
 
 # ----------------------------------------------------------------------------- exports
 
+EMPTY_PLY = (b"ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+             b"property float z\nend_header\n")
+
+
 def export_ply(m: LandmarkMap, path: str | os.PathLike) -> None:
-    """Landmark positions as a PLY point cloud."""
+    """Landmark positions as a PLY point cloud (no vertices for an empty map)."""
+    if len(m) == 0:   # trimesh cannot write an empty cloud: the same header with no vertex
+        atomic_write_bytes(path, EMPTY_PLY)
+        return
     import trimesh
-    cloud = trimesh.PointCloud(m.mu if len(m) else np.zeros((0, 3)))
-    atomic_write_bytes(path, cloud.export(file_type="ply"))
+    atomic_write_bytes(path, trimesh.PointCloud(m.mu).export(file_type="ply"))
 
 
 def ellipsoid_mesh(mu: np.ndarray, cov: np.ndarray, k_sigma: float = 2.0, subdivisions: int = 1
@@ -258,13 +264,21 @@ def ellipsoid_instances(cov: np.ndarray, k_sigma: float = 2.0) -> tuple[np.ndarr
 
 def export_ellipsoids_glb(m: LandmarkMap, path: str | os.PathLike, k_sigma: float = 2.0) -> None:
     """Covariance ellipsoids (k-sigma) as one GLB mesh."""
+    if len(m) == 0:   # trimesh cannot export an empty scene
+        atomic_write_bytes(path, empty_glb())
+        return
     import trimesh
-    if len(m) == 0:
-        data = trimesh.Scene().export(file_type="glb")
-    else:
-        v, f = ellipsoid_mesh(m.mu, m.cov, k_sigma)
-        data = trimesh.Trimesh(v, f, process=False).export(file_type="glb")
-    atomic_write_bytes(path, data)
+    v, f = ellipsoid_mesh(m.mu, m.cov, k_sigma)
+    atomic_write_bytes(path, trimesh.Trimesh(v, f, process=False).export(file_type="glb"))
+
+
+def empty_glb() -> bytes:
+    """A binary glTF 2.0 file with one scene and nothing in it."""
+    doc = json.dumps({"asset": {"version": "2.0", "generator": "vista"}, "scene": 0, "scenes": [{"nodes": []}]},
+                     separators=(",", ":")).encode()
+    doc += b" " * (-len(doc) % 4)   # chunks are 4-byte aligned, JSON padded with spaces
+    chunk = struct.pack("<I4s", len(doc), b"JSON") + doc
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(chunk)) + chunk
 
 
 def map_digest(path: str | os.PathLike) -> str:

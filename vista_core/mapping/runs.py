@@ -4,8 +4,11 @@
 
     RUN/
       run.json             what was made from what: sequence, tracker, parameters, counts, timings;
-                           ``triangulation``: tracks kept and dropped by reason, the noise model's
-                           σ_seq and the kept tracks' σ and parallax (p10, median, p90)
+                           ``status``: ok, or empty (no landmark; written only with ``allow_empty``, the
+                           reason in ``empty_reason``); ``triangulation``: tracks kept and dropped by
+                           reason, the noise model's σ_seq and the kept tracks' σ and parallax (p10,
+                           median, p90); ``tracking_counts``: segmentations, masks, tracks begun, the
+                           segmenter's mask filters, detections and masks left out of the tracks
       tracks.npz           the tracks (see vista_core.frontend.tracks)
       map.vmap             the landmark map (see vista_core.mapping.landmark_map)
       map.ply              landmark positions, for other tools
@@ -14,8 +17,8 @@
 
 ``load_run`` refuses (``RunError`` naming the file) a run.json that is not a JSON object
 with ``sequence`` a non-empty string, ``camera_tilt_deg`` a finite number in [0, 180],
-``frames`` a positive integer, ``tracker`` a string, ``map_bytes`` an integer >= 0 (each when
-present) and ``params`` a table ``vista_core.params.from_dict`` accepts; and a map (see
+``frames`` a positive integer, ``tracker`` a string, ``status`` ok or empty, ``map_bytes`` an
+integer >= 0 (each when present) and ``params`` a table ``vista_core.params.from_dict`` accepts; and a map (see
 ``landmark_map``) with a landmark seen after the run's last frame. ``Run.tracks`` checks
 the tracks against the run's frame count, ``Run.sequence`` that the sequence still has it.
 """
@@ -44,6 +47,8 @@ from vista_core.frontend.tracker import track_sequence
 # auto: the auto-segmentation tracker with the backends tracking.segmenter / .propagator name;
 # groundtruth: one track per object of the sequence's masks/
 TRACKERS = ("auto", "groundtruth")
+# run.json's status: ok, a map with landmarks; empty, written with --allow-empty although nothing triangulated
+STATUSES = ("ok", "empty")
 # run.json holds counts, timings and parameters: a few KiB
 MAX_JSON_BYTES = 4 << 20
 # a 16-bit label PNG of a 4K frame is well below this
@@ -117,10 +122,11 @@ def camera_tilt_deg(poses: np.ndarray) -> float:
 
 
 def make_tracks(seq: Sequence, tracker: str, params: VistaParams, masks_dir: Path | None = None,
-                progress: bool = False) -> tuple[tracks_mod.Tracks, dict]:
-    """Tracks and timings; the auto-segmentation tracker also writes its label images to ``masks_dir``."""
+                progress: bool = False) -> tuple[tracks_mod.Tracks, dict, dict]:
+    """Tracks, timings and the tracker's counts (``track_sequence``); the auto-segmentation tracker also
+    writes its label images to ``masks_dir``."""
     if tracker == "groundtruth":
-        return tracks_mod.groundtruth_tracks(seq, params.tracking.min_track_area, progress), {}
+        return tracks_mod.groundtruth_tracks(seq, params.tracking.min_track_area, progress), {}, {}
     if tracker == "auto":
         if masks_dir is not None:
             masks_dir.mkdir(parents=True, exist_ok=True)
@@ -150,21 +156,44 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
     return lm, stats
 
 
+def why_empty(stats: dict, counts: dict) -> str:
+    """Why a map has no landmark: the triangulation's reasons and, from the tracker's ``counts``, where the
+    tracks were lost (no masks, masks filtered by the segmenter, masks at the border, short tracks)."""
+    reasons = ", ".join(f"{k} {v}" for k, v in stats["discarded"].items() if v) or "no tracks"
+    if not counts:
+        return reasons
+    parts = [f"{counts['segmentations']} segmentations gave {counts['segments']} masks"]
+    seg = counts.get("segmenter") or {}
+    if seg.get("masks"):
+        parts.append(f"the segmenter kept {seg.get('after_nms', 0)} of its decoder's {seg['masks']} masks "
+                     f"(below the predicted-IoU threshold {seg.get('below_pred_iou', 0)}, best "
+                     f"{seg.get('max_pred_iou')}; then below the stability threshold {seg.get('below_stability', 0)}, "
+                     f"best {seg.get('max_stability')}; then outside the area limits {seg.get('outside_area', 0)})")
+    parts.append(f"{counts['tracks_started']} tracks began; {counts['detections']} detections kept, "
+                 f"{counts['masks_at_border']} masks touching the image border and "
+                 f"{counts['masks_below_min_track_area']} below tracking.min_track_area left out")
+    return f"{reasons}; " + "; ".join(parts)
+
+
 def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaParams, tracker: str = "auto",
-            overwrite: bool = False, workers: int = 0, progress: bool = True) -> dict:
-    """``vista map``: write RUN from SEQUENCE; returns run.json's content."""
+            overwrite: bool = False, workers: int = 0, progress: bool = True, allow_empty: bool = False) -> dict:
+    """``vista map``: write RUN from SEQUENCE; returns run.json's content.
+
+    A map without landmarks is a RunError (nothing written) unless ``allow_empty``: then the run is written
+    with ``status`` "empty" and ``empty_reason`` (``why_empty``) in run.json; otherwise ``status`` is "ok"."""
     t0 = time.perf_counter()
     seq = load_sequence(sequence)
     if Path(out).exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
     with atomic_directory(out, overwrite) as tmp:
         t_track = time.perf_counter()
-        tr, timing = make_tracks(seq, tracker, params, tmp / "masks", progress)
+        tr, timing, counts = make_tracks(seq, tracker, params, tmp / "masks", progress)
         t_track = time.perf_counter() - t_track
         lm, stats = build_map(seq, tr, params, workers, progress)
-        if len(lm) == 0:
-            reasons = ", ".join(f"{k} {v}" for k, v in stats["discarded"].items() if v)
-            raise RunError(f"{seq.root}: no track could be triangulated ({reasons or 'no tracks'}); nothing written")
+        empty = why_empty(stats, counts) if len(lm) == 0 else None
+        if empty is not None and not allow_empty:
+            raise RunError(f"{seq.root}: no track could be triangulated ({empty}); nothing written "
+                           "(--allow-empty writes the run anyway)")
         tracks_mod.save(tr, tmp / "tracks.npz")
         map_bytes = landmark_map.save(lm, tmp / "map.vmap")
         landmark_map.export_ply(lm, tmp / "map.ply")
@@ -172,10 +201,12 @@ def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaPa
         backends = {"segmenter": params.tracking.segmenter, "propagator": params.tracking.propagator} \
             if tracker == "auto" else {}
         info = {"sequence": str(seq.root.resolve()), "tracker": tracker, **backends, "frames": len(seq),
+                "status": "ok" if empty is None else "empty", **({"empty_reason": empty} if empty else {}),
                 "camera_tilt_deg": lm.meta["camera_tilt_deg"],
                 "has_groundtruth": seq.groundtruth is not None, **stats,
-                "map_bytes": map_bytes, "map_bytes_per_landmark": round(map_bytes / len(lm), 2),
+                "map_bytes": map_bytes, "map_bytes_per_landmark": round(map_bytes / max(len(lm), 1), 2),
                 "tracking_s": round(t_track, 3), "tracking_timing": {k: round(v, 3) for k, v in timing.items()},
+                "tracking_counts": counts,
                 "total_s": round(time.perf_counter() - t0, 3),
                 "params": to_dict(params)}
         atomic_write_text(tmp / "run.json", json.dumps(info, indent=2) + "\n")
@@ -202,6 +233,8 @@ def _check_info(info: object, where: Path) -> dict:
             raise fail(f"{key} must be an integer >= {lo}, got {short(repr(v), 40)}")
     if not isinstance(info.get("tracker", ""), str):
         raise fail("tracker must be a string")
+    if info.get("status", "ok") not in STATUSES:
+        raise fail(f"status must be one of {', '.join(STATUSES)}, got {short(repr(info.get('status')), 40)}")
     check_recorded(info, fail)
     return info
 
