@@ -510,6 +510,35 @@ def test_segmenter_finds_the_discs(models, layout):
     assert st["after_filters"] > st["after_nms"] >= 2
 
 
+def _bilinear(n_out: int, n_in: int) -> np.ndarray:
+    """(n_out, n_in) matrix of 1-D bilinear resampling with half-pixel centres (torch's align_corners=False)."""
+    x = np.clip((np.arange(n_out) + 0.5) * n_in / n_out - 0.5, 0, n_in - 1)
+    lo = np.floor(x).astype(int)
+    hi = np.minimum(lo + 1, n_in - 1)
+    m = np.zeros((n_out, n_in))
+    np.add.at(m, (np.arange(n_out), lo), 1 - (x - lo))
+    np.add.at(m, (np.arange(n_out), hi), x - lo)
+    return m
+
+
+@pytest.mark.parametrize("family", ["sam1", "sam2"])
+def test_low_res_logits_reach_the_image_as_the_models_post_process_them(family):
+    """SAM: bilinear to the square, crop the resized image's part, bilinear to the image (Sam.postprocess_masks);
+    SAM 2: bilinear to the image. Checked against the products of the 1-D resampling matrices."""
+    from vista_core.frontend.sam import low_res_to_image
+    rng = np.random.default_rng(0)
+    low = rng.normal(size=(2, 16, 16)).astype(np.float32)
+    size, (h, w), (rh, rw) = 64, (30, 40), ((48, 64) if family == "sam1" else (64, 64))
+    if family == "sam1":
+        ys, xs = _bilinear(h, rh) @ _bilinear(size, 16)[:rh], _bilinear(w, rw) @ _bilinear(size, 16)[:rw]
+    else:
+        ys, xs = _bilinear(h, 16), _bilinear(w, 16)
+    want = np.einsum("yi,nij,xj->yxn", ys, low.astype(float), xs)
+    got = low_res_to_image(low, family, size, (h, w), (rh, rw))
+    assert got.shape == (h, w, 2)
+    np.testing.assert_allclose(got, want, atol=2e-3)
+
+
 def test_segmenter_area_limits(models):
     from vista_core.frontend.sam import SamSegmenter
     rgb, a, b = two_discs()

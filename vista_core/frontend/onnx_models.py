@@ -301,8 +301,19 @@ def resize_rgb(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
     return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
+def resize_rgb_pil(rgb: np.ndarray, width: int, height: int, resample: str = "bilinear") -> np.ndarray:
+    """(H, W, 3) uint8 resized by PIL (its filters are antialiased when shrinking): ``bilinear`` as
+    segment-anything's ``ResizeLongestSide.apply_image``, ``bicubic`` (PIL's default) as SAM 2's video
+    predictor loads frames (``sam2.utils.misc._load_img_as_tensor``)."""
+    if (width, height) == (rgb.shape[1], rgb.shape[0]):
+        return rgb
+    from PIL import Image
+    filters = {"bilinear": Image.Resampling.BILINEAR, "bicubic": Image.Resampling.BICUBIC}
+    return np.asarray(Image.fromarray(rgb).resize((width, height), filters[resample]))
+
+
 def normalise(rgb: np.ndarray) -> np.ndarray:
-    """(H, W, 3) uint8 RGB -> (1, 3, H, W) float32 with SAM's pixel mean/std."""
+    """(H, W, 3) RGB 0-255 (uint8, or float32 not rounded) -> (1, 3, H, W) float32 with SAM's pixel mean/std."""
     h, w = rgb.shape[:2]
     out = np.empty((1, 3, h, w), np.float32)
     for c in range(3):   # per channel, into the planar layout directly
@@ -312,4 +323,4 @@ def normalise(rgb: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["ModelError", "Tensor", "Layout", "Bound", "PROVIDERS", "OPTIMIZATION_LEVELS", "open_session", "bind", "open_bound", "describe_session",
-           "default_threads", "static_dim", "is_symbolic", "resize_rgb", "normalise", "PIXEL_MEAN", "PIXEL_STD"]
+           "default_threads", "static_dim", "is_symbolic", "resize_rgb", "resize_rgb_pil", "normalise", "PIXEL_MEAN", "PIXEL_STD"]

@@ -41,8 +41,9 @@ prompts (``segmentation.grid_prompts``), masks kept when the predicted IoU is at
 the mask thresholded at logit +1 and at -1 - reaches ``prm.stability_threshold``, area
 limits ``prm.min_mask_area`` and ``prm.max_mask_area_fraction``, then greedy NMS by mask IoU
 at ``prm.nms_iou`` ordered by predicted IoU (SAM uses box IoU; mask IoU also separates
-nested objects). Low-resolution logits are brought to the image by one bilinear resampling
-with the geometry of SAM's upsample-crop-resize. Kept masks are painted largest first, so a
+nested objects). Low-resolution logits are brought to the image as the models' own
+post-processing does (SAM: bilinear to the 1024 square, crop, bilinear to the image; SAM 2:
+bilinear to the image). Kept masks are painted largest first, so a
 smaller mask lying on a larger one keeps its pixels; masks left with fewer than
 ``prm.min_mask_area`` pixels are dropped.
 """
@@ -58,7 +59,7 @@ import numpy as np
 from vista_core.frontend.classical import grid_prompts
 from vista_core.frontend.frames import Frame, Segmentation
 from vista_core.frontend.onnx_models import (Layout, ModelError, Tensor, _ort_errors, is_symbolic, normalise,
-                                             open_bound, resize_rgb, rgb_uint8, static_dim)
+                                             open_bound, resize_rgb, resize_rgb_pil, rgb_uint8, static_dim)
 from vista_core.params import SamParams, TrackingParams, VistaParams
 
 PRED_IOU_THRESHOLD = {"sam1": 0.88, "sam2": 0.8}   # SamAutomaticMaskGenerator / SAM2AutomaticMaskGenerator
@@ -160,6 +161,20 @@ class CroppedMasks:
         return labels
 
 
+def low_res_to_image(low: np.ndarray, family: str, size: int, image_hw: tuple[int, int],
+                     resized_hw: tuple[int, int]) -> np.ndarray:
+    """(n, hl, wl) low-resolution logits covering the model's ``size`` square -> (h, w, n) logits at the
+    image, as the models' own post-processing does it: SAM (``Sam.postprocess_masks``) upsamples to the
+    square, crops the image's ``resized_hw`` part and resizes that, two bilinear steps; SAM 2
+    (``SAM2Transforms.postprocess_masks``) resizes once. Bilinear with half-pixel centres, as torch's
+    ``interpolate(align_corners=False)``."""
+    (h, w), (rh, rw) = image_hw, resized_hw
+    src = np.ascontiguousarray(np.moveaxis(low.astype(np.float32, copy=False), 0, -1))
+    if family == "sam1":
+        src = cv2.resize(src, (size, size), interpolation=cv2.INTER_LINEAR)[:rh, :rw]
+    return cv2.resize(src, (w, h), interpolation=cv2.INTER_LINEAR).reshape(h, w, len(low))
+
+
 def mask_nms(masks: CroppedMasks, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Greedy non-maximum suppression by mask IoU; the kept masks, best score first.
 
@@ -225,7 +240,6 @@ class SamSegmenter:
         self.batched = is_symbolic(self.decoder.input_shapes["coords"], 0) and self._runs_batches()
         self.batch_size = max(1, int(batch_size or POINTS_PER_BATCH)) if self.batched else 1
         self.last_stats: dict[str, int] = {}
-        self._maps: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     @classmethod
     def from_params(cls, params: VistaParams) -> "SamSegmenter":
@@ -250,13 +264,13 @@ class SamSegmenter:
         """Encoder outputs by role and the size (rh, rw) the image takes in the model's square."""
         s = self.input_size
         h, w = rgb.shape[:2]
-        if self.family == "sam2":
-            x = normalise(resize_rgb(rgb, s, s))
+        if self.family == "sam2":   # SAM2ImagePredictor resizes the float image: no rounding to 8 bits
+            x = normalise(resize_rgb(rgb.astype(np.float32), s, s))
             rh, rw = s, s
         else:
             scale = s / max(h, w)
             rh, rw = int(h * scale + 0.5), int(w * scale + 0.5)
-            img = resize_rgb(rgb, rw, rh)
+            img = resize_rgb_pil(rgb, rw, rh)   # as SamPredictor (ResizeLongestSide)
             if self.encoder.layout.name == "sam1-encoder-hwc":
                 x = img.astype(np.float32)
             else:
@@ -301,16 +315,6 @@ class SamSegmenter:
             masks, iou = masks[:, 1:], iou[:, 1:]
         return iou, masks
 
-    def _upsample_maps(self, h: int, w: int, hl: int, wl: int, rh: int, rw: int) -> tuple[np.ndarray, np.ndarray]:
-        """remap() grids taking low-res logits (covering the model's square) to the image."""
-        key = (h, w, hl, wl, rh, rw)
-        if key not in self._maps:
-            s = self.input_size
-            mx = ((np.arange(w) + 0.5) * (rw / w) * (wl / s) - 0.5).astype(np.float32)
-            my = ((np.arange(h) + 0.5) * (rh / h) * (hl / s) - 0.5).astype(np.float32)
-            self._maps = {key: tuple(np.meshgrid(mx, my))}
-        return self._maps[key]
-
     # ---------------------------------------------------------------- segment
     def segment(self, frame: Frame) -> Segmentation:
         rgb = rgb_uint8(frame.rgb)
@@ -336,16 +340,12 @@ class SamSegmenter:
             sel = np.flatnonzero(flat_iou >= self.pred_iou_threshold)
             low_iou += flat_iou.size - len(sel)
             full = flat.shape[-2:] == (h, w)
-            chunk = max(1, min(128, UPSAMPLE_MEMORY // (4 * h * w)))
+            upsampled = max(h * w, self.input_size ** 2 if self.family == "sam1" else 0)   # px per mask on the way
+            chunk = max(1, min(128, UPSAMPLE_MEMORY // (4 * upsampled)))
             for c0 in range(0, len(sel), chunk):
                 idx = sel[c0:c0 + chunk]
-                if full:
-                    up = np.moveaxis(flat[idx], 0, -1)
-                else:
-                    mx, my = self._upsample_maps(h, w, flat.shape[-2], flat.shape[-1], rh, rw)
-                    src = np.ascontiguousarray(np.moveaxis(flat[idx].astype(np.float32), 0, -1))
-                    up = cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-                    up = up.reshape(h, w, len(idx))
+                up = np.moveaxis(flat[idx], 0, -1) if full else \
+                    low_res_to_image(flat[idx], self.family, self.input_size, (h, w), (rh, rw))
                 area = np.count_nonzero(up > MASK_THRESHOLD, axis=(0, 1))
                 strict = np.count_nonzero(up > MASK_THRESHOLD + STABILITY_OFFSET, axis=(0, 1))
                 loose = np.count_nonzero(up > MASK_THRESHOLD - STABILITY_OFFSET, axis=(0, 1))
@@ -385,4 +385,4 @@ class SamSegmenter:
                             np.bincount(labels.ravel(), minlength=int(alive.sum()) + 1).astype(np.int64))
 
 
-__all__ = ["SamSegmenter", "CroppedMasks", "mask_nms", "ENCODER_LAYOUTS", "DECODER_LAYOUTS", "ModelError"]
+__all__ = ["SamSegmenter", "CroppedMasks", "mask_nms", "low_res_to_image", "ENCODER_LAYOUTS", "DECODER_LAYOUTS", "ModelError"]

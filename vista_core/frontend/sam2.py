@@ -40,7 +40,8 @@ of Aimol-l/SAM2Export (``export_onnx.py``): encoder outputs ``pix_feat``, ``high
 ``image_embed``.
 
 Per frame and object, as SAM 2's video predictor (and sam2-onnx-cpp's runtime) does: the
-encoder runs once per frame (the image resized to the model's square, ImageNet mean/std);
+encoder runs once per frame (the image resized to the model's square by PIL's bicubic filter,
+as SAM 2's video predictor loads frames, ImageNet mean/std);
 memory attention conditions ``current_vision_feat`` on the object's memory bank; the decoder,
 given one point labelled -1 (SAM 2's own placeholder for a frame without prompts), predicts
 the object's mask; the memory encoder encodes ``mask_for_mem`` with the frame's raw
@@ -88,7 +89,8 @@ import cv2
 import numpy as np
 
 from vista_core.frontend.frames import Frame
-from vista_core.frontend.onnx_models import Layout, ModelError, Tensor, normalise, open_bound, resize_rgb, rgb_uint8, static_dim
+from vista_core.frontend.onnx_models import (Layout, ModelError, Tensor, normalise, open_bound, resize_rgb,
+                                             resize_rgb_pil, rgb_uint8, static_dim)
 from vista_core.params import Sam2Params, TrackingParams, VistaParams
 
 PARAM = "sam2.models"
@@ -243,7 +245,7 @@ class Sam2Propagator:
             return self._enc
         rgb = rgb_uint8(frame.rgb)
         s = self.input_size
-        x = normalise(resize_rgb(rgb, s, s))
+        x = normalise(resize_rgb_pil(rgb, s, s, "bicubic"))   # as SAM 2's video predictor loads frames
         out = self.encoder.run({"image": x})
         self._enc = _Encoded(frame, out["pix"], out["curr"], out["pos"], out["hr0"], out["hr1"])
         return self._enc
