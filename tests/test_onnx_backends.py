@@ -822,9 +822,14 @@ def test_tracker_counts_say_why_a_map_is_empty(models):
     assert seg["below_pred_iou"] + seg["below_stability"] + seg["outside_area"] == seg["masks"]
     text = why_empty({"discarded": {"too_few_detections": 0}},
                      {**c, "detections": 0, "masks_at_border": 0, "masks_below_min_track_area": 0})
-    assert text.startswith("no tracks; 3 segmentations gave 0 masks; the segmenter kept 0 of its decoder's 144 masks "
-                           f"(below the predicted-IoU threshold {seg['below_pred_iou']}, best {seg['max_pred_iou']}")
-    assert f"then outside the area limits {seg['outside_area']})" in text and "0 tracks began" in text
+    assert text.startswith("no tracks; 3 segmentations gave 0 masks; the segmenter kept 0 of its decoder's 144 masks: "
+                           f"{seg['below_pred_iou']} below the predicted-IoU threshold (best {seg['max_pred_iou']}), "
+                           f"{seg['below_stability']} of the rest below the stability threshold")
+    assert f", {seg['outside_area']} of the rest outside the area limits; 0 tracks began" in text
+    # masks that all fail the first filter: the later filters are not reported (they saw nothing)
+    first = why_empty({"discarded": {}}, {**c, "segmenter": {"masks": 9, "below_pred_iou": 9, "max_pred_iou": 0.01},
+                                          "detections": 0, "masks_at_border": 0, "masks_below_min_track_area": 0})
+    assert "kept 0 of its decoder's 9 masks: 9 below the predicted-IoU threshold (best 0.01); 0 tracks" in first
 
 
 # ---------------------------------------------------------------------------------------

@@ -107,9 +107,10 @@ def cmd_map(args: argparse.Namespace) -> int:
         print(f"vista map: warning: {args.out} has no landmarks (run.json status empty): no track could be "
               f"triangulated ({info['empty_reason']})", file=sys.stderr)
     reasons = ", ".join(f"{k} {v}" for k, v in info["discarded"].items() if v and k != "ok") or "none"
+    per_landmark = f" ({info['map_bytes_per_landmark']:.1f} per landmark)" if info["landmarks"] else ""
+    per_track = f"{info['triangulation_ms_per_track']:.2f} ms per track; " if info["tracks"] else ""
     print(f"wrote {args.out}: {info['landmarks']} landmarks from {info['tracks']} tracks "
-          f"(discarded: {reasons}); map {info['map_bytes']} bytes ({info['map_bytes_per_landmark']:.1f} per landmark); "
-          f"{info['triangulation_ms_per_track']:.2f} ms per track; {info['total_s']:.1f} s")
+          f"(discarded: {reasons}); map {info['map_bytes']} bytes{per_landmark}; {per_track}{info['total_s']:.1f} s")
     tri = info.get("triangulation")
     if tri:
         par, sig = tri["kept_parallax_deg"], tri["kept_pixel_sigma"]

@@ -164,11 +164,15 @@ def why_empty(stats: dict, counts: dict) -> str:
         return reasons
     parts = [f"{counts['segmentations']} segmentations gave {counts['segments']} masks"]
     seg = counts.get("segmenter") or {}
-    if seg.get("masks"):
-        parts.append(f"the segmenter kept {seg.get('after_nms', 0)} of its decoder's {seg['masks']} masks "
-                     f"(below the predicted-IoU threshold {seg.get('below_pred_iou', 0)}, best "
-                     f"{seg.get('max_pred_iou')}; then below the stability threshold {seg.get('below_stability', 0)}, "
-                     f"best {seg.get('max_stability')}; then outside the area limits {seg.get('outside_area', 0)})")
+    if seg.get("masks"):   # the SAM segmenter's filters, in their order; each sees what the one before let through
+        low, unstable, area = (seg.get(k, 0) for k in ("below_pred_iou", "below_stability", "outside_area"))
+        filters = [f"{low} below the predicted-IoU threshold (best {seg.get('max_pred_iou')})"]
+        if seg["masks"] > low:
+            filters.append(f"{unstable} of the rest below the stability threshold (best {seg.get('max_stability')})")
+        if seg["masks"] > low + unstable:
+            filters.append(f"{area} of the rest outside the area limits")
+        parts.append(f"the segmenter kept {seg.get('after_nms', 0)} of its decoder's {seg['masks']} masks: "
+                     + ", ".join(filters))
     parts.append(f"{counts['tracks_started']} tracks began; {counts['detections']} detections kept, "
                  f"{counts['masks_at_border']} masks touching the image border and "
                  f"{counts['masks_below_min_track_area']} below tracking.min_track_area left out")
