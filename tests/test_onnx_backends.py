@@ -910,3 +910,31 @@ def test_the_parameter_choices_of_execution_provider_are_the_providers_the_loade
     from vista_core.params import EXECUTION_PROVIDERS, Sam2Params, SamParams
     assert tuple(PROVIDERS) == EXECUTION_PROVIDERS
     assert SamParams().execution_provider == Sam2Params().execution_provider == "cpu"
+
+
+def test_documented_parameter_files(tmp_path):
+    """docs/params: each file loads and names the backends and files of its graph set, also with the CPU check's
+    commented lines switched on; docs/ONNX_MODELS.md quotes sam-vit-b.yaml as it is."""
+    from pathlib import Path
+    from vista_core import params as P
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    files = sorted((docs / "params").glob("*.yaml"))
+    assert [f.name for f in files] == ["classical-sam2.yaml", "sam-vit-b.yaml", "sam-vit-b4.yaml", "sam2-image.yaml"]
+    for f in files:
+        prm = P.load(f)
+        assert prm.tracking.propagator == "sam2" and prm.backend("sam2").models == "models/sam2.1_tiny_video/"
+        if f.name != "classical-sam2.yaml":
+            own = prm.backend("sam")
+            assert prm.tracking.segmenter == "sam" and prm.tracking.stability_threshold == 0.95
+            assert own.encoder.startswith("models/") and own.encoder.endswith(".encoder.onnx")
+            assert own.decoder == own.encoder.replace(".encoder.", ".decoder.")
+        text = f.read_text()
+        check = tmp_path / f.name
+        for line in ("grid_points: 8", "stills: never"):
+            text = text.replace(f"  # {line}\n", f"  {line}\n")
+        check.write_text(text)
+        cpu = P.load(check)
+        assert cpu.tracking.stills == "never"
+        assert cpu.tracking.grid_points == (32 if f.name == "classical-sam2.yaml" else 8)
+    quoted = (docs / "ONNX_MODELS.md").read_text().split("```yaml\n", 1)[1].split("```", 1)[0]
+    assert quoted == (docs / "params" / "sam-vit-b.yaml").read_text()
