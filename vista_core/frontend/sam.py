@@ -264,7 +264,7 @@ class SamSegmenter:
         """Encoder outputs by role and the size (rh, rw) the image takes in the model's square."""
         s = self.input_size
         h, w = rgb.shape[:2]
-        if self.family == "sam2":   # SAM2ImagePredictor resizes the float image: no rounding to 8 bits
+        if self.family == "sam2":   # as SAM2ImagePredictor: the float image, not rounded
             x = normalise(resize_rgb(rgb.astype(np.float32), s, s))
             rh, rw = s, s
         else:
