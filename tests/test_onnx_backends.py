@@ -801,6 +801,8 @@ def test_tracker_end_to_end(models):
     c = tracker.counts
     assert c["segmentations"] == 5 and c["segmenter"]["prompts"] == 5 * 64 and c["tracks_started"] == 2
     assert c["segments"] >= 10 and c["segmenter"]["after_nms"] >= 10
+    assert tracker.propagator.counts == {"objects_prompted": 2, "prompts_without_mask": 0, "object_steps": 8,
+                                         "ended_small_mask": 0, "ended_object_score": 0}
 
 
 def test_tracker_counts_say_why_a_map_is_empty(models):
@@ -830,6 +832,13 @@ def test_tracker_counts_say_why_a_map_is_empty(models):
     first = why_empty({"discarded": {}}, {**c, "segmenter": {"masks": 9, "below_pred_iou": 9, "max_pred_iou": 0.01},
                                           "detections": 0, "masks_at_border": 0, "masks_below_min_track_area": 0})
     assert "kept 0 of its decoder's 9 masks: 9 below the predicted-IoU threshold (best 0.01); 0 tracks" in first
+    carried = why_empty({"discarded": {"too_few_detections": 4}}, {
+        **c, "propagator": {"objects_prompted": 4, "prompts_without_mask": 1, "object_steps": 5, "ended_small_mask": 3,
+                            "ended_object_score": 0}, "detections": 8, "masks_at_border": 2,
+        "masks_below_min_track_area": 0})
+    assert carried.startswith("too_few_detections 4; 3 segmentations") and "; the propagator took 4 objects (1 prompts " \
+        "gave no mask), carried them 5 object-frames and ended 3 by a mask below tracking.min_track_area, 0 by a " \
+        "negative object score; 0 tracks began; 8 detections kept, 2 masks touching the image border" in carried
 
 
 # ---------------------------------------------------------------------------------------

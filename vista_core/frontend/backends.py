@@ -5,6 +5,10 @@ carries the current masks from one frame to the next. Each is a class registered
 ``vista_core.frontend.registry`` with its parameter section as ``Params``; the tracker builds the
 ones ``tracking.segmenter`` and ``tracking.propagator`` name.
 
+Optionally a segmenter keeps ``last_stats`` (counts of its last ``segment`` call, ``max_*``
+entries maxima) and a propagator ``counts`` (running totals); ``track_sequence`` sums them into
+run.json's ``tracking_counts``, and ``vista map`` names them when no track triangulates.
+
 Adding a backend: write a module with a class that follows ``Segmenter`` (or
 ``Propagator``) below, give it a ``Params`` section (a frozen ``ParamSection`` dataclass,
 ``section`` = the backend's name), and add one line ``"name": "module:Class"`` to

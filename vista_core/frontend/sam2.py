@@ -232,6 +232,10 @@ class Sam2Propagator:
         self._tracks: dict[int, _Track] = {}
         self._enc: _Encoded | None = None
         self._frame: Frame | None = None   # the frame the current labels belong to
+        # objects prompted, prompts that gave no mask, object-frames propagated, and objects ended by a mask
+        # below min_track_area (SAM 2 writes an empty one for "no object") or by a negative object score
+        self.counts = {"objects_prompted": 0, "prompts_without_mask": 0, "object_steps": 0,
+                       "ended_small_mask": 0, "ended_object_score": 0}
 
     @classmethod
     def from_params(cls, params: VistaParams) -> "Sam2Propagator":
@@ -354,6 +358,8 @@ class Sam2Propagator:
             if int(tid) in self._tracks:
                 continue
             prompted = self._prompt(enc, labels == tid)
+            self.counts["objects_prompted"] += 1
+            self.counts["prompts_without_mask"] += prompted is None
             if prompted is not None:
                 mem, ptr = prompted
                 self._tracks[int(tid)] = _Track(mem, deque(maxlen=self._n_recent()), ptr,
@@ -395,7 +401,9 @@ class Sam2Propagator:
             track = self._tracks[tid]
             logits, mfm, score, ptr = self._decode(enc, self._attend(enc, track))
             fg = logits > 0
+            self.counts["object_steps"] += 1
             if (score is not None and score < 0) or np.count_nonzero(fg) < self.prm.min_track_area:
+                self.counts["ended_object_score" if score is not None and score < 0 else "ended_small_mask"] += 1
                 del self._tracks[tid]   # the object ends
                 continue
             track.recent.appendleft(self._remember(mfm, enc))

@@ -168,8 +168,9 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None,
                    progress: bool = False) -> tuple[Tracks, dict, dict]:
     """Track a sequence with the backends ``params`` names; optionally write per-frame label PNGs.
 
-    Returns the tracks, the timings and the counts (the tracker's, see ``Tracker.counts``, and the
-    per-frame masks dropped from the tracks: touching the image border, below ``min_track_area``)."""
+    Returns the tracks, the timings and the counts (the tracker's, see ``Tracker.counts``; the
+    propagator's own ``counts`` when it keeps them, as the SAM 2 propagator does; and the per-frame
+    masks dropped from the tracks: touching the image border, below ``min_track_area``)."""
     t0 = time.perf_counter()
     prm = params.tracking
     tracker = Tracker(params)
@@ -196,6 +197,6 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None,
                              np.concatenate(cols[3]), None, meta)
     timing = dict(tracker.timing)
     timing["total_s"] = time.perf_counter() - t0
-    counts = {**tracker.counts, "detections": len(tracks.frame), "masks_at_border": at_border,
-              "masks_below_min_track_area": small}
+    counts = {**tracker.counts, "propagator": dict(getattr(tracker.propagator, "counts", None) or {}),
+              "detections": len(tracks.frame), "masks_at_border": at_border, "masks_below_min_track_area": small}
     return tracks, timing, counts

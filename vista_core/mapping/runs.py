@@ -173,6 +173,12 @@ def why_empty(stats: dict, counts: dict) -> str:
             filters.append(f"{area} of the rest outside the area limits")
         parts.append(f"the segmenter kept {seg.get('after_nms', 0)} of its decoder's {seg['masks']} masks: "
                      + ", ".join(filters))
+    prop = counts.get("propagator") or {}
+    if prop.get("objects_prompted"):
+        parts.append(f"the propagator took {prop['objects_prompted']} objects ({prop.get('prompts_without_mask', 0)} "
+                     f"prompts gave no mask), carried them {prop.get('object_steps', 0)} object-frames and ended "
+                     f"{prop.get('ended_small_mask', 0)} by a mask below tracking.min_track_area, "
+                     f"{prop.get('ended_object_score', 0)} by a negative object score")
     parts.append(f"{counts['tracks_started']} tracks began; {counts['detections']} detections kept, "
                  f"{counts['masks_at_border']} masks touching the image border and "
                  f"{counts['masks_below_min_track_area']} below tracking.min_track_area left out")
