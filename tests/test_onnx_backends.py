@@ -503,8 +503,40 @@ def test_segmenter_finds_the_discs(models, layout):
     check_two_discs(seg, a, b)
     st = s.last_stats
     assert st["prompts"] == 64 and st["decoder_runs"] == (1 if batched else 64)
+    # every decoder mask is counted once: by the first filter it fails, or as kept
+    assert st["below_pred_iou"] + st["below_stability"] + st["outside_area"] + st["after_filters"] == st["masks"]
+    assert st["max_pred_iou"] >= s.pred_iou_threshold and st["max_stability"] >= 0.95
     # duplicates (several prompts per disc, several multimask outputs) were suppressed
     assert st["after_filters"] > st["after_nms"] >= 2
+
+
+def _bilinear(n_out: int, n_in: int) -> np.ndarray:
+    """(n_out, n_in) matrix of 1-D bilinear resampling with half-pixel centres (torch's align_corners=False)."""
+    x = np.clip((np.arange(n_out) + 0.5) * n_in / n_out - 0.5, 0, n_in - 1)
+    lo = np.floor(x).astype(int)
+    hi = np.minimum(lo + 1, n_in - 1)
+    m = np.zeros((n_out, n_in))
+    np.add.at(m, (np.arange(n_out), lo), 1 - (x - lo))
+    np.add.at(m, (np.arange(n_out), hi), x - lo)
+    return m
+
+
+@pytest.mark.parametrize("family", ["sam1", "sam2"])
+def test_low_res_logits_reach_the_image_as_the_models_post_process_them(family):
+    """SAM: bilinear to the square, crop the resized image's part, bilinear to the image (Sam.postprocess_masks);
+    SAM 2: bilinear to the image. Checked against the products of the 1-D resampling matrices."""
+    from vista_core.frontend.sam import low_res_to_image
+    rng = np.random.default_rng(0)
+    low = rng.normal(size=(2, 16, 16)).astype(np.float32)
+    size, (h, w), (rh, rw) = 64, (30, 40), ((48, 64) if family == "sam1" else (64, 64))
+    if family == "sam1":
+        ys, xs = _bilinear(h, rh) @ _bilinear(size, 16)[:rh], _bilinear(w, rw) @ _bilinear(size, 16)[:rw]
+    else:
+        ys, xs = _bilinear(h, 16), _bilinear(w, 16)
+    want = np.einsum("yi,nij,xj->yxn", ys, low.astype(float), xs)
+    got = low_res_to_image(low, family, size, (h, w), (rh, rw))
+    assert got.shape == (h, w, 2)
+    np.testing.assert_allclose(got, want, atol=2e-3)
 
 
 def test_segmenter_area_limits(models):
@@ -765,6 +797,48 @@ def test_tracker_end_to_end(models):
         green_ids.add(gid)
     assert len(red_ids) == 1 and len(green_ids) == 1 and red_ids != green_ids
     assert tracker.timing["frames"] == 5
+    # the discs cover far less than area_threshold: every frame is segmented again, no new track
+    c = tracker.counts
+    assert c["segmentations"] == 5 and c["segmenter"]["prompts"] == 5 * 64 and c["tracks_started"] == 2
+    assert c["segments"] >= 10 and c["segmenter"]["after_nms"] >= 10
+    assert tracker.propagator.counts == {"objects_prompted": 2, "prompts_without_mask": 0, "object_steps": 8,
+                                         "ended_small_mask": 0, "ended_object_score": 0}
+
+
+def test_tracker_counts_say_why_a_map_is_empty(models):
+    """Masks the segmenter's filters reject are counted by filter, and the empty-map reason names them."""
+    from vista_core.frontend.tracker import Tracker
+    from vista_core.mapping.runs import why_empty
+    from vista_core.params import VistaParams
+    params = VistaParams().replace(tracking={"segmenter": "sam", "propagator": "sam2", "grid_points": 4,
+                                             "max_mask_area_fraction": 0.001},
+                                   sam={"encoder": str(models["sam1_enc"]), "decoder": str(models["sam1_dec"])},
+                                   sam2={"models": str(models["video"])})
+    tracker = Tracker(params)
+    rgb = two_discs()[0]
+    assert all(not labels.any() for _, labels in tracker.run([rgb, rgb, rgb]))
+    c = tracker.counts
+    seg = c["segmenter"]
+    assert c["segmentations"] == 3 and c["segments"] == c["tracks_started"] == 0
+    assert seg["prompts"] == 48 and seg["masks"] == 3 * 48 and seg["after_nms"] == 0 and seg["outside_area"] > 0
+    assert seg["below_pred_iou"] + seg["below_stability"] + seg["outside_area"] == seg["masks"]
+    text = why_empty({"discarded": {"too_few_detections": 0}},
+                     {**c, "detections": 0, "masks_at_border": 0, "masks_below_min_track_area": 0})
+    assert text.startswith("no tracks; 3 segmentations gave 0 masks; the segmenter kept 0 of its decoder's 144 masks: "
+                           f"{seg['below_pred_iou']} below the predicted-IoU threshold (best {seg['max_pred_iou']}), "
+                           f"{seg['below_stability']} of the rest below the stability threshold")
+    assert f", {seg['outside_area']} of the rest outside the area limits; 0 tracks began" in text
+    # masks that all fail the first filter: the later filters are not reported (they saw nothing)
+    first = why_empty({"discarded": {}}, {**c, "segmenter": {"masks": 9, "below_pred_iou": 9, "max_pred_iou": 0.01},
+                                          "detections": 0, "masks_at_border": 0, "masks_below_min_track_area": 0})
+    assert "kept 0 of its decoder's 9 masks: 9 below the predicted-IoU threshold (best 0.01); 0 tracks" in first
+    carried = why_empty({"discarded": {"too_few_detections": 4}}, {
+        **c, "propagator": {"objects_prompted": 4, "prompts_without_mask": 1, "object_steps": 5, "ended_small_mask": 3,
+                            "ended_object_score": 0}, "detections": 8, "masks_at_border": 2,
+        "masks_below_min_track_area": 0})
+    assert carried.startswith("too_few_detections 4; 3 segmentations") and "; the propagator took 4 objects (1 prompts " \
+        "gave no mask), carried them 5 object-frames and ended 3 by a mask below tracking.min_track_area, 0 by a " \
+        "negative object score; 0 tracks began; 8 detections kept, 2 masks touching the image border" in carried
 
 
 # ---------------------------------------------------------------------------------------
@@ -807,7 +881,7 @@ def test_propagator_passes_object_pointers(models, prompt, first):
     p.start(Frame(frames[0][0]), labels)
     counts = []
     for rgb, red, _ in frames[1:]:
-        enc = p._encode(Frame(rgb))
+        enc = p._encoded(Frame(rgb))
         counts.append(float(p._attend(enc, p._tracks[5])[0, POINTER_CHANNEL].mean()))
         labels = p.step(Frame(rgb), labels)
         assert iou(labels == 5, red) > 0.75
@@ -845,3 +919,31 @@ def test_the_parameter_choices_of_execution_provider_are_the_providers_the_loade
     from vista_core.params import EXECUTION_PROVIDERS, Sam2Params, SamParams
     assert tuple(PROVIDERS) == EXECUTION_PROVIDERS
     assert SamParams().execution_provider == Sam2Params().execution_provider == "cpu"
+
+
+def test_documented_parameter_files(tmp_path):
+    """docs/params: each file loads and names the backends and files of its graph set, also with the CPU check's
+    commented lines switched on; docs/ONNX_MODELS.md quotes sam-vit-b.yaml as it is."""
+    from pathlib import Path
+    from vista_core import params as P
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    files = sorted((docs / "params").glob("*.yaml"))
+    assert [f.name for f in files] == ["classical-sam2.yaml", "sam-vit-b.yaml", "sam-vit-b4.yaml", "sam2-image.yaml"]
+    for f in files:
+        prm = P.load(f)
+        assert prm.tracking.propagator == "sam2" and prm.backend("sam2").models == "models/sam2.1_tiny_video/"
+        if f.name != "classical-sam2.yaml":
+            own = prm.backend("sam")
+            assert prm.tracking.segmenter == "sam" and prm.tracking.stability_threshold == 0.95
+            assert own.encoder.startswith("models/") and own.encoder.endswith(".encoder.onnx")
+            assert own.decoder == own.encoder.replace(".encoder.", ".decoder.")
+        text = f.read_text()
+        check = tmp_path / f.name
+        for line in ("grid_points: 8", "stills: never"):
+            text = text.replace(f"  # {line}\n", f"  {line}\n")
+        check.write_text(text)
+        cpu = P.load(check)
+        assert cpu.tracking.stills == "never"
+        assert cpu.tracking.grid_points == (32 if f.name == "classical-sam2.yaml" else 8)
+    quoted = (docs / "ONNX_MODELS.md").read_text().split("```yaml\n", 1)[1].split("```", 1)[0]
+    assert quoted == (docs / "params" / "sam-vit-b.yaml").read_text()

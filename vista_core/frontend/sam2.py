@@ -40,7 +40,8 @@ of Aimol-l/SAM2Export (``export_onnx.py``): encoder outputs ``pix_feat``, ``high
 ``image_embed``.
 
 Per frame and object, as SAM 2's video predictor (and sam2-onnx-cpp's runtime) does: the
-encoder runs once per frame (the image resized to the model's square, ImageNet mean/std);
+encoder runs once per frame (the image resized to the model's square by PIL's bicubic filter,
+as SAM 2's video predictor loads frames, ImageNet mean/std);
 memory attention conditions ``current_vision_feat`` on the object's memory bank; the decoder,
 given one point labelled -1 (SAM 2's own placeholder for a frame without prompts), predicts
 the object's mask; the memory encoder encodes ``mask_for_mem`` with the frame's raw
@@ -88,7 +89,8 @@ import cv2
 import numpy as np
 
 from vista_core.frontend.frames import Frame
-from vista_core.frontend.onnx_models import Layout, ModelError, Tensor, normalise, open_bound, resize_rgb, rgb_uint8, static_dim
+from vista_core.frontend.onnx_models import (Layout, ModelError, Tensor, normalise, open_bound, resize_rgb,
+                                             resize_rgb_pil, rgb_uint8, static_dim)
 from vista_core.params import Sam2Params, TrackingParams, VistaParams
 
 PARAM = "sam2.models"
@@ -229,6 +231,11 @@ class Sam2Propagator:
         self._shared_pos: np.ndarray | None = None
         self._tracks: dict[int, _Track] = {}
         self._enc: _Encoded | None = None
+        self._frame: Frame | None = None   # the frame the current labels belong to
+        # objects prompted, prompts that gave no mask, object-frames propagated, and objects ended by a mask
+        # below min_track_area (SAM 2 writes an empty one for "no object") or by a negative object score
+        self.counts = {"objects_prompted": 0, "prompts_without_mask": 0, "object_steps": 0,
+                       "ended_small_mask": 0, "ended_object_score": 0}
 
     @classmethod
     def from_params(cls, params: VistaParams) -> "Sam2Propagator":
@@ -236,14 +243,16 @@ class Sam2Propagator:
         return cls(own.models, params.tracking, max_recent=own.max_recent, provider=own.execution_provider)
 
     # ---------------------------------------------------------------- models
-    def _encode(self, frame: Frame) -> _Encoded:
+    def _encoded(self, frame: Frame) -> _Encoded:
+        """The frame's encoder outputs; the encoder runs once per frame (the last frame's are kept)."""
         if self._enc is not None and self._enc.frame is frame:
             return self._enc
         rgb = rgb_uint8(frame.rgb)
         s = self.input_size
-        x = normalise(resize_rgb(rgb, s, s))
+        x = normalise(resize_rgb_pil(rgb, s, s, "bicubic"))   # as SAM 2's video predictor loads frames
         out = self.encoder.run({"image": x})
-        return _Encoded(frame, out["pix"], out["curr"], out["pos"], out["hr0"], out["hr1"])
+        self._enc = _Encoded(frame, out["pix"], out["curr"], out["pos"], out["hr0"], out["hr1"])
+        return self._enc
 
     def _decode(self, enc: _Encoded, embed: np.ndarray, coords: np.ndarray | None = None,
                 labels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float | None, np.ndarray | None]:
@@ -349,6 +358,8 @@ class Sam2Propagator:
             if int(tid) in self._tracks:
                 continue
             prompted = self._prompt(enc, labels == tid)
+            self.counts["objects_prompted"] += 1
+            self.counts["prompts_without_mask"] += prompted is None
             if prompted is not None:
                 mem, ptr = prompted
                 self._tracks[int(tid)] = _Track(mem, deque(maxlen=self._n_recent()), ptr,
@@ -358,31 +369,41 @@ class Sam2Propagator:
     def start(self, frame: Frame, labels: np.ndarray) -> None:
         """Begin a group: every object of ``labels`` is prompted on ``frame``."""
         self._tracks = {}
-        self._enc = self._encode(frame)
-        self._add_objects(self._enc, labels)
+        self._frame = frame
+        if labels.any():
+            self._add_objects(self._encoded(frame), labels)
 
     def add(self, frame: Frame, labels: np.ndarray) -> None:
         """Objects of ``labels`` (this frame's) not yet tracked are prompted on ``frame``."""
-        self._enc = self._encode(frame)
-        self._add_objects(self._enc, labels)
+        self._frame = frame
+        if labels.any():
+            self._add_objects(self._encoded(frame), labels)
 
     def step(self, frame: Frame, labels: np.ndarray) -> np.ndarray:
-        """The objects of ``labels`` (the previous frame's) in ``frame``, same ids; 0 = none."""
-        if self._enc is None:
+        """The objects of ``labels`` (the previous frame's) in ``frame``, same ids; 0 = none.
+
+        Without objects to carry the frame is not encoded here (``add`` encodes it if objects enter)."""
+        if self._frame is None:
             raise RuntimeError("Sam2Propagator.step before start")
         present = set(int(i) for i in np.unique(labels) if i > 0)
         for tid in [t for t in self._tracks if t not in present]:   # ended or dropped by the tracker
             del self._tracks[tid]
-        self._add_objects(self._enc, labels)   # ids the previous frame has but we were not given
-        enc = self._encode(frame)
+        if present - set(self._tracks):   # ids the previous frame has but we were not given
+            self._add_objects(self._encoded(self._frame), labels)
         h, w = frame.shape
         out = np.zeros((h, w), np.int32)
+        self._frame = frame
+        if not self._tracks:
+            return out
+        enc = self._encoded(frame)
         best = np.zeros((h, w), np.float32)
         for tid in list(self._tracks):
             track = self._tracks[tid]
             logits, mfm, score, ptr = self._decode(enc, self._attend(enc, track))
             fg = logits > 0
+            self.counts["object_steps"] += 1
             if (score is not None and score < 0) or np.count_nonzero(fg) < self.prm.min_track_area:
+                self.counts["ended_object_score" if score is not None and score < 0 else "ended_small_mask"] += 1
                 del self._tracks[tid]   # the object ends
                 continue
             track.recent.appendleft(self._remember(mfm, enc))
@@ -391,7 +412,6 @@ class Sam2Propagator:
             win = fg & ((out == 0) | (logits > best))
             best[win] = logits[win]
             out[win] = tid
-        self._enc = enc
         return out
 
     @property
