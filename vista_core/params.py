@@ -278,6 +278,15 @@ class LocalizationParams(ParamSection):
 
 
 @dataclass(frozen=True)
+class OnlineParams(ParamSection):
+    """Online localisation: the answer re-decided while the frames come in (vista localize --online)."""
+
+    section: ClassVar[str] = "online"
+    update_every: int = param(10, "", "frames", "re-decide after this many frames (with the tracks ended by then); "
+                                                "also at the end of every tracker group of g frames", 1, 10**6)
+
+
+@dataclass(frozen=True)
 class FleetParams(ParamSection):
     """Many maps in one frame: the pairwise answers as a pose graph (vista fleet)."""
 
@@ -305,7 +314,7 @@ class FleetParams(ParamSection):
 # the stages' sections, in pipeline order
 STAGE_SECTIONS: dict[str, type[ParamSection]] = {
     cls.section: cls for cls in (TrackingParams, MappingParams, SubmapParams, ClipperParams, SearchParams,
-                                 LocalizationParams, EvaluationParams, FleetParams)
+                                 LocalizationParams, OnlineParams, EvaluationParams, FleetParams)
 }
 
 # fields that moved; older parameter files, run.json and match.json still read
@@ -417,6 +426,7 @@ class VistaParams:
     clipper: ClipperParams = field(default_factory=ClipperParams)
     search: SearchParams = field(default_factory=SearchParams)
     localization: LocalizationParams = field(default_factory=LocalizationParams)
+    online: OnlineParams = field(default_factory=OnlineParams)
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
     fleet: FleetParams = field(default_factory=FleetParams)
     backends: tuple[ParamSection, ...] = field(default_factory=_default_backends)
@@ -703,6 +713,6 @@ def live_thresholds() -> list[tuple[str, dataclasses.Field]]:
     return [(s, f) for s, cls in STAGE_SECTIONS.items() for f in dataclasses.fields(cls) if f.metadata.get("ui")]
 
 
-__all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams", "SearchParams",
+__all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams", "SearchParams", "OnlineParams",
            "LocalizationParams", "EvaluationParams", "FleetParams", "ParamSection", "ParameterError", "param", "check_field", "preset", "load", "save",
            "dumps", "describe", "describe_markdown", "from_dict", "to_dict", "validate", "live_thresholds", "PRESETS", "STAGE_SECTIONS"]

@@ -45,6 +45,7 @@ class Tracker:
         self.timing = {"segmentation_s": 0.0, "propagation_s": 0.0, "frames": 0, "pose_warped_frames": 0}
         self._stills = None
         self._plane_depth_ratio: float | None = None
+        self.reset()
 
     def _segment(self, frame: Frame) -> Segmentation:
         t0 = time.perf_counter()
@@ -79,44 +80,69 @@ class Tracker:
         self.propagator.add(frame, out)
         return out
 
+    def reset(self) -> None:
+        """Start a new stream: the next frame is frame 0, track ids start at 1."""
+        self._k = 0
+        self._next_id = 1
+        self._labels: np.ndarray | None = None
+        self._prev: Frame | None = None
+        self._prev_pose: np.ndarray | None = None
+
+    @property
+    def frames_seen(self) -> int:
+        """Frames of the current stream so far."""
+        return self._k
+
+    def step(self, rgb: np.ndarray, pose: np.ndarray | None = None, K: np.ndarray | None = None) -> np.ndarray:
+        """The next frame of the stream (``reset`` first): its track label image. ``pose`` (camera-to-odometry)
+        and ``K``, when given, let a frame far from the previous one be bridged by the pose warp."""
+        prm = self.prm
+        k, labels, prev = self._k, self._labels, self._prev
+        frame = Frame(rgb)
+        if k % prm.group_size == 0 or labels is None:
+            s = self._segment(frame)
+            labels = np.where(s.labels > 0, s.labels + self._next_id - 1, 0).astype(np.int32)
+            self._next_id += s.count
+            self.propagator.start(frame, labels)
+        else:
+            t0 = time.perf_counter()
+            warp = self._far_apart(K, self._prev_pose, pose, prev, frame) \
+                if pose is not None and self._prev_pose is not None and K is not None and prev is not None else None
+            if warp is not None:
+                labels = self._step_warped(prev, frame, labels, warp.H)
+                self.timing["pose_warped_frames"] += 1
+            else:
+                labels = self.propagator.step(frame, labels)
+            labels = _drop_collapsed(labels, prm.min_track_area)
+            self.timing["propagation_s"] += time.perf_counter() - t0
+            if (labels > 0).mean() < prm.area_threshold:
+                s = self._segment(frame)
+                labels, added = _add_new(labels, s, self._next_id, prm.new_mask_max_overlap)
+                if added > self._next_id:
+                    t0 = time.perf_counter()
+                    self.propagator.add(frame, labels)
+                    self.timing["propagation_s"] += time.perf_counter() - t0
+                self._next_id = added
+        if self._next_id > MAX_TRACKS:
+            raise TrackingError(f"more than {MAX_TRACKS} tracks: use a larger group size")
+        self.timing["frames"] += 1
+        self._k, self._labels, self._prev, self._prev_pose = k + 1, labels, frame, pose
+        return labels
+
     def run(self, frames, poses: np.ndarray | None = None, K: np.ndarray | None = None):
         """``frames``: an iterable of RGB images; ``poses`` (camera-to-odometry) and ``K``, when given, let frames far
-        apart be bridged by the pose warp. Yields (index, track label image) per frame."""
-        prm = self.prm
-        next_id = 1
-        labels = None
-        prev: Frame | None = None
+        apart be bridged by the pose warp. Yields (index, track label image) per frame (``step`` on a new stream)."""
+        self.reset()
         for k, rgb in enumerate(frames):
-            frame = Frame(rgb)
-            if k % prm.group_size == 0 or labels is None:
-                s = self._segment(frame)
-                labels = np.where(s.labels > 0, s.labels + next_id - 1, 0).astype(np.int32)
-                next_id += s.count
-                self.propagator.start(frame, labels)
-            else:
-                t0 = time.perf_counter()
-                warp = self._far_apart(K, poses[k - 1], poses[k], prev, frame) \
-                    if poses is not None and K is not None and prev is not None else None
-                if warp is not None:
-                    labels = self._step_warped(prev, frame, labels, warp.H)
-                    self.timing["pose_warped_frames"] += 1
-                else:
-                    labels = self.propagator.step(frame, labels)
-                labels = _drop_collapsed(labels, prm.min_track_area)
-                self.timing["propagation_s"] += time.perf_counter() - t0
-                if (labels > 0).mean() < prm.area_threshold:
-                    s = self._segment(frame)
-                    labels, added = _add_new(labels, s, next_id, prm.new_mask_max_overlap)
-                    if added > next_id:
-                        t0 = time.perf_counter()
-                        self.propagator.add(frame, labels)
-                        self.timing["propagation_s"] += time.perf_counter() - t0
-                    next_id = added
-            if next_id > MAX_TRACKS:
-                raise TrackingError(f"more than {MAX_TRACKS} tracks: use a larger group size")
-            self.timing["frames"] += 1
-            prev = frame
-            yield k, labels
+            yield k, self.step(rgb, None if poses is None else poses[k], K)
+
+
+def frame_detections(labels: np.ndarray, min_area: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A label image's detections: (track ids, mask centroids (K, 2), areas) of the masks of at least
+    ``min_area`` px that do not touch the border."""
+    ids, c, area, edge = mask_centroids(labels)
+    keep = ~edge & (area >= min_area)
+    return ids[keep], c[keep], area[keep]
 
 
 def _drop_collapsed(labels: np.ndarray, min_area: int) -> np.ndarray:
@@ -153,12 +179,11 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None, progress: bool
         it = wrap(it, len(sequence), f"tracking {sequence.root.name}", "frame")
     cols: list[list[np.ndarray]] = [[], [], [], []]
     for k, labels in it:
-        ids, c, area, edge = mask_centroids(labels)
-        keep = ~edge & (area >= prm.min_track_area)
-        cols[0].append(ids[keep])
-        cols[1].append(np.full(int(keep.sum()), k))
-        cols[2].append(c[keep])
-        cols[3].append(area[keep])
+        ids, c, area = frame_detections(labels, prm.min_track_area)
+        cols[0].append(ids)
+        cols[1].append(np.full(len(ids), k))
+        cols[2].append(c)
+        cols[3].append(area)
         if masks_dir is not None:
             cv2.imwrite(str(masks_dir / f"{k:06d}.png"), labels.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 3])
     meta = {"tracker": "auto", "segmenter": prm.segmenter, "propagator": prm.propagator, "frames": len(sequence), "width": sequence.camera.width,

@@ -28,16 +28,17 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from vista_core.mapping import landmark_map
 from vista_core.frontend import tracks as tracks_mod
-from vista_core.data.sequence import DatasetError, Sequence, load_sequence
+from vista_core.data.sequence import Camera, DatasetError, Sequence, load_sequence
 from vista_core.data.files import atomic_directory, atomic_write_text, path_state, read_bytes, read_json, short
 from vista_core.params import VistaParams, check_recorded, to_dict
 from vista_core.mapping.sizes import object_sizes
-from vista_core.mapping.triangulation import OK, triangulate_tracks
+from vista_core.mapping.triangulation import OK, TriangulationResult, triangulate_tracks
 from vista_core.errors import VistaError
 from vista_core.frontend.tracker import track_sequence
 
@@ -133,21 +134,53 @@ def build_map(seq: Sequence, tracks: tracks_mod.Tracks, params: VistaParams, wor
     """Triangulate the tracks; the map keeps those that pass every check."""
     tri = triangulate_tracks(tracks, seq.poses, seq.camera, params.mapping, workers,
                              f"triangulating {seq.root.name}" if progress else False)
+    return landmarks_of(tracks, tri, seq.poses, seq.camera, seq.root)
+
+
+def landmarks_of(tracks: tracks_mod.Tracks, tri: TriangulationResult, poses: np.ndarray, camera: Camera,
+                 sequence_root: Path) -> tuple[landmark_map.LandmarkMap, dict]:
+    """The landmark map of the tracks ``tri`` kept (in track order, ids 1..N) and run.json's counts of it;
+    ``poses``: the camera poses so far (the median tilt is theirs)."""
     keep = tri.status == OK
     idx = np.flatnonzero(keep)
     lengths = tracks.lengths
     first = tracks.frame[tracks.offsets[idx]].astype(np.int64)
     last = tracks.frame[tracks.offsets[idx + 1] - 1].astype(np.int64)
-    tilt = camera_tilt_deg(seq.poses)
-    meta = {"sequence": str(seq.root.resolve()), "camera_tilt_deg": round(tilt, 2)}
+    tilt = camera_tilt_deg(poses)
+    meta = {"sequence": str(Path(sequence_root).resolve()), "camera_tilt_deg": round(tilt, 2)}
     track_ids = tracks.track_id[idx].astype(np.int64)
-    sizes = object_sizes(tri.position[idx], track_ids, tracks, seq.poses, seq.camera) if len(idx) else np.zeros(0)
+    sizes = object_sizes(tri.position[idx], track_ids, tracks, poses, camera) if len(idx) else np.zeros(0)
     lm = landmark_map.LandmarkMap(np.arange(1, len(idx) + 1, dtype=np.uint32), tri.position[idx],
                                   tri.covariance[idx], lengths[idx], track_ids, first, last, meta, sizes)
     stats = {"tracks": len(tracks), "landmarks": len(lm), "discarded": tri.counts(), "triangulation": tri.summary(),
              "triangulation_s": round(tri.seconds, 3),
              "triangulation_ms_per_track": round(1000 * tri.seconds / max(1, len(tracks)), 3)}
     return lm, stats
+
+
+def run_info(seq_root: Path, tracker: str, params: VistaParams, frames: int, has_groundtruth: bool,
+             lm: landmark_map.LandmarkMap, stats: dict, map_bytes: int, **extra) -> dict:
+    """run.json's content for a map ``lm`` of a sequence of ``frames`` frames; ``extra`` (timings) before the
+    parameters."""
+    backends = {"segmenter": params.tracking.segmenter, "propagator": params.tracking.propagator} \
+        if tracker == "auto" else {}
+    return {"sequence": str(Path(seq_root).resolve()), "tracker": tracker, **backends, "frames": frames,
+            "camera_tilt_deg": lm.meta["camera_tilt_deg"], "has_groundtruth": has_groundtruth, **stats,
+            "map_bytes": map_bytes, "map_bytes_per_landmark": round(map_bytes / max(1, len(lm)), 2),
+            **extra, "params": to_dict(params)}
+
+
+def save_run_files(folder: Path, tracks: tracks_mod.Tracks, lm: landmark_map.LandmarkMap,
+                   info: Callable[[int], dict]) -> dict:
+    """Write a run's files into ``folder``, each atomically, run.json last (``info(map_bytes)`` its content);
+    returns run.json's content."""
+    tracks_mod.save(tracks, folder / "tracks.npz")
+    map_bytes = landmark_map.save(lm, folder / "map.vmap")
+    landmark_map.export_ply(lm, folder / "map.ply")
+    landmark_map.export_ellipsoids_glb(lm, folder / "map_ellipsoids.glb")
+    content = info(map_bytes)
+    atomic_write_text(folder / "run.json", json.dumps(content, indent=2) + "\n")
+    return content
 
 
 def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaParams, tracker: str = "auto",
@@ -165,20 +198,10 @@ def run_map(sequence: str | os.PathLike, out: str | os.PathLike, params: VistaPa
         if len(lm) == 0:
             reasons = ", ".join(f"{k} {v}" for k, v in stats["discarded"].items() if v)
             raise RunError(f"{seq.root}: no track could be triangulated ({reasons or 'no tracks'}); nothing written")
-        tracks_mod.save(tr, tmp / "tracks.npz")
-        map_bytes = landmark_map.save(lm, tmp / "map.vmap")
-        landmark_map.export_ply(lm, tmp / "map.ply")
-        landmark_map.export_ellipsoids_glb(lm, tmp / "map_ellipsoids.glb")
-        backends = {"segmenter": params.tracking.segmenter, "propagator": params.tracking.propagator} \
-            if tracker == "auto" else {}
-        info = {"sequence": str(seq.root.resolve()), "tracker": tracker, **backends, "frames": len(seq),
-                "camera_tilt_deg": lm.meta["camera_tilt_deg"],
-                "has_groundtruth": seq.groundtruth is not None, **stats,
-                "map_bytes": map_bytes, "map_bytes_per_landmark": round(map_bytes / len(lm), 2),
-                "tracking_s": round(t_track, 3), "tracking_timing": {k: round(v, 3) for k, v in timing.items()},
-                "total_s": round(time.perf_counter() - t0, 3),
-                "params": to_dict(params)}
-        atomic_write_text(tmp / "run.json", json.dumps(info, indent=2) + "\n")
+        info = save_run_files(tmp, tr, lm, lambda map_bytes: run_info(
+            seq.root, tracker, params, len(seq), seq.groundtruth is not None, lm, stats, map_bytes,
+            tracking_s=round(t_track, 3), tracking_timing={k: round(v, 3) for k, v in timing.items()},
+            total_s=round(time.perf_counter() - t0, 3)))
     return info
 
 

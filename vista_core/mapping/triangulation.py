@@ -160,9 +160,33 @@ def _work(shared: tuple[np.ndarray, np.ndarray, MappingParams], job: tuple[np.nd
     return triangulate_track(poses[frames], K, uv, prm)
 
 
-def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
-                       workers: int = 0, progress: bool | str = False) -> TriangulationResult:
-    """Triangulate every track; poses are camera-to-odometry (N, 4, 4). ``progress``: a bar (its label, if a string)."""
+@dataclass(frozen=True)
+class Solved:
+    """Per track its solution at σ_px, before the noise model (``calibrate``): what does not depend on other tracks."""
+
+    status: np.ndarray        # (T,) int8
+    position: np.ndarray      # (T, 3)
+    covariance: np.ndarray    # (T, 3, 3) at σ_px
+    chi2: np.ndarray          # (T,) against σ_px
+    dof: np.ndarray           # (T,) 2n - 3
+    parallax: np.ndarray      # (T,) deg
+    seconds: float
+
+    @staticmethod
+    def concat(parts: "list[Solved]", order: np.ndarray | None = None) -> "Solved":
+        """The parts one after the other (then rows ``order``, when given)."""
+        names = ("status", "position", "covariance", "chi2", "dof", "parallax")
+        empty = {"status": np.zeros(0, np.int8), "position": np.zeros((0, 3)), "covariance": np.zeros((0, 3, 3)),
+                 "chi2": np.zeros(0), "dof": np.zeros(0), "parallax": np.zeros(0)}
+        cols = {k: np.concatenate([empty[k]] + [getattr(p, k) for p in parts]) for k in names}
+        if order is not None:
+            cols = {k: v[order] for k, v in cols.items()}
+        return Solved(**cols, seconds=float(sum(p.seconds for p in parts)))
+
+
+def solve_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
+                 workers: int = 0, progress: bool | str = False) -> Solved:
+    """Solve every track on its own; poses are camera-to-odometry (at least up to the tracks' last frame)."""
     import time
     t0 = time.perf_counter()
     K = camera.K
@@ -182,9 +206,20 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     parallax = np.full(n, np.nan)
     for t in np.flatnonzero(np.isfinite(pos[:, 0])):
         parallax[t] = subtended_angle(poses[jobs[t][0], :3, 3], pos[t])
-    status, cov, chi2, sigma, seq_sigma = calibrate_noise(status, cov, chi2, dof, prm)
-    return TriangulationResult(status, pos, cov, chi2, parallax, sigma, seq_sigma, prm.noise_model,
-                               time.perf_counter() - t0)
+    return Solved(status, pos, cov, chi2, dof, parallax, time.perf_counter() - t0)
+
+
+def calibrate(solved: Solved, prm: MappingParams) -> TriangulationResult:
+    """The triangulation of the solved tracks under the noise model (σ_seq over all of them)."""
+    status, cov, chi2, sigma, seq_sigma = calibrate_noise(solved.status, solved.covariance, solved.chi2, solved.dof, prm)
+    return TriangulationResult(status, solved.position, cov, chi2, solved.parallax, sigma, seq_sigma,
+                               prm.noise_model, solved.seconds)
+
+
+def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
+                       workers: int = 0, progress: bool | str = False) -> TriangulationResult:
+    """Triangulate every track; poses are camera-to-odometry (N, 4, 4). ``progress``: a bar (its label, if a string)."""
+    return calibrate(solve_tracks(tracks, poses, camera, prm, workers, progress), prm)
 
 
 def sequence_sigma(ssr: np.ndarray, dof: np.ndarray) -> float:

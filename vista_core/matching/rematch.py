@@ -8,6 +8,11 @@ result. Pair results are keyed by (clipper section, members of A's submap, membe
 submap): a change that leaves most windows as they were (Ω, n_max) reruns few pairs, and
 going back to earlier values reruns none.
 
+Map B may grow (online localisation, ``set_map_b``): then a B member is keyed by the name its
+landmark keeps while B grows (its track id) instead of its index, and a landmark keeps its
+position under that name, so the pairs of every B submap whose members are unchanged stay
+cached, whatever indices they have in the grown map.
+
 The pairs a search still needs run through ``search.PairRunner``, as ``vista match``'s do: the
 same pair plan and size checks, prefilter, compiled engine and info, on this process's threads
 or, given an executor (``vista view --cluster``), on a Dask cluster's workers; a result is the
@@ -69,11 +74,36 @@ class Rematcher:
         self.sizes = sizes
         self.workers = workers
         self.executor = executor
+        self._keys_b: np.ndarray | None = None  # B's landmark names for the pair keys; None: their indices
         self._pairs: dict[tuple, PairResult] = {}
         self._latest: dict[tuple, PairResult] = {}  # by members only: the warm start of a pair
         self._submaps: dict[tuple, submaps_mod.Submaps] = {}
         self._lock = threading.Lock()
         self._runners: set[PairRunner] = set()
+
+    def set_map_b(self, points_b: np.ndarray, tilt_b_deg: float, keys_b: np.ndarray,
+                  sizes_b: np.ndarray | None = None) -> None:
+        """Map B replaced by a grown one (``keys_b``: per landmark the name it keeps while B grows, e.g. its track
+        id, ascending with the index, so that a submap's members and their names come in one order; ``sizes_b``: its object sizes when A's were given). B's submaps and the prefilter are rebuilt on
+        the next search; cached pairs stay valid. A ValueError when a landmark named before moved."""
+        points_b = np.ascontiguousarray(points_b, float).reshape(-1, 3)
+        keys_b = np.ascontiguousarray(keys_b, np.int64).reshape(-1)
+        if len(keys_b) != len(points_b) or np.any(np.diff(keys_b) <= 0):
+            raise ValueError("map B needs one key per landmark, ascending with the index (as track ids in a map)")
+        with self._lock:
+            if self._keys_b is not None:
+                _, old, new = np.intersect1d(self._keys_b, keys_b, assume_unique=True, return_indices=True)
+                if not np.array_equal(self.points_b[old], points_b[new]):
+                    raise ValueError("a landmark of map B moved under the same key: its cached pairs would be stale")
+            self.points_b, self._keys_b = points_b, keys_b
+            self.tilts = (self.tilts[0], float(tilt_b_deg))
+            if self.sizes is not None:
+                self.sizes = (self.sizes[0], np.asarray(sizes_b, float))
+            self._submaps = {k: v for k, v in self._submaps.items() if k[0] == 0}
+
+    def _b_bytes(self, members: np.ndarray) -> bytes:
+        """The pair key's part for B's submap of these members (their names when B grows)."""
+        return (members if self._keys_b is None else self._keys_b[members]).tobytes()
 
     # ------------------------------------------------------------------ submaps
     def submaps(self, params: VistaParams) -> tuple[submaps_mod.Submaps, submaps_mod.Submaps]:
@@ -91,9 +121,8 @@ class Rematcher:
         return out[0], out[1]
 
     # ------------------------------------------------------------------ the cache
-    @staticmethod
-    def _key(params: VistaParams, ma: np.ndarray, mb: np.ndarray) -> tuple:
-        return (params.clipper, ma.tobytes(), mb.tobytes())
+    def _key(self, params: VistaParams, ma: np.ndarray, mb: np.ndarray) -> tuple:
+        return (params.clipper, ma.tobytes(), self._b_bytes(mb))
 
     def cached(self, params: VistaParams, i: int, j: int) -> PairResult | None:
         """The cached result of pair (i, j) under ``params``, or None."""
@@ -187,7 +216,7 @@ class Rematcher:
         sa, sb = self.submaps(params)
         pairs = plan_pairs(sa, sb, params, pairs)
         # one bytes object per submap, shared by its pairs' keys
-        bytes_a, bytes_b = [m.tobytes() for m in sa.members], [m.tobytes() for m in sb.members]
+        bytes_a, bytes_b = [m.tobytes() for m in sa.members], [self._b_bytes(m) for m in sb.members]
         keys = [(params.clipper, bytes_a[i], bytes_b[j]) for i, j in pairs.tolist()]
         with self._lock:
             results: list[PairResult | None] = [self._pairs.get(k) for k in keys]
