@@ -147,7 +147,28 @@ def cmd_match(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_localize_online(args: argparse.Namespace) -> int:
+    _announce(args, f"{args.online} streamed against {args.run_a} -> {args.out}")
+    from vista_core.localization.replay import parse_speed, run_online
+    speed = parse_speed(args.speed)
+    info = run_online(args.run_a, args.online, args.out, load_params(args), speed, args.overwrite, args.workers,
+                      args.cluster, say=None if args.quiet else (lambda line: print(line, flush=True)))
+    o = info["online"]
+    first = "never localized" if o["first_localized_frame"] is None else \
+        f"first localized at frame {o['first_localized_frame']} ({o['first_localized_s']:.1f} s into the flight)"
+    print(f"wrote {args.out / 'loc.json'}: {info['status']} (confidence {info['confidence']:.2f}); {first}; "
+          f"{o['updates']} updates; {o['flight_s']:.1f} s of flight in {o['wall_s']:.1f} s "
+          f"(real-time factor {o['real_time_factor']})")
+    return 0
+
+
 def cmd_localize(args: argparse.Namespace) -> int:
+    if args.online is not None:
+        if args.run_b is not None or args.match is not None:
+            raise VistaError("vista localize --online takes one run (the reference) and no --match")
+        return cmd_localize_online(args)
+    if args.run_b is None:
+        raise VistaError("vista localize needs RUN_A and RUN_B (or RUN_A --online SEQUENCE)")
     _refuse_self(args)
     _announce(args, f"{args.run_b} in {args.run_a} -> {args.out}")
     from vista_core.localization.answer import run_localize
@@ -357,7 +378,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("localize", help="where map B sits in map A: the submap pairs' transforms clustered and refined")
     p.add_argument("run_a", type=Path)
-    p.add_argument("run_b", type=Path)
+    p.add_argument("run_b", type=Path, nargs="?", default=None, help="map B's run (not with --online)")
+    p.add_argument("--online", type=Path, default=None, metavar="SEQUENCE",
+                   help="stream SEQUENCE's frames at their timestamps, map B growing, and write LOC/events.jsonl "
+                        "as the answer changes (loc.json, run/ and match/ at the end)")
+    p.add_argument("--speed", default="max", help="--online: replay speed over real time (1: the timestamps' "
+                                                   "pace), or max (default: as fast as it can)")
     p.add_argument("--match", type=Path, default=None, help="a `vista match` folder of RUN_A x RUN_B (else it is searched)")
     p.add_argument("--out", required=True, type=Path, help="folder for loc.json (and match/ when searched)")
     _add_stage_args(p)

@@ -360,8 +360,9 @@ def read_camera(path: str | os.PathLike) -> Camera:
 
 # ----------------------------------------------------------------------------- TUM poses
 
-def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Timestamps (N,) and camera-to-frame poses (N, 4, 4) from a TUM trajectory file."""
+def read_tum(path: str | os.PathLike, monotonic: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Timestamps (N,) and camera-to-frame poses (N, 4, 4) from a TUM trajectory file; timestamps going back
+    in time are refused unless ``monotonic`` is false (a stream checks them frame by frame)."""
     path = Path(path)
     text = read_text_file(path, MAX_TRAJECTORY_BYTES)
     if text.count("\n") >= MAX_TRAJECTORY_LINES:
@@ -398,7 +399,7 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         (np.abs(t).max(axis=1) > MAX_COORDINATE_M,
          lambda i: f"translation {np.abs(t[i]).max():g} m is implausibly large (more than {MAX_COORDINATE_M:g} m)"),
         (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE, lambda i: f"quaternion norm {norm[i]:.4g} is far from 1"),
-        (np.r_[False, stamps[1:] < stamps[:-1]], lambda i: f"timestamp {stamps[i]} goes back in time"),
+        (np.r_[False, stamps[1:] < stamps[:-1]] & monotonic, lambda i: f"timestamp {stamps[i]} goes back in time"),
     ]
     first = [(int(np.argmax(bad)), k) for k, (bad, _) in enumerate(checks) if bad.any()]
     if first:
@@ -726,6 +727,25 @@ def load_sequence(root: str | os.PathLike) -> Sequence:
     meta = read_metadata(root / "simulation.json") if _present(root / "simulation.json") else {}
     imported = read_metadata(root / "import.json") if _present(root / "import.json") else {}
     return Sequence(root, camera, stamps, poses, tuple(images), gt, gt_poses, masks, meta, depth, imported)
+
+
+def open_stream(root: str | os.PathLike) -> Sequence:
+    """A sequence folder to replay frame by frame: camera.json, poses.txt and the image list are read and
+    checked as ``load_sequence`` does, but neither the images' headers nor the timestamps' order: a stream
+    finds a bad frame when it comes to it (``Sequence.image`` names the file). Masks, depth and ground
+    truth are not read."""
+    root = Path(root)
+    state = entry_state(root)
+    if state != "dir":
+        raise DatasetError(root, "sequence folder does not exist" if state == "missing" else _FOLDER_PROBLEM[state])
+    camera = read_camera(root / "camera.json")
+    stamps, poses = read_tum(root / "poses.txt", monotonic=False)
+    images = list_images(root / "images")
+    if not images:
+        raise DatasetError(root / "images", "no PNG or JPEG images")
+    if len(images) != len(poses):
+        raise DatasetError(root / "poses.txt", f"{len(poses)} poses for {len(images)} images in images/")
+    return Sequence(root, camera, stamps, poses, tuple(images))
 
 
 def check_sequence(seq: Sequence, progress: bool = False) -> None:

@@ -173,6 +173,11 @@ class OnlineLocalizer:
         """The last frame's track label image (pixel = track id)."""
         return self._labels
 
+    @property
+    def last(self) -> tuple | None:
+        """(tracks, map B, its counts, search, answer) of the last update; None before the first."""
+        return self._last
+
     def push(self, image: np.ndarray, pose: np.ndarray, timestamp: float, name: str | None = None) -> list[Event]:
         """Take the next frame (RGB uint8, camera-to-odometry pose, stream time in s); the events it caused.
         A bad frame is a FrameError naming it (``name``, else its index) and changes nothing."""
