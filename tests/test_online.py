@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -104,3 +106,120 @@ def test_a_grown_map_b_keeps_cached_pairs_and_refuses_a_moved_landmark(online_pa
         r.set_map_b(moved, rb.camera_tilt_deg, keys)
     with pytest.raises(ValueError, match="ascending"):
         r.set_map_b(mu[::-1], rb.camera_tilt_deg, keys[::-1])
+
+
+# ----------------------------------------------------------------------------- the command
+
+ONLINE_PARAMS = "tracking:\n  group_size: 10\nonline:\n  update_every: 5\nsubmaps:\n  max_landmarks: 15\n"
+
+
+def _vista(*args: str, **kw):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "vista_core.cli", *args], capture_output=True, text=True,
+                          timeout=600, cwd=Path(__file__).resolve().parents[1], **kw)
+
+
+def _read_events(loc: Path) -> list[dict]:
+    text = (loc / "events.jsonl").read_text(encoding="utf-8")
+    assert text.endswith("\n")
+    return [json.loads(line) for line in text.splitlines()]
+
+
+def _short_stream(src: Path, dst: Path, frames: int) -> Path:
+    """The first ``frames`` frames of sequence ``src`` as a sequence of their own."""
+    (dst / "images").mkdir(parents=True)
+    shutil.copy(src / "camera.json", dst / "camera.json")
+    lines = [s for s in (src / "poses.txt").read_text().splitlines() if s and not s.startswith("#")]
+    (dst / "poses.txt").write_text("\n".join(lines[:frames]) + "\n")
+    for k in range(frames):
+        shutil.copy(src / "images" / f"{k:06d}.jpg", dst / "images" / f"{k:06d}.jpg")
+    return dst
+
+
+@pytest.mark.parametrize("garbage", ["wrong_size", "corrupt", "back_in_time"])
+def test_a_garbage_frame_stops_the_stream_naming_it_and_keeps_what_came_before(online_pair, viewer_runs, tmp_path,
+                                                                              garbage):
+    import cv2
+    _, _, seq, _, _ = online_pair
+    stream = _short_stream(seq.root, tmp_path / "stream", 14)
+    bad = stream / "images" / "000012.jpg"
+    if garbage == "wrong_size":
+        cv2.imwrite(str(bad), np.zeros((240, 320, 3), np.uint8))
+    elif garbage == "corrupt":
+        bad.write_bytes(b"\xff\xd8\xff\xe0 this is not a JPEG")
+    else:
+        lines = (stream / "poses.txt").read_text().splitlines()
+        lines[12] = "0.05 " + lines[12].split(" ", 1)[1]
+        (stream / "poses.txt").write_text("\n".join(lines) + "\n")
+    (tmp_path / "p.yaml").write_text(ONLINE_PARAMS)
+    loc = tmp_path / "loc"
+    r = _vista("localize", str(viewer_runs["nadir"]), "--online", str(stream), "--out", str(loc),
+               "--params", str(tmp_path / "p.yaml"), "--quiet")
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "000012.jpg" in r.stderr, r.stderr
+    assert {"wrong_size": "320x240", "corrupt": "decode", "back_in_time": "goes back in time"}[garbage] in r.stderr
+    events = _read_events(loc)
+    assert events and all(e["frame"] < 12 for e in events) and events[-1]["frame"] == 9
+    run = load_run(loc / "run")  # the run up to the last finished group (frames 0-9)
+    assert run.info["online"] == {"frames_done": 10, "complete": False}
+    assert len(run.map) == events[-1]["landmarks_b"] and run.tracks().frame.max() <= 9
+    assert run.labels(11) is not None and not (loc / "loc.json").exists()
+
+
+def test_a_killed_stream_leaves_readable_events_and_run(online_pair, viewer_runs, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    _, _, seq, _, _ = online_pair
+    (tmp_path / "p.yaml").write_text(ONLINE_PARAMS)
+    loc = tmp_path / "loc"
+    proc = subprocess.Popen([sys.executable, "-m", "vista_core.cli", "localize", str(viewer_runs["nadir"]), "--online",
+                             str(seq.root), "--out", str(loc), "--params", str(tmp_path / "p.yaml"), "--speed", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=Path(__file__).resolve().parents[1])
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (loc / "run" / "run.json").exists() and (loc / "events.jsonl").exists() \
+                    and (loc / "events.jsonl").read_text().count("\n") >= 2:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "the stream ended before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    events = _read_events(loc)
+    assert len(events) >= 2 and [e["frame"] for e in events] == sorted(e["frame"] for e in events)
+    run = load_run(loc / "run")
+    done = run.info["online"]["frames_done"]
+    assert not run.info["online"]["complete"] and done % 10 == 0 and done < len(seq)
+    assert len(run.tracks()) and run.tracks().frame.max() < done and len(run.map)
+    assert not (loc / "loc.json").exists()
+
+
+def test_the_command_writes_loc_json_run_and_match(online_pair, viewer_runs, tmp_path):
+    from vista_core.localization.answer import load_localization
+    _, _, seq, _, _ = online_pair
+    stream = _short_stream(seq.root, tmp_path / "stream", 20)
+    (tmp_path / "p.yaml").write_text(ONLINE_PARAMS)
+    loc = tmp_path / "loc"
+    r = _vista("localize", str(viewer_runs["nadir"]), "--online", str(stream), "--out", str(loc),
+               "--params", str(tmp_path / "p.yaml"))
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert lines[0].startswith("[localize]") and lines[-1].startswith(f"wrote {loc / 'loc.json'}")
+    events = _read_events(loc)
+    assert events[-1]["final"] and load_localization(loc)["status"] == events[-1]["status"]
+    changes = sum(1 for a, b in zip([None] + [e["status"] for e in events], [e["status"] for e in events]) if a != b)
+    assert len(lines) - 2 == changes + (events[-2]["status"] == events[-1]["status"])  # one line per change, the final
+    run = load_run(loc / "run")
+    assert run.info["online"] == {"frames_done": 20, "complete": True} and len(run.map) == events[-1]["landmarks_b"]
+    assert (loc / "match" / "pairs.npz").exists()
+    again = _vista("localize", str(viewer_runs["nadir"]), "--online", str(stream), "--out", str(loc))
+    assert again.returncode == 2 and "already exists" in again.stderr
+    bad = _vista("localize", str(viewer_runs["nadir"]), "--online", str(stream), "--out", str(tmp_path / "x"),
+                 "--speed", "fast")
+    assert bad.returncode == 2 and "--speed" in bad.stderr

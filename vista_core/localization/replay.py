@@ -84,7 +84,8 @@ class _RunWriter:
         tracks = replace(tracks, meta={**tracks.meta, "frames": self.n})  # a run of the whole sequence, so far
         online = {"frames_done": self.ol.frames, "complete": complete}
         save_run_files(self.root, tracks, lm, lambda map_bytes: run_info(
-            self.ol.sequence_root, "auto", self.params, self.n, False, lm, stats, map_bytes, online=online,
+            self.ol.sequence_root, "auto", self.params, self.n, (self.ol.sequence_root / "groundtruth.json").exists(),
+            lm, stats, map_bytes, online=online,
             tracking_timing={k: round(v, 3) for k, v in self.ol.tracker.timing.items()}))
 
 
