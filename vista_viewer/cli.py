@@ -24,7 +24,27 @@ def _announce_exposure(args: argparse.Namespace, controls: bool = True) -> None:
         print(note, flush=True)
 
 
+def cmd_view_online(args: argparse.Namespace) -> int:
+    """``vista view REF_RUN --online SEQUENCE``: the online localisation, live."""
+    from vista_core.errors import VistaError
+    if args.run_b is not None or args.match is not None or args.export is not None:
+        raise VistaError("vista view --online takes one run (the reference), no RUN_B, --match or --export")
+    print(f"[view] streaming {args.online} against {args.run_a}", flush=True)
+    from vista_core.cli import load_params
+    from vista_core.localization.replay import parse_speed
+    from vista_core.runtime.cluster import executor_for
+    from vista_viewer.live import serve_live
+    speed = parse_speed(args.speed)
+    _announce_exposure(args, controls=False)
+    with executor_for(args.cluster if args.cluster.kind != "local" else None, args.workers) as executor:
+        serve_live(args.run_a, args.online, load_params(args), args.host, args.port, speed,
+                   args.workers, executor, verbose=args.verbose)
+    return 0
+
+
 def cmd_view(args: argparse.Namespace) -> int:
+    if args.online is not None:
+        return cmd_view_online(args)
     if args.run_b is None and args.match is None and (args.run_a / "fleet.json").is_file():  # a FLEET folder
         from vista_viewer.fleet_view import serve_fleet
         _announce_exposure(args, controls=False)
@@ -87,6 +107,9 @@ def register_view(sub) -> None:
                    help="write a self-contained demo (viser's client and a recording of the scene) to DIR, servable "
                         "by any static file server, and exit")
     p.add_argument("--overwrite", action="store_true", help="with --export: replace DIR if it exists")
+    p.add_argument("--online", type=Path, default=None, metavar="SEQUENCE",
+                   help="stream SEQUENCE against RUN_A and show the online localisation as it happens")
+    p.add_argument("--speed", default="1", help="--online: replay speed over real time (default 1), or max")
     _add_params_args(p)
     _server_args(p)
     add_cluster_argument(p)

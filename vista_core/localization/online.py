@@ -45,7 +45,7 @@ from vista_core.data.sequence import Camera
 from vista_core.errors import VistaError
 from vista_core.frontend import tracks as tracks_mod
 from vista_core.frontend.tracker import Tracker, frame_detections
-from vista_core.localization.answer import Localization, localize
+from vista_core.localization.answer import STATUSES, Localization, localize
 from vista_core.mapping import landmark_map
 from vista_core.mapping.runs import Run, landmarks_of
 from vista_core.mapping.triangulation import Solved, calibrate, solve_tracks
@@ -96,6 +96,21 @@ class OnlineResult:
     localization: Localization
     events: list[Event] = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+
+
+def first_localized(events: list[Event]) -> Event | None:
+    """The first event whose status is ``localized`` (the first fix), or None."""
+    return next((e for e in events if e.status == "localized"), None)
+
+
+def status_timeline(events: list[Event], frames: int) -> np.ndarray:
+    """(frames,) per frame the status in force after it (index into ``answer.STATUSES``; -1 before the first
+    event)."""
+    out = np.full(frames, -1, np.int8)
+    for e in events:
+        if e.frame < frames:
+            out[e.frame:] = STATUSES.index(e.status)
+    return out
 
 
 def _not_localized() -> Localization:

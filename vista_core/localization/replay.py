@@ -24,7 +24,7 @@ import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import cv2
 import numpy as np
@@ -32,7 +32,7 @@ import numpy as np
 from vista_core.data.files import atomic_write_bytes, atomic_write_text
 from vista_core.data.sequence import open_stream
 from vista_core.errors import VistaError
-from vista_core.localization.online import Event, OnlineLocalizer, OnlineResult
+from vista_core.localization.online import Event, OnlineLocalizer, OnlineResult, first_localized
 from vista_core.mapping.runs import load_run, run_info, save_run_files
 from vista_core.matching.match_files import save_run_match
 from vista_core.params import VistaParams, to_dict
@@ -50,6 +50,17 @@ def parse_speed(text: str) -> float:
     if not np.isfinite(value) or value <= 0:
         raise VistaError(f"--speed must be a positive number or max, got {text!r}")
     return value
+
+
+def paced(timestamps: np.ndarray, speed: float) -> Iterator[int]:
+    """Frame indices, each once the wall clock has reached its timestamp (``speed`` times faster than real
+    time; inf: at once). A frame late because the last one took long comes at once: none is dropped."""
+    wall0, t0 = time.monotonic(), float(timestamps[0]) if len(timestamps) else 0.0
+    for k in range(len(timestamps)):
+        wait = wall0 + (float(timestamps[k]) - t0) / speed - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        yield k
 
 
 def event_line(e: Event) -> str:
@@ -119,12 +130,8 @@ def run_online(reference: str | os.PathLike, sequence: str | os.PathLike, out: s
                         if say is not None:
                             say(event_line(e))
 
-            wall0, t0 = time.monotonic(), float(seq.timestamps[0])
             try:
-                for k in range(len(seq)):
-                    wait = wall0 + (float(seq.timestamps[k]) - t0) / speed - time.monotonic()
-                    if wait > 0:
-                        time.sleep(wait)
+                for k in paced(seq.timestamps, speed):
                     name = f"{seq.image_paths[k]}: frame {k}"
                     events = ol.push(seq.image(k), seq.poses[k], float(seq.timestamps[k]), name=name)
                     writer.frame(k, ol.labels)
@@ -147,7 +154,7 @@ def _write_answer(out: Path, reference: Path, result: OnlineResult, params: Vist
         save_run_match(result.search, reference, out / "run", params, out / "match", overwrite=True)
         match_where = str((out / "match").resolve())
     loc = result.localization
-    first = next((e for e in result.events if e.status == "localized"), None)
+    first = first_localized(result.events)
     flight_s = float(stamps[-1] - stamps[0]) if len(stamps) > 1 else 0.0
     online = {"frames": int(len(stamps)), "updates": len(result.events),
               "first_localized_frame": None if first is None else first.frame,
