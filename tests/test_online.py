@@ -223,3 +223,21 @@ def test_the_command_writes_loc_json_run_and_match(online_pair, viewer_runs, tmp
     bad = _vista("localize", str(viewer_runs["nadir"]), "--online", str(stream), "--out", str(tmp_path / "x"),
                  "--speed", "fast")
     assert bad.returncode == 2 and "--speed" in bad.stderr
+
+
+def test_the_online_figures_count_first_fix_false_answers_and_flips():
+    from vista_core.experiments.online import online_figures, pool_online
+    events = [{"frame": f, "timestamp": 10.0 + f / 10, "status": s, "T_ab": None, "latency_s": lat}
+              for f, s, lat in ((9, "not_localized", 0.5), (19, "localized", 1.0), (29, "localized", 3.0),
+                                (39, "ambiguous", 1.5), (49, "localized", 2.0))]
+    verdicts = ["none", "wrong", "correct", "none", "correct"]
+    loc = {"status": "localized", "T_ab": np.eye(4).tolist(),
+           "online": {"frames": 50, "flight_s": 4.9, "real_time_factor": 0.5, "wall_s": 9.8}}
+    fig = online_figures(events, verdicts, 10.0, loc, {"status": "localized", "T_ab": np.eye(4).tolist()})
+    assert fig["first_fix_frame"] == 29 and fig["first_fix_s"] == pytest.approx(2.9)
+    assert fig["false_localized"] == 1 and fig["flips_after_first_fix"] == 2 and fig["final_equals_offline"]
+    other = online_figures(events, ["none"] * 5, 10.0, loc, {"status": "localized", "T_ab": (2 * np.eye(4)).tolist()})
+    assert other["first_fix_frame"] is None and other["flips_after_first_fix"] == 0 and not other["final_equals_offline"]
+    pooled = pool_online([fig, other], True)
+    assert pooled["fixed"] == 1 and pooled["false_localized"] == 1 and pooled["latency_median_s"] == 1.5
+    assert pooled["first_fix_share_of_flight_median"] == pytest.approx(29 / 50) and pooled["final_equals_offline"] == 1

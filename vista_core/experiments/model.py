@@ -123,3 +123,4 @@ class Experiment:
     tables: tuple[str, ...] = ("localization", "recall", "cost")
     note: str = ""
     fleets: tuple[FleetCase, ...] = ()  # a fleet experiment: these instead of conditions
+    online: bool = False                # B streamed against A's map (``experiments.online``) instead of searched

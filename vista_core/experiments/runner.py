@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 from vista_core.data.files import atomic_write_text
+from vista_core.experiments.online import run_online_experiment
 from vista_core.experiments.model import METHOD_LABELS, Condition, Experiment, ExperimentError, Flight
 from vista_core.experiments.pooling import evaluate_fleet, pool_method
 from vista_core.experiments.registry import EXPERIMENTS, experiment
@@ -70,6 +71,8 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
         try:
             if exp.fleets:
                 return _run_fleets(exp, out, workers, quiet, steps)
+            if exp.online:  # streams here; a cluster takes the streams' pair searches
+                return run_online_experiment(exp, n_seeds, out, workers, quiet, ex if steps is not None else None)
             return _run_conditions(exp, n_seeds, out, workers, quiet, steps)
         finally:
             if steps is not None:

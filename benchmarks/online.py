@@ -1,0 +1,61 @@
+"""Online localisation (``vista experiment online``) against the issue's targets, as JSON.
+
+    python benchmarks/online.py [--data DIR] [--out FILE] [--seeds N] [--quick] [--only SUBSTRING]
+
+Runs the experiment into DIR (default data/online-bench; it resumes) and writes per condition: first-fix
+frames and seconds (medians over the flight pairs localised, and how many were), false ``localized``
+events (target 0), flips after the first fix, per-update latency median and p95 (target: median at most
+2 s), the real-time factor (target at least 1), and how many final answers equal the offline ones. The
+full experiment is 4 conditions x 10 flight pairs of 150-200 frames: hours on 2 cores. ``--quick`` runs
+``online-quick`` (40-frame flights over the hall's middle, 12-landmark submaps: minutes); ``--only``
+keeps the conditions whose name contains it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import _common  # noqa: F401  (this checkout first on sys.path)
+from _common import ROOT, machine, write_json
+
+from vista_core.experiments.online import run_online_experiment
+from vista_core.experiments.registry import EXPERIMENTS
+from vista_core.runtime.parallel import worker_count
+
+TARGETS = {"false_localized": 0, "latency_median_s_at_most": 2.0, "real_time_factor_at_least": 1.0}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=ROOT / "data" / "online-bench")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "online.json")
+    ap.add_argument("--seeds", type=int, default=None, help="flight pairs per condition (default: the experiment's)")
+    ap.add_argument("--quick", action="store_true", help="the online-quick experiment")
+    ap.add_argument("--only", default=None, help="only the conditions whose name contains this")
+    ap.add_argument("--workers", type=int, default=0)
+    args = ap.parse_args()
+    exp = EXPERIMENTS["online-quick" if args.quick else "online"]
+    if args.only:
+        exp = replace(exp, conditions=tuple(c for c in exp.conditions if args.only in c.name))
+    seeds = args.seeds or exp.seeds
+    t0 = time.perf_counter()
+    res = run_online_experiment(exp, seeds, args.data, worker_count(args.workers), quiet=False)
+    summary = {}
+    for name, c in res["conditions"].items():
+        summary[name] = {k: v for k, v in c.items() if k != "per_pair"}
+        summary[name]["targets_met"] = {
+            "false_localized": c["false_localized"] == 0,
+            "latency_median": c["latency_median_s"] is not None and c["latency_median_s"] <= 2.0,
+            "real_time_factor": c["real_time_factor_median"] is not None and c["real_time_factor_median"] >= 1.0}
+    command = "python benchmarks/online.py" + (" --quick" if args.quick else "") + f" --seeds {seeds}" \
+        + (f" --only '{args.only}'" if args.only else "")
+    write_json(args.out, {"experiment": exp.name, "seeds": seeds, "command": command, "targets": TARGETS,
+                          "machine": machine(), "wall_s": round(time.perf_counter() - t0, 1),
+                          "conditions": summary, "per_pair": {n: c["per_pair"] for n, c in res["conditions"].items()}})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,166 @@
+"""``online``: localisation while B flies (``vista localize --online``) on the benchmark's flight pairs.
+
+Per condition and flight pair k: A and B simulated and mapped as every experiment does (DIR/sequences,
+DIR/runs), B then streamed against A's run at full speed into DIR/online/COND-sK (``localization.replay``),
+and the offline answer (``vista localize`` on B's offline run) into DIR/online/COND-sK/offline. Figures
+(``online_figures``): frames and seconds of flight to the first correct ``localized`` event; false
+``localized`` events at any time (wrong transform, or any answer where the maps do not overlap); flips of
+the answer after the first correct one; per-update latency (from the frame that closed the update to its
+event), median and p95; the real-time factor (flight time over processing time, on this machine's cores);
+whether the final answer is the offline one (status and T_AB bit for bit).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from vista_core.data.files import atomic_write_text
+from vista_core.evaluation.protocol import true_transform
+from vista_core.experiments.model import COVERAGE, FOREST_FRAMES, HIGHBAY_FRAMES, Condition, Experiment, Flight
+from vista_core.experiments.pooling import wilson_interval
+from vista_core.experiments.steps import log, run_dir, simulate_and_map
+from vista_core.localization.answer import localization_error, run_localize, succeeded
+from vista_core.params import VistaParams
+from vista_core.runtime.parallel import parallel_map
+
+NOTE = ("B streamed at full speed against A's map (vista localize --online); updates every online.update_every "
+        "frames and at each group end")
+# the online loop re-searches B's changed windows at every update: fewer updates than the default for the budget
+UPDATE_EVERY = 25
+
+
+def _conditions(frames: int, forest_frames: int, coverage: float, overrides: tuple) -> tuple[Condition, ...]:
+    nadir = Flight("highbay-1", "nadir", "lawnmower", frames=frames, coverage=coverage)
+    oblique = Flight("highbay-1", "oblique", "loop", frames=frames, coverage=coverage)
+    take = lambda f: replace(f, odom_frame="takeoff")  # noqa: E731
+    summer = Flight("forest", "nadir", "lawnmower", "summer-1", frames=forest_frames, coverage=coverage)
+    online = (("online", "update_every", UPDATE_EVERY),) + overrides
+    return (Condition("highbay-1 nadir/oblique", nadir, oblique, methods=("vista",), overrides=online),
+            Condition("highbay-1 nadir/oblique, takeoff frames, grid on the frame", take(nadir), take(oblique),
+                      methods=("vista",), overrides=online + (("submaps", "grid_origin", "frame"),)),
+            Condition("summer-1 vs summer-2", summer, replace(summer, season="summer-2"), "forest", ("vista",),
+                      overrides=online),
+            Condition("highbay-1, maps that do not overlap", nadir, nadir, methods=("vista",), overlapping=False,
+                      overrides=online))
+
+
+EXPERIMENT = Experiment("online", _conditions(HIGHBAY_FRAMES, FOREST_FRAMES, COVERAGE, ()), tables=(), note=NOTE,
+                        online=True)
+# short flights over the hall's middle, small submaps, the indoor conditions only: for tests and a quick look
+QUICK = Experiment("online-quick", tuple(c for c in _conditions(40, 40, 0.3, (("submaps", "max_landmarks", 12),))
+                                         if c.a.scene == "highbay-1"), seeds=2, tables=(), note=NOTE, online=True)
+
+
+def _verdicts(events: list[dict], T_true: np.ndarray, mu_b: np.ndarray, params: VistaParams,
+              overlapping: bool) -> list[str]:
+    """Per event: ``correct`` (localized within the evaluation's limits), ``wrong`` (localized otherwise, or
+    at all where the maps do not overlap) or ``none``."""
+    out = []
+    for e in events:
+        if e["status"] != "localized":
+            out.append("none")
+        elif not overlapping:
+            out.append("wrong")
+        else:
+            err = localization_error(np.asarray(e["T_ab"], float), T_true, mu_b)
+            out.append("correct" if succeeded(err, params.evaluation) else "wrong")
+    return out
+
+
+def online_figures(events: list[dict], verdicts: list[str], t0: float, loc: dict, offline: dict) -> dict:
+    """One flight pair's figures (see the module docstring) from its events and their verdicts."""
+    first = next((k for k, v in enumerate(verdicts) if v == "correct"), None)
+    flips = sum(a != b for a, b in zip(verdicts[first:], verdicts[first + 1:])) if first is not None else 0
+    lat = np.array([e["latency_s"] for e in events], float)
+    same = (offline["status"] == loc["status"]
+            and (offline["T_ab"] is None) == (loc["T_ab"] is None)
+            and (offline["T_ab"] is None or np.array_equal(np.asarray(offline["T_ab"]), np.asarray(loc["T_ab"]))))
+    return {"first_fix_frame": None if first is None else events[first]["frame"],
+            "first_fix_s": None if first is None else round(events[first]["timestamp"] - t0, 3),
+            "frames": loc["online"]["frames"], "flight_s": loc["online"]["flight_s"],
+            "false_localized": verdicts.count("wrong"), "flips_after_first_fix": int(flips),
+            "updates": len(events), "latency_s": [round(float(x), 3) for x in lat],
+            "real_time_factor": loc["online"]["real_time_factor"], "wall_s": loc["online"]["wall_s"],
+            "final_status": loc["status"], "offline_status": offline["status"], "final_equals_offline": bool(same)}
+
+
+def pool_online(rows: list[dict], overlapping: bool) -> dict:
+    """A condition's figures over its flight pairs."""
+    lat = np.concatenate([r["latency_s"] for r in rows]) if rows else np.zeros(0)
+    fixed = [r for r in rows if r["first_fix_frame"] is not None]
+    lo, hi = wilson_interval(len(fixed), len(rows))
+
+    def median(key: str) -> float | None:
+        return round(float(np.median([r[key] for r in fixed])), 3) if fixed else None
+
+    return {"flight_pairs": len(rows), "overlapping": overlapping,
+            "fixed": len(fixed), "fixed_share_interval_95": [round(lo, 3), round(hi, 3)],
+            "first_fix_frame_median": median("first_fix_frame"), "first_fix_s_median": median("first_fix_s"),
+            "first_fix_share_of_flight_median": round(float(np.median([r["first_fix_frame"] / r["frames"]
+                                                                        for r in fixed])), 3) if fixed else None,
+            "false_localized": int(sum(r["false_localized"] for r in rows)),
+            "flips_after_first_fix": int(sum(r["flips_after_first_fix"] for r in rows)),
+            "latency_median_s": round(float(np.median(lat)), 3) if len(lat) else None,
+            "latency_p95_s": round(float(np.percentile(lat, 95)), 3) if len(lat) else None,
+            "real_time_factor_median": round(float(np.median([r["real_time_factor"] for r in rows])), 4)
+            if rows else None,
+            "final_equals_offline": int(sum(r["final_equals_offline"] for r in rows)), "per_pair": rows}
+
+
+def _pair(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executor=None) -> dict:
+    """Stream flight pair k of ``cond`` (skipped when its folder is complete) and return its figures."""
+    from vista_core.data.sequence import load_sequence
+    from vista_core.localization.replay import run_online
+    from vista_core.mapping.runs import load_run
+    fa, fb = cond.flights(k)
+    params = cond.params()
+    folder = out / "online" / f"{cond.slug}-s{k}"
+    ra, rb = run_dir(out, fa, "mask"), run_dir(out, fb, "mask")
+    seq_b = out / "sequences" / fb.name
+    if not (folder / "figures.json").exists():
+        offline = run_localize(ra, rb, folder / "offline", params, overwrite=True, workers=workers, progress=False,
+                               cluster=executor)
+        log(f"{cond.name}, flight pair {k}: streaming {fb.name} against {fa.name}", quiet)
+        loc = run_online(ra, seq_b, folder / "loc", params, overwrite=True, workers=workers, cluster=executor)
+        events = [json.loads(line) for line in (folder / "loc" / "events.jsonl").read_text().splitlines()]
+        sa, sb = load_sequence(out / "sequences" / fa.name), load_sequence(seq_b)
+        verdicts = _verdicts(events, true_transform(sa, sb), load_run(folder / "loc" / "run").map.mu, params,
+                             cond.overlapping)
+        figures = online_figures(events, verdicts, float(sb.timestamps[0]), loc, offline)
+        figures["verdicts"] = verdicts
+        atomic_write_text(folder / "figures.json", json.dumps(figures, indent=2) + "\n")
+    return json.loads((folder / "figures.json").read_text())
+
+
+def run_online_experiment(exp: Experiment, n_seeds: int, out: Path, workers: int, quiet: bool,
+                          executor=None) -> dict:
+    """The online experiment: flights simulated and mapped in parallel, then each B streamed in turn (every core
+    for its searches, as a drone's computer would give it; ``executor``: a cluster that runs them instead)."""
+    t0 = time.perf_counter()
+    jobs = {}
+    for cond in exp.conditions:
+        for k in range(n_seeds):
+            for f in cond.flights(k):
+                jobs[f] = (str(out), f, ["mask"], {"mask": cond.params()})
+    log(f"{exp.name}: {len(jobs)} flights to simulate and map, {len(exp.conditions)} conditions x {n_seeds} "
+        f"flight pairs", quiet)
+    parallel_map(simulate_and_map, list(jobs.values()), None, workers, min_jobs=2, chunksize=1,
+                 progress=None if quiet else "simulating and mapping", unit="flight")
+    results: dict = {"experiment": exp.name, "seeds": n_seeds, "conditions": {}, "note": exp.note,
+                     "machine": {"cores": os.cpu_count()}, "pending": [c.name for c in exp.conditions]}
+    for cond in exp.conditions:
+        rows = [_pair(out, cond, k, workers, quiet, executor) for k in range(n_seeds)]
+        fa, fb = cond.flights(0)
+        results["conditions"][cond.name] = {"a": fa.name, "b": fb.name, "preset": cond.preset,
+                                            **pool_online(rows, cond.overlapping)}
+        results["pending"].remove(cond.name)
+        results["wall_s"] = round(time.perf_counter() - t0, 1)
+        atomic_write_text(out / f"results-{exp.name}.json", json.dumps(results, indent=2) + "\n")
+    log(f"{exp.name}: results in {out / f'results-{exp.name}.json'} ({results['wall_s']:.0f} s)", quiet)
+    return results
