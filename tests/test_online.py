@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vista_core.data.sequence import load_sequence
 from vista_core.localization.answer import localize
 from vista_core.localization.online import FrameError, OnlineLocalizer, check_frame
 from vista_core.mapping.runs import load_run

@@ -113,6 +113,26 @@ def pool_online(rows: list[dict], overlapping: bool) -> dict:
             "final_equals_offline": int(sum(r["final_equals_offline"] for r in rows)), "per_pair": rows}
 
 
+def online_markdown(results: dict) -> str:
+    """results-NAME.md of the online experiment: one row per condition."""
+    def show(v, unit: str = "") -> str:
+        return "–" if v is None else f"{v:g}{unit}"
+
+    lines = [f"# {results['experiment']}: {results['seeds']} flight pair(s) per condition", "", results.get("note", ""),
+             "", "| condition | pairs | first fix (of them) | first fix frame | first fix s | share of flight | "
+             "false localized | flips | latency median / p95 | real-time factor | final = offline |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, c in results["conditions"].items():
+        lo, hi = c["fixed_share_interval_95"]
+        lines.append(f"| {name} | {c['flight_pairs']} | {c['fixed']} ({100 * lo:.0f}-{100 * hi:.0f} %) | "
+                     f"{show(c['first_fix_frame_median'])} | {show(c['first_fix_s_median'], ' s')} | "
+                     f"{show(c['first_fix_share_of_flight_median'])} | {c['false_localized']} | "
+                     f"{c['flips_after_first_fix']} | {show(c['latency_median_s'], ' s')} / "
+                     f"{show(c['latency_p95_s'], ' s')} | {show(c['real_time_factor_median'])} | "
+                     f"{c['final_equals_offline']} of {c['flight_pairs']} |")
+    return "\n".join(lines) + "\n"
+
+
 def _pair(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executor=None) -> dict:
     """Stream flight pair k of ``cond`` (skipped when its folder is complete) and return its figures."""
     from vista_core.data.sequence import load_sequence
@@ -162,5 +182,6 @@ def run_online_experiment(exp: Experiment, n_seeds: int, out: Path, workers: int
         results["pending"].remove(cond.name)
         results["wall_s"] = round(time.perf_counter() - t0, 1)
         atomic_write_text(out / f"results-{exp.name}.json", json.dumps(results, indent=2) + "\n")
+        atomic_write_text(out / f"results-{exp.name}.md", online_markdown(results))
     log(f"{exp.name}: results in {out / f'results-{exp.name}.json'} ({results['wall_s']:.0f} s)", quiet)
     return results
