@@ -240,3 +240,16 @@ def test_the_online_figures_count_first_fix_false_answers_and_flips():
     pooled = pool_online([fig, other], True)
     assert pooled["fixed"] == 1 and pooled["false_localized"] == 1 and pooled["latency_median_s"] == 1.5
     assert pooled["first_fix_share_of_flight_median"] == pytest.approx(29 / 50) and pooled["final_equals_offline"] == 1
+
+
+def test_localize_takes_either_two_runs_or_one_run_and_a_stream(viewer_runs, tmp_path, capsys):
+    from vista_core.cli import main
+    assert main(["localize", str(viewer_runs["nadir"]), "--out", str(tmp_path / "l")]) == 2
+    assert "needs RUN_A and RUN_B" in capsys.readouterr().err
+    assert main(["localize", str(viewer_runs["nadir"]), str(viewer_runs["oblique"]), "--online", str(tmp_path),
+                 "--out", str(tmp_path / "l")]) == 2
+    assert "takes one run" in capsys.readouterr().err
+    assert main(["localize", str(viewer_runs["nadir"]), "--online", str(tmp_path / "nothing"),
+                 "--out", str(tmp_path / "l"), "--quiet"]) == 2
+    assert "nothing: sequence folder does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "l").exists()
