@@ -171,8 +171,7 @@ class OnlineLocalizer:
         self._solved_ids: list[np.ndarray] = []
         self._done_ids = np.zeros(0, np.int64)
         self._pairs_searched = 0
-        self._map_version = -1  # ended tracks behind the last search
-        self._last: tuple | None = None  # (map, stats, search, localization) of the last update
+        self._last: tuple | None = None  # (tracks, map, stats, search, localization) of the last update
         self.events: list[Event] = []
         self.timing = {"tracking_s": 0.0, "triangulation_s": 0.0, "map_s": 0.0, "search_s": 0.0, "localize_s": 0.0,
                        "updates": 0}
