@@ -253,3 +253,17 @@ def test_localize_takes_either_two_runs_or_one_run_and_a_stream(viewer_runs, tmp
                  "--out", str(tmp_path / "l"), "--quiet"]) == 2
     assert "nothing: sequence folder does not exist" in capsys.readouterr().err
     assert not (tmp_path / "l").exists()
+
+
+def test_first_overlap_is_when_b_fills_one_of_a_s_windows():
+    from vista_core.experiments.online import first_overlap_frame
+    from vista_core.matching.submaps import Submaps
+    sa = Submaps(np.array([[0.0, 0.0], [10.0, 0.0]]), (np.arange(3), np.arange(3)), 2.0, np.ones(3, bool))
+    T = np.eye(4)
+    T[0, 3] = 10.0  # B's frame is A's moved by 10 m in x
+    mu_b = np.array([[0.0, 0.0, 0], [0.5, 0, 0], [-0.5, 0, 0], [-10.0, 0, 0], [-10.2, 0, 0], [-9.8, 0.1, 0]])
+    last = np.array([30, 40, 50, 5, 7, 60])
+    # window at x = 10 (B's x = 0) fills at frame 50; the one at x = 0 (B's x = -10) at frame 60
+    assert first_overlap_frame(sa, mu_b, last, T, 3) == 50
+    assert first_overlap_frame(sa, mu_b, last, T, 4) is None
+    assert first_overlap_frame(sa, mu_b[:2], last[:2], T, 3) is None

@@ -7,7 +7,9 @@ and the offline answer (``vista localize`` on B's offline run) into DIR/online/C
 ``localized`` events at any time (wrong transform, or any answer where the maps do not overlap); flips of
 the answer after the first correct one; per-update latency (from the frame that closed the update to its
 event), median and p95; the real-time factor (flight time over processing time, on this machine's cores);
-whether the final answer is the offline one (status and T_AB bit for bit).
+whether the final answer is the offline one (status and T_AB bit for bit); the first frame after which B's
+landmarks (placed by the truth) fill one of A's windows, and whether the first fix came within 25 % of the
+flight after it.
 """
 
 from __future__ import annotations
@@ -95,6 +97,7 @@ def pool_online(rows: list[dict], overlapping: bool) -> dict:
     lat = np.concatenate([r["latency_s"] for r in rows]) if rows else np.zeros(0)
     fixed = [r for r in rows if r["first_fix_frame"] is not None]
     lo, hi = wilson_interval(len(fixed), len(rows))
+    overlaps = [r["first_overlap_frame"] for r in rows if r.get("first_overlap_frame") is not None]
 
     def median(key: str) -> float | None:
         return round(float(np.median([r[key] for r in fixed])), 3) if fixed else None
@@ -110,7 +113,10 @@ def pool_online(rows: list[dict], overlapping: bool) -> dict:
             "latency_p95_s": round(float(np.percentile(lat, 95)), 3) if len(lat) else None,
             "real_time_factor_median": round(float(np.median([r["real_time_factor"] for r in rows])), 4)
             if rows else None,
-            "final_equals_offline": int(sum(r["final_equals_offline"] for r in rows)), "per_pair": rows}
+            "final_equals_offline": int(sum(r["final_equals_offline"] for r in rows)),
+            "first_overlap_frame_median": round(float(np.median(overlaps)), 1) if overlaps else None,
+            "fix_within_quarter_after_overlap": sum(bool(r.get("fix_within_quarter_after_overlap")) for r in rows),
+            "per_pair": rows}
 
 
 def online_markdown(results: dict) -> str:
@@ -120,42 +126,76 @@ def online_markdown(results: dict) -> str:
 
     lines = [f"# {results['experiment']}: {results['seeds']} flight pair(s) per condition", "", results.get("note", ""),
              "", "| condition | pairs | first fix (of them) | first fix frame | first fix s | share of flight | "
-             "false localized | flips | latency median / p95 | real-time factor | final = offline |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "first overlap frame | fix within 25 % after it | false localized | flips | latency median / p95 | "
+             "real-time factor | final = offline |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, c in results["conditions"].items():
         lo, hi = c["fixed_share_interval_95"]
         lines.append(f"| {name} | {c['flight_pairs']} | {c['fixed']} ({100 * lo:.0f}-{100 * hi:.0f} %) | "
                      f"{show(c['first_fix_frame_median'])} | {show(c['first_fix_s_median'], ' s')} | "
-                     f"{show(c['first_fix_share_of_flight_median'])} | {c['false_localized']} | "
+                     f"{show(c['first_fix_share_of_flight_median'])} | {show(c['first_overlap_frame_median'])} | "
+                     f"{c['fix_within_quarter_after_overlap']} | {c['false_localized']} | "
                      f"{c['flips_after_first_fix']} | {show(c['latency_median_s'], ' s')} / "
                      f"{show(c['latency_p95_s'], ' s')} | {show(c['real_time_factor_median'])} | "
                      f"{c['final_equals_offline']} of {c['flight_pairs']} |")
     return "\n".join(lines) + "\n"
 
 
-def _pair(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executor=None) -> dict:
-    """Stream flight pair k of ``cond`` (skipped when its folder is complete) and return its figures."""
-    from vista_core.data.sequence import load_sequence
+def first_overlap_frame(submaps_a, mu_b: np.ndarray, last_frame_b: np.ndarray, T_true: np.ndarray,
+                        min_landmarks: int) -> int | None:
+    """The first frame after which B's landmarks (each there once its track has ended, at ``last_frame_b``),
+    placed in A's frame by the truth ``T_true``, fill one of A's submap windows with ``min_landmarks``; None
+    if they never do."""
+    if not len(submaps_a) or len(mu_b) < min_landmarks:
+        return None
+    xy = (mu_b @ T_true[:3, :3].T + T_true[:3, 3])[:, :2]
+    inside = np.all(np.abs(xy[None] - submaps_a.centers[:, None]) <= submaps_a.window_size / 2, axis=2)  # (K, N)
+    frames = np.where(inside, np.asarray(last_frame_b, float)[None], np.inf)
+    kth = np.sort(frames, axis=1)[:, min_landmarks - 1]
+    first = float(kth.min())
+    return int(first) if np.isfinite(first) else None
+
+
+def _stream(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executor=None) -> Path:
+    """Stream flight pair k of ``cond`` and localise it offline (skipped when done); its folder."""
     from vista_core.localization.replay import run_online
-    from vista_core.mapping.runs import load_run
     fa, fb = cond.flights(k)
     params = cond.params()
     folder = out / "online" / f"{cond.slug}-s{k}"
-    ra, rb = run_dir(out, fa, "mask"), run_dir(out, fb, "mask")
-    seq_b = out / "sequences" / fb.name
-    if not (folder / "figures.json").exists():
-        offline = run_localize(ra, rb, folder / "offline", params, overwrite=True, workers=workers, progress=False,
-                               cluster=executor)
+    if not (folder / "loc" / "loc.json").exists() or not (folder / "offline" / "loc.json").exists():
+        ra, rb = run_dir(out, fa, "mask"), run_dir(out, fb, "mask")
+        run_localize(ra, rb, folder / "offline", params, overwrite=True, workers=workers, progress=False,
+                     cluster=executor)
         log(f"{cond.name}, flight pair {k}: streaming {fb.name} against {fa.name}", quiet)
-        loc = run_online(ra, seq_b, folder / "loc", params, overwrite=True, workers=workers, cluster=executor)
-        events = [json.loads(line) for line in (folder / "loc" / "events.jsonl").read_text().splitlines()]
-        sa, sb = load_sequence(out / "sequences" / fa.name), load_sequence(seq_b)
-        verdicts = _verdicts(events, true_transform(sa, sb), load_run(folder / "loc" / "run").map.mu, params,
-                             cond.overlapping)
-        figures = online_figures(events, verdicts, float(sb.timestamps[0]), loc, offline)
-        figures["verdicts"] = verdicts
-        atomic_write_text(folder / "figures.json", json.dumps(figures, indent=2) + "\n")
-    return json.loads((folder / "figures.json").read_text())
+        run_online(ra, out / "sequences" / fb.name, folder / "loc", params, overwrite=True, workers=workers,
+                   cluster=executor)
+    return folder
+
+
+def _pair(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executor=None) -> dict:
+    """Flight pair k of ``cond`` streamed (``_stream``) and its figures (DIR/online/COND-sK/figures.json)."""
+    from vista_core.data.sequence import load_sequence
+    from vista_core.localization.answer import load_localization
+    from vista_core.mapping.runs import load_run
+    from vista_core.matching import submaps as submaps_mod
+    folder = _stream(out, cond, k, workers, quiet, executor)
+    fa, fb = cond.flights(k)
+    params = cond.params()
+    loc, offline = load_localization(folder / "loc"), load_localization(folder / "offline")
+    events = [json.loads(line) for line in (folder / "loc" / "events.jsonl").read_text().splitlines()]
+    sa, sb = load_sequence(out / "sequences" / fa.name), load_sequence(out / "sequences" / fb.name)
+    T_true = true_transform(sa, sb)
+    run_a, run_b = load_run(run_dir(out, fa, "mask")), load_run(folder / "loc" / "run")
+    verdicts = _verdicts(events, T_true, run_b.map.mu, params, cond.overlapping)
+    figures = online_figures(events, verdicts, float(sb.timestamps[0]), loc, offline)
+    overlap = first_overlap_frame(submaps_mod.build(run_a.map.mu, params.submaps, run_a.camera_tilt_deg),
+                                  run_b.map.mu, run_b.map.last_frame, T_true, params.submaps.min_landmarks) \
+        if cond.overlapping else None
+    figures["first_overlap_frame"] = overlap
+    figures["fix_within_quarter_after_overlap"] = None if overlap is None else bool(
+        figures["first_fix_frame"] is not None and figures["first_fix_frame"] - overlap <= 0.25 * figures["frames"])
+    figures["verdicts"] = verdicts
+    atomic_write_text(folder / "figures.json", json.dumps(figures, indent=2) + "\n")
+    return figures
 
 
 def run_online_experiment(exp: Experiment, n_seeds: int, out: Path, workers: int, quiet: bool,
