@@ -8,7 +8,7 @@ events (target 0), flips after the first fix, per-update latency median and p95 
 2 s), the real-time factor (target at least 1), and how many final answers equal the offline ones. The
 full experiment is 4 conditions x 10 flight pairs of 150-200 frames: hours on 2 cores. ``--quick`` runs
 ``online-quick`` (40-frame flights over the hall's middle, 12-landmark submaps: minutes); ``--only NAME``
-(repeatable) keeps the conditions of these names.
+(repeatable) keeps the conditions of these names; ``--update-every N`` streams with another update cadence.
 """
 
 from __future__ import annotations
@@ -35,6 +35,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=None, help="flight pairs per condition (default: the experiment's)")
     ap.add_argument("--quick", action="store_true", help="the online-quick experiment")
     ap.add_argument("--only", action="append", default=None, help="only the condition of this name (repeatable)")
+    ap.add_argument("--update-every", type=int, default=None,
+                    help="online.update_every for every condition (default: the experiment's)")
     ap.add_argument("--workers", type=int, default=0)
     args = ap.parse_args()
     exp = EXPERIMENTS["online-quick" if args.quick else "online"]
@@ -43,6 +45,10 @@ def main() -> None:
         if unknown:
             ap.error(f"no condition {sorted(unknown)[0]!r} in {exp.name} (known: {', '.join(c.name for c in exp.conditions)})")
         exp = replace(exp, conditions=tuple(c for c in exp.conditions if c.name in args.only))
+    if args.update_every is not None:
+        exp = replace(exp, conditions=tuple(replace(c, overrides=c.overrides + (("online", "update_every",
+                                                                                   args.update_every),))
+                                            for c in exp.conditions))
     seeds = args.seeds or exp.seeds
     t0 = time.perf_counter()
     res = run_online_experiment(exp, seeds, args.data, worker_count(args.workers), quiet=False)
@@ -54,7 +60,8 @@ def main() -> None:
             "latency_median": c["latency_median_s"] is not None and c["latency_median_s"] <= 2.0,
             "real_time_factor": c["real_time_factor_median"] is not None and c["real_time_factor_median"] >= 1.0}
     command = "python benchmarks/online.py" + (" --quick" if args.quick else "") + f" --seeds {seeds}" \
-        + "".join(f" --only '{name}'" for name in args.only or ())
+        + "".join(f" --only '{name}'" for name in args.only or ()) \
+        + (f" --update-every {args.update_every}" if args.update_every is not None else "")
     write_json(args.out, {"experiment": exp.name, "seeds": seeds, "command": command, "targets": TARGETS,
                           "machine": machine(), "wall_s": round(time.perf_counter() - t0, 1),
                           "conditions": summary, "per_pair": {n: c["per_pair"] for n, c in res["conditions"].items()}})

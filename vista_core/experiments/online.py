@@ -1,8 +1,9 @@
 """``online``: localisation while B flies (``vista localize --online``) on the benchmark's flight pairs.
 
 Per condition and flight pair k: A and B simulated and mapped as every experiment does (DIR/sequences,
-DIR/runs), B then streamed against A's run at full speed into DIR/online/COND-sK (``localization.replay``),
-and the offline answer (``vista localize`` on B's offline run) into DIR/online/COND-sK/offline. Figures
+DIR/runs), B then streamed against A's run at full speed into DIR/online/COND-sK-uN/loc (N: the update
+cadence, ``online.update_every``; ``localization.replay``), and the offline answer (``vista localize`` on
+B's offline run) into DIR/online/COND-sK-uN/offline. Figures
 (``online_figures``): frames and seconds of flight to the first correct ``localized`` event; false
 ``localized`` events at any time (wrong transform, or any answer where the maps do not overlap); flips of
 the answer after the first correct one; per-update latency (from the frame that closed the update to its
@@ -155,12 +156,17 @@ def first_overlap_frame(submaps_a, mu_b: np.ndarray, last_frame_b: np.ndarray, T
     return int(first) if np.isfinite(first) else None
 
 
+def online_folder(out: Path, cond: Condition, k: int) -> Path:
+    """DIR/online/COND-sK-uN: flight pair k of ``cond`` streamed with an update every N frames."""
+    return out / "online" / f"{cond.slug}-s{k}-u{cond.params().online.update_every}"
+
+
 def _stream(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executor=None) -> Path:
     """Stream flight pair k of ``cond`` and localise it offline (skipped when done); its folder."""
     from vista_core.localization.replay import run_online
     fa, fb = cond.flights(k)
     params = cond.params()
-    folder = out / "online" / f"{cond.slug}-s{k}"
+    folder = online_folder(out, cond, k)
     if not (folder / "loc" / "loc.json").exists() or not (folder / "offline" / "loc.json").exists():
         ra, rb = run_dir(out, fa, "mask"), run_dir(out, fb, "mask")
         run_localize(ra, rb, folder / "offline", params, overwrite=True, workers=workers, progress=False,
