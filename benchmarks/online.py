@@ -31,7 +31,8 @@ TARGETS = {"false_localized": 0, "latency_median_s_at_most": 2.0, "real_time_fac
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=ROOT / "data" / "online-bench")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "online.json")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="default benchmarks/results/online.json (--quick: online_quick.json)")
     ap.add_argument("--seeds", type=int, default=None, help="flight pairs per condition (default: the experiment's)")
     ap.add_argument("--quick", action="store_true", help="the online-quick experiment")
     ap.add_argument("--only", action="append", default=None, help="only the condition of this name (repeatable)")
@@ -40,6 +41,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=0)
     args = ap.parse_args()
     exp = EXPERIMENTS["online-quick" if args.quick else "online"]
+    out = args.out or ROOT / "benchmarks" / "results" / ("online_quick.json" if args.quick else "online.json")
     if args.only:
         unknown = set(args.only) - {c.name for c in exp.conditions}
         if unknown:
@@ -62,7 +64,7 @@ def main() -> None:
     command = "python benchmarks/online.py" + (" --quick" if args.quick else "") + f" --seeds {seeds}" \
         + "".join(f" --only '{name}'" for name in args.only or ()) \
         + (f" --update-every {args.update_every}" if args.update_every is not None else "")
-    write_json(args.out, {"experiment": exp.name, "seeds": seeds, "command": command, "targets": TARGETS,
+    write_json(out, {"experiment": exp.name, "seeds": seeds, "command": command, "targets": TARGETS,
                           "machine": machine(), "wall_s": round(time.perf_counter() - t0, 1),
                           "conditions": summary, "per_pair": {n: c["per_pair"] for n, c in res["conditions"].items()}})
 
