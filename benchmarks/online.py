@@ -32,7 +32,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=ROOT / "data" / "online-bench")
     ap.add_argument("--out", type=Path, default=None,
-                    help="default benchmarks/results/online.json (--quick: online_quick.json)")
+                    help="default benchmarks/results/online[_quick][_uN].json")
     ap.add_argument("--seeds", type=int, default=None, help="flight pairs per condition (default: the experiment's)")
     ap.add_argument("--quick", action="store_true", help="the online-quick experiment")
     ap.add_argument("--only", action="append", default=None, help="only the condition of this name (repeatable)")
@@ -41,7 +41,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=0)
     args = ap.parse_args()
     exp = EXPERIMENTS["online-quick" if args.quick else "online"]
-    out = args.out or ROOT / "benchmarks" / "results" / ("online_quick.json" if args.quick else "online.json")
+    cadence = f"_u{args.update_every}" if args.update_every is not None else ""
+    out = args.out or ROOT / "benchmarks" / "results" / f"online{'_quick' if args.quick else ''}{cadence}.json"
     if args.only:
         unknown = set(args.only) - {c.name for c in exp.conditions}
         if unknown:
