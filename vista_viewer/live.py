@@ -110,6 +110,12 @@ class LiveViewer:
         mu_a = self.reference.map.mu
         self.unit = float(max(np.ptp(mu_a[:, :2], axis=0).max(), 1e-3)) / 100 if len(mu_a) else 0.01
         scene.set_up_direction("+z")
+        if len(mu_a):  # framed on map A from above and to the side (B, beside it until localised, comes into view)
+            centre, extent = mu_a.mean(0), float(max(np.ptp(mu_a, axis=0).max(), 1e-3))
+            cam = self.server.initial_camera
+            cam.up = (0.0, 0.0, 1.0)
+            cam.look_at = tuple(centre)
+            cam.position = tuple(centre + np.array([0.0, -0.7, 0.9]) * extent)
         scene.add_point_cloud("/live/map_a", mu_a.astype(np.float32), np.tile(S.MAP_COLORS["a"], (len(mu_a), 1)),
                               point_size=0.6 * self.unit, point_shape="circle")
         self.map_b = None
