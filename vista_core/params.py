@@ -331,6 +331,15 @@ class LocalizationParams(ParamSection):
 
 
 @dataclass(frozen=True)
+class OnlineParams(ParamSection):
+    """Online localisation: the answer re-decided while the frames come in (vista localize --online)."""
+
+    section: ClassVar[str] = "online"
+    update_every: int = param(10, "", "frames", "re-decide after this many frames (with the tracks ended by then); "
+                                                "also at the end of every tracker group of g frames", 1, 10**6)
+
+
+@dataclass(frozen=True)
 class FleetParams(ParamSection):
     """Many maps in one frame: the pairwise answers as a pose graph (vista fleet)."""
 
@@ -358,7 +367,7 @@ class FleetParams(ParamSection):
 # the stages' sections, in pipeline order
 STAGE_SECTIONS: dict[str, type[ParamSection]] = {
     cls.section: cls for cls in (TrackingParams, MappingParams, SubmapParams, ClipperParams, AssociationParams,
-                                 SearchParams, LocalizationParams, EvaluationParams, FleetParams)
+                                 SearchParams, LocalizationParams, OnlineParams, EvaluationParams, FleetParams)
 }
 
 # fields that moved; older parameter files, run.json and match.json still read
@@ -471,6 +480,7 @@ class VistaParams:
     association: AssociationParams = field(default_factory=AssociationParams)
     search: SearchParams = field(default_factory=SearchParams)
     localization: LocalizationParams = field(default_factory=LocalizationParams)
+    online: OnlineParams = field(default_factory=OnlineParams)
     evaluation: EvaluationParams = field(default_factory=EvaluationParams)
     fleet: FleetParams = field(default_factory=FleetParams)
     backends: tuple[ParamSection, ...] = field(default_factory=_default_backends)
@@ -760,6 +770,6 @@ def live_thresholds() -> list[tuple[str, dataclasses.Field]]:
 
 
 __all__ = ["VistaParams", "TrackingParams", "MappingParams", "SubmapParams", "ClipperParams", "AssociationParams",
-           "SearchParams",
+           "SearchParams", "OnlineParams",
            "LocalizationParams", "EvaluationParams", "FleetParams", "ParamSection", "ParameterError", "param", "check_field", "preset", "load", "save",
            "dumps", "describe", "describe_markdown", "from_dict", "to_dict", "validate", "live_thresholds", "PRESETS", "STAGE_SECTIONS"]

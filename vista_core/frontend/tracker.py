@@ -25,7 +25,7 @@ from vista_core.frontend.flow import FlowPropagator
 from vista_core.frontend.frames import Frame, Segmentation
 from vista_core.frontend.tracks import Tracks, from_detections, mask_centroids
 from vista_core.errors import VistaError
-from vista_core.params import VistaParams
+from vista_core.params import TrackingParams, VistaParams
 from vista_core.runtime.progress import wrap
 
 MAX_TRACKS = 65535  # track label images are 16-bit
@@ -49,6 +49,7 @@ class Tracker:
         self.counts: dict = {"segmentations": 0, "segments": 0, "tracks_started": 0, "segmenter": {}}
         self._stills = None
         self._plane_depth_ratio: float | None = None
+        self.reset()
 
     def _segment(self, frame: Frame) -> Segmentation:
         t0 = time.perf_counter()
@@ -87,45 +88,85 @@ class Tracker:
         self.propagator.add(frame, out)
         return out
 
+    def reset(self) -> None:
+        """Start a new stream: the next frame is frame 0, track ids start at 1."""
+        self._k = 0
+        self._next_id = 1
+        self._labels: np.ndarray | None = None
+        self._prev: Frame | None = None
+        self._prev_pose: np.ndarray | None = None
+
+    @property
+    def frames_seen(self) -> int:
+        """Frames of the current stream so far."""
+        return self._k
+
+    def step(self, rgb: np.ndarray, pose: np.ndarray | None = None, K: np.ndarray | None = None) -> np.ndarray:
+        """The next frame of the stream (``reset`` first): its track label image. ``pose`` (camera-to-odometry)
+        and ``K``, when given, let a frame far from the previous one be bridged by the pose warp."""
+        prm = self.prm
+        k, labels, prev = self._k, self._labels, self._prev
+        frame = Frame(rgb)
+        if k % prm.group_size == 0 or labels is None:
+            s = self._segment(frame)
+            labels = np.where(s.labels > 0, s.labels + self._next_id - 1, 0).astype(np.int32)
+            self._next_id += s.count
+            self.propagator.start(frame, labels)
+        else:
+            t0 = time.perf_counter()
+            warp = self._far_apart(K, self._prev_pose, pose, prev, frame) \
+                if pose is not None and self._prev_pose is not None and K is not None and prev is not None else None
+            if warp is not None:
+                labels = self._step_warped(prev, frame, labels, warp.H)
+                self.timing["pose_warped_frames"] += 1
+            else:
+                labels = self.propagator.step(frame, labels)
+            labels = _drop_collapsed(labels, prm.min_track_area)
+            self.timing["propagation_s"] += time.perf_counter() - t0
+            if (labels > 0).mean() < prm.area_threshold:
+                s = self._segment(frame)
+                labels, added = _add_new(labels, s, self._next_id, prm.new_mask_max_overlap)
+                if added > self._next_id:
+                    t0 = time.perf_counter()
+                    self.propagator.add(frame, labels)
+                    self.timing["propagation_s"] += time.perf_counter() - t0
+                self._next_id = added
+        self.counts["tracks_started"] = self._next_id - 1
+        if self._next_id > MAX_TRACKS:
+            raise TrackingError(f"more than {MAX_TRACKS} tracks: use a larger group size")
+        self.timing["frames"] += 1
+        self._k, self._labels, self._prev, self._prev_pose = k + 1, labels, frame, pose
+        return labels
+
     def run(self, frames, poses: np.ndarray | None = None, K: np.ndarray | None = None):
         """``frames``: an iterable of RGB images; ``poses`` (camera-to-odometry) and ``K``, when given, let frames far
-        apart be bridged by the pose warp. Yields (index, track label image) per frame."""
-        prm = self.prm
-        next_id = 1
-        labels = None
-        prev: Frame | None = None
+        apart be bridged by the pose warp. Yields (index, track label image) per frame (``step`` on a new stream)."""
+        self.reset()
         for k, rgb in enumerate(frames):
-            frame = Frame(rgb)
-            if k % prm.group_size == 0 or labels is None:
-                s = self._segment(frame)
-                labels = np.where(s.labels > 0, s.labels + next_id - 1, 0).astype(np.int32)
-                next_id += s.count
-                self.propagator.start(frame, labels)
-            else:
-                t0 = time.perf_counter()
-                warp = self._far_apart(K, poses[k - 1], poses[k], prev, frame) \
-                    if poses is not None and K is not None and prev is not None else None
-                if warp is not None:
-                    labels = self._step_warped(prev, frame, labels, warp.H)
-                    self.timing["pose_warped_frames"] += 1
-                else:
-                    labels = self.propagator.step(frame, labels)
-                labels = _drop_collapsed(labels, prm.min_track_area)
-                self.timing["propagation_s"] += time.perf_counter() - t0
-                if (labels > 0).mean() < prm.area_threshold:
-                    s = self._segment(frame)
-                    labels, added = _add_new(labels, s, next_id, prm.new_mask_max_overlap)
-                    if added > next_id:
-                        t0 = time.perf_counter()
-                        self.propagator.add(frame, labels)
-                        self.timing["propagation_s"] += time.perf_counter() - t0
-                    next_id = added
-            self.counts["tracks_started"] = next_id - 1
-            if next_id > MAX_TRACKS:
-                raise TrackingError(f"more than {MAX_TRACKS} tracks: use a larger group size")
-            self.timing["frames"] += 1
-            prev = frame
-            yield k, labels
+            yield k, self.step(rgb, None if poses is None else poses[k], K)
+
+
+class FrameDetector:
+    """A label image's detections, frame after frame: (track ids, detection points (K, 2), areas) of the masks
+    of at least ``tracking.min_track_area`` px that do not touch the border. The point is the mask's centroid,
+    or with ``tracking.detection_point: anchored`` its track's anchored point (``anchors``), which needs each
+    frame's grey image. Counts the masks it drops (``masks_at_border``, ``masks_below_min_track_area``)."""
+
+    def __init__(self, prm: TrackingParams):
+        self.min_area = prm.min_track_area
+        self.anchors = Anchors() if prm.detection_point == "anchored" else None
+        self.counts = {"masks_at_border": 0, "masks_below_min_track_area": 0}
+
+    def __call__(self, labels: np.ndarray, rgb: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ids, c, area, edge = mask_centroids(labels)
+        keep = ~edge & (area >= self.min_area)
+        if self.anchors is not None:
+            if rgb is None:
+                raise ValueError("anchored detections need each frame's image")
+            c = self.anchors.update(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), labels, ids, c)
+        self.counts["masks_at_border"] += int(edge.sum())
+        self.counts["masks_below_min_track_area"] += int((~edge & ~keep).sum())
+        return ids[keep], c[keep], area[keep]
 
 
 def _accumulate(total: dict, stats: dict) -> dict:
@@ -182,22 +223,16 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None,
             current[:] = [sequence.image(i)]
             yield current[0]
     it = tracker.run(frames(), sequence.poses, sequence.camera.K)
-    anchors = Anchors() if prm.detection_point == "anchored" else None
+    detect = FrameDetector(prm)
     if progress:
         it = wrap(it, len(sequence), f"tracking {sequence.root.name}", "frame")
     cols: list[list[np.ndarray]] = [[], [], [], []]
-    at_border = small = 0
     for k, labels in it:
-        ids, c, area, edge = mask_centroids(labels)
-        keep = ~edge & (area >= prm.min_track_area)
-        if anchors is not None:
-            c = anchors.update(cv2.cvtColor(current[0], cv2.COLOR_RGB2GRAY), labels, ids, c)
-        at_border += int(edge.sum())
-        small += int((~edge & ~keep).sum())
-        cols[0].append(ids[keep])
-        cols[1].append(np.full(int(keep.sum()), k))
-        cols[2].append(c[keep])
-        cols[3].append(area[keep])
+        ids, c, area = detect(labels, current[0])
+        cols[0].append(ids)
+        cols[1].append(np.full(len(ids), k))
+        cols[2].append(c)
+        cols[3].append(area)
         if masks_dir is not None:
             cv2.imwrite(str(masks_dir / f"{k:06d}.png"), labels.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 3])
     meta = {"tracker": "auto", "segmenter": prm.segmenter, "propagator": prm.propagator, "frames": len(sequence), "width": sequence.camera.width,
@@ -208,5 +243,5 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None,
     timing = dict(tracker.timing)
     timing["total_s"] = time.perf_counter() - t0
     counts = {**tracker.counts, "propagator": dict(getattr(tracker.propagator, "counts", None) or {}),
-              "detections": len(tracks.frame), "masks_at_border": at_border, "masks_below_min_track_area": small}
+              "detections": len(tracks.frame), **detect.counts}
     return tracks, timing, counts

@@ -311,17 +311,39 @@ def timing_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.
     return out
 
 
-def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
-                       workers: int = 0, progress: bool | str = False,
-                       timestamps: np.ndarray | None = None, timing: ImageTiming | None = None) -> TriangulationResult:
-    """Triangulate every track; poses are camera-to-odometry (N, 4, 4) at ``timestamps`` (s; needed unless the
-    images are read at their timestamps in one instant). ``timing``: the image timing to use, instead of the
-    one ``mapping.image_timing`` names. ``progress``: a bar (its label, if a string)."""
+@dataclass(frozen=True)
+class Solved:
+    """Per track its solution at σ_px, before the noise model (``calibrate``): what does not depend on other tracks."""
+
+    status: np.ndarray        # (T,) int8
+    position: np.ndarray      # (T, 3)
+    covariance: np.ndarray    # (T, 3, 3) at σ_px
+    chi2: np.ndarray          # (T,) against σ_px
+    dof: np.ndarray           # (T,) 2n - 3
+    parallax: np.ndarray      # (T,) deg
+    seconds: float
+
+    @staticmethod
+    def concat(parts: "list[Solved]", order: np.ndarray | None = None) -> "Solved":
+        """The parts one after the other (then rows ``order``, when given)."""
+        names = ("status", "position", "covariance", "chi2", "dof", "parallax")
+        empty = {"status": np.zeros(0, np.int8), "position": np.zeros((0, 3)), "covariance": np.zeros((0, 3, 3)),
+                 "chi2": np.zeros(0), "dof": np.zeros(0), "parallax": np.zeros(0)}
+        cols = {k: np.concatenate([empty[k]] + [getattr(p, k) for p in parts]) for k in names}
+        if order is not None:
+            cols = {k: v[order] for k, v in cols.items()}
+        return Solved(**cols, seconds=float(sum(p.seconds for p in parts)))
+
+
+def solve_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
+                 workers: int = 0, progress: bool | str = False, timestamps: np.ndarray | None = None,
+                 timing: "ImageTiming | None" = None) -> Solved:
+    """Solve every track on its own; poses are camera-to-odometry (at least up to the tracks' last frame) at
+    ``timestamps``, each detection's own pose under ``timing`` (default: read at the timestamps in one instant)."""
     import time
     t0 = time.perf_counter()
     K = camera.K
-    timing, searches = (timing, {}) if timing is not None else resolve_timing(tracks, poses, camera, timestamps, prm, workers)
-    jobs = track_jobs(tracks, poses, camera, timestamps, timing)
+    jobs = track_jobs(tracks, poses, camera, timestamps, timing or ImageTiming())
     out = parallel_map(_work, jobs, (poses, K, prm), workers, min_jobs=200, chunksize=32,
                        progress=progress if isinstance(progress, str) else ("triangulating" if progress else None),
                        unit="track")
@@ -335,12 +357,35 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     for t in np.flatnonzero(np.isfinite(pos[:, 0])):
         centres = (poses[jobs[t][0]] if jobs[t][2] is None else jobs[t][2])[:, :3, 3]
         parallax[t] = subtended_angle(centres, pos[t])
-    status, cov, chi2, sigma, seq_sigma = calibrate_noise(status, cov, chi2, dof, prm)
+    return Solved(status, pos, cov, chi2, dof, parallax, time.perf_counter() - t0)
+
+
+def calibrate(solved: Solved, prm: MappingParams, timing: "ImageTiming | None" = None,
+              timing_search: dict | None = None) -> TriangulationResult:
+    """The triangulation of the solved tracks under the noise model (σ_seq over all of them), recording the
+    image timing they were solved with."""
+    status, cov, chi2, sigma, seq_sigma = calibrate_noise(solved.status, solved.covariance, solved.chi2, solved.dof, prm)
+    return TriangulationResult(status, solved.position, cov, chi2, solved.parallax, sigma, seq_sigma,
+                               prm.noise_model, solved.seconds, timing or ImageTiming(), prm.image_timing,
+                               dict(timing_search or {}))
+
+
+def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingParams,
+                       workers: int = 0, progress: bool | str = False,
+                       timestamps: np.ndarray | None = None, timing: ImageTiming | None = None) -> TriangulationResult:
+    """Triangulate every track; poses are camera-to-odometry (N, 4, 4) at ``timestamps`` (s; needed unless the
+    images are read at their timestamps in one instant). ``timing``: the image timing to use, instead of the
+    one ``mapping.image_timing`` names. ``progress``: a bar (its label, if a string)."""
+    import time
+    t0 = time.perf_counter()
+    timing, searches = (timing, {}) if timing is not None else resolve_timing(tracks, poses, camera, timestamps, prm, workers)
+    result = calibrate(solve_tracks(tracks, poses, camera, prm, workers, progress, timestamps, timing), prm, timing,
+                       searches)
     if timing.offset_sigma_s > 0 or timing.readout_sigma_s > 0:  # an estimated timing is uncertain, and so each landmark
-        cov = cov + timing_covariance(tracks, poses, camera, timestamps, timing,
-                                      np.all(np.isfinite(cov), axis=(1, 2)), prm, workers)
-    return TriangulationResult(status, pos, cov, chi2, parallax, sigma, seq_sigma, prm.noise_model,
-                               time.perf_counter() - t0, timing, prm.image_timing, searches)
+        extra = timing_covariance(tracks, poses, camera, timestamps, timing,
+                                  np.all(np.isfinite(result.covariance), axis=(1, 2)), prm, workers)
+        result = dataclass_replace(result, covariance=result.covariance + extra)
+    return dataclass_replace(result, seconds=time.perf_counter() - t0)
 
 
 def resolve_timing(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, prm: MappingParams,
