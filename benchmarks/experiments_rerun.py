@@ -26,6 +26,7 @@ from vista_core.experiments.model import METHOD_LABELS
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ("highbay", "seasons")
 R90_TOLERANCE = 2.0  # points of R@90 the rerun may lose (issue 19, Done when)
+PREVIOUS_FLIGHT_PAIRS = {"highbay": 3, "seasons": 2}  # --seeds of the previous round
 
 # The previous round's figures, transcribed once from the tables of docs/RESULTS.md at commit 17fcaf3
 # ("Tables and curves, as vista experiment wrote them"; made by commit b852c96's code: the ray-spread
@@ -117,18 +118,38 @@ def _pct(v: float | None) -> float | None:
     return None if v is None else round(100.0 * v, 1)
 
 
-def load_results(folder: Path) -> dict[str, dict]:
-    """results-NAME.json of each experiment that has one in ``folder``."""
-    out = {}
-    for name in EXPERIMENTS:
-        path = folder / f"results-{name}.json"
-        if not path.exists():
-            continue
+def load_results(paths: list[Path]) -> list[tuple[Path, dict]]:
+    """Every results file among ``paths``: a results-NAME.json itself, or a folder holding such files."""
+    files = []
+    for p in paths:
+        if p.is_dir():
+            files += sorted(p.glob("results-*.json"))
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise SystemExit(f"{p}: no such file or folder (run vista experiment --out there first)")
+    out = []
+    for path in files:
         try:
-            out[name] = json.loads(path.read_text(encoding="utf-8"))
+            res = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise SystemExit(f"{path}: not a results file ({exc})") from None
+        if not isinstance(res, dict) or not isinstance(res.get("conditions"), dict):
+            raise SystemExit(f"{path}: not a results file (no conditions)")
+        if res.get("experiment") in EXPERIMENTS:
+            out.append((path, res))
     return out
+
+
+def _pick(results: list[tuple[Path, dict]], exp: str, cond: str, method: str) -> tuple[Path | None, dict | None, dict | None]:
+    """The rerun's row with the most flight pairs among the results files (the first on a tie)."""
+    best: tuple[Path | None, dict | None, dict | None] = (None, None, None)
+    for path, res in results:
+        c = res["conditions"].get(cond) if res["experiment"] == exp else None
+        row = None if c is None else c["methods"].get(method)
+        if row is not None and (best[2] is None or row["flight_pairs"] > best[2]["flight_pairs"]):
+            best = (path, c, row)
+    return best
 
 
 def compare_localization(key: tuple, new: dict | None, overlapping: bool) -> dict:
@@ -145,9 +166,22 @@ def compare_localization(key: tuple, new: dict | None, overlapping: bool) -> dic
              "median_error_m": loc["median_translation_error_m"], "median_error_deg": loc["median_yaw_error_deg"],
              "per_flight_pair": [{"status": p["localization"]["status"], "success": p["localization"]["success"],
                                   "error": p["localization"]["error"]} for p in new["per_pair"]]}
-    held = after_count >= ok if overlapping else after_count <= ok
-    unchanged = (after_count, loc["n"], loc["localized"], loc["ambiguous"]) == (ok, n, localized, ambiguous)
-    return {"before": before, "after": after, "held": bool(held and loc["n"] == n), "unchanged": unchanged}
+    if loc["n"] == n:
+        held = after_count >= ok if overlapping else after_count <= ok
+        unchanged = (after_count, loc["localized"], loc["ambiguous"]) == (ok, localized, ambiguous)
+    else:  # fewer flight pairs: each pair's previous answer is known only when every pair had the same one
+        same = {"success": ok == n, "localized": localized == n, "ambiguous": ambiguous == n,
+                "not_localized": localized == ambiguous == 0}
+        status = [p["status"] for p in after["per_flight_pair"]]
+        if overlapping and same["success"]:
+            held = after_count == loc["n"]
+        elif not overlapping and ok == 0:
+            held = after_count == 0
+        else:
+            held = None
+        was = next((k for k in ("localized", "ambiguous", "not_localized") if same[k]), None)
+        unchanged = None if was is None else all(st == was for st in status) and (not overlapping or held)
+    return {"before": before, "after": after, "flight_pairs": [loc["n"], n], "held": held, "unchanged": unchanged}
 
 
 def compare_recall(key: tuple, new: dict | None) -> dict:
@@ -167,21 +201,23 @@ def compare_recall(key: tuple, new: dict | None) -> dict:
     top_new = new.get("top")
     after["top10_correct"] = None if not top_new else [top_new["correct"], top_new["k"]]
     delta = None if after["R@90"] is None or r90 is None else round(after["R@90"] - r90, 1)
-    return {"before": before, "after": after, "R@90_delta": delta,
-            "held": delta is not None and delta >= -R90_TOLERANCE}
+    n_before = PREVIOUS_FLIGHT_PAIRS[key[0]]
+    # on fewer flight pairs than before the pooled recall is another measurement: shown, not graded
+    held = None if new["flight_pairs"] != n_before else (delta is not None and delta >= -R90_TOLERANCE)
+    return {"before": before, "after": after, "R@90_delta": delta, "flight_pairs": [new["flight_pairs"], n_before],
+            "held": held}
 
 
-def compare(results: dict[str, dict]) -> list[dict]:
+def compare(results: list[tuple[Path, dict]]) -> list[dict]:
     """Every row of the previous round's tables beside the rerun's figures (after None: not rerun)."""
     rows = []
-    keys = list(dict.fromkeys([*PREVIOUS_LOCALIZATION, *PREVIOUS_RECALL]))
-    for key in keys:
+    for key in dict.fromkeys([*PREVIOUS_LOCALIZATION, *PREVIOUS_RECALL]):
         exp, cond, method = key
-        c = results.get(exp, {}).get("conditions", {}).get(cond)
-        new = None if c is None else c["methods"].get(method)
+        path, c, new = _pick(results, exp, cond, method)
         overlapping = c["overlapping"] if c is not None else "do not overlap" not in cond
         row = {"experiment": exp, "condition": cond, "method": method, "label": METHOD_LABELS[method],
-               "overlapping": overlapping}
+               "overlapping": overlapping, "source": None if path is None else str(path),
+               "flight_pairs": None if new is None else new["flight_pairs"]}
         if key in PREVIOUS_LOCALIZATION:
             row["localization"] = compare_localization(key, new, overlapping)
         if key in PREVIOUS_RECALL:
@@ -190,10 +226,10 @@ def compare(results: dict[str, dict]) -> list[dict]:
     return rows
 
 
-def maps(folder: Path) -> list[dict]:
-    """Every flight's map of the rerun: landmarks, tracks, what triangulation dropped and why."""
+def maps(runs: Path) -> list[dict]:
+    """Every flight's map in the experiments' runs folder: landmarks, tracks, what triangulation dropped and why."""
     out = []
-    for run_json in sorted((folder / "runs").glob("*/run.json")):
+    for run_json in sorted(runs.glob("*/run.json")):
         try:
             info = json.loads(run_json.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -207,26 +243,28 @@ def maps(folder: Path) -> list[dict]:
     return out
 
 
+def _tally(parts: list[dict]) -> dict:
+    """Rows held, missed, rerun but not graded (fewer flight pairs), and not rerun."""
+    run = [x for x in parts if x["after"] is not None]
+    return {"rows": len(parts), "held": sum(1 for x in run if x["held"] is True),
+            "missed": sum(1 for x in run if x["held"] is False), "not_graded": sum(1 for x in run if x["held"] is None),
+            "not_rerun": len(parts) - len(run)}
+
+
 def summary(rows: list[dict]) -> dict:
-    """Met / missed per experiment: answers held on every row, R@90 within the tolerance on every row."""
+    """Per experiment (and for VISTA's own rows): the answers' and R@90's tallies, the rows missed, the verdict
+    (met: every row rerun and held; missed: some row missed; null: not every row graded yet)."""
     out = {}
     for exp in EXPERIMENTS:
-        mine = [r for r in rows if r["experiment"] == exp]
-        locs = [r["localization"] for r in mine if "localization" in r]
-        recs = [(r, r["recall"]) for r in mine if "recall" in r]
-        rerun = [x for x in locs if x["after"] is not None]
-        out[exp] = {
-            "rows_rerun": sum(1 for r in mine if any(r[k]["after"] is not None for k in ("localization", "recall") if k in r)),
-            "rows": len(mine),
-            "answers_held": sum(1 for x in rerun if x["held"]), "answers_rows": len(rerun),
-            "answers_unchanged": sum(1 for x in rerun if x["unchanged"]),
-            "r90_held": sum(1 for _, x in recs if x["held"]), "r90_rows": sum(1 for _, x in recs if x["after"] is not None),
-            "missed": [f"{r['condition']} / {r['label']}: " + ", ".join(
-                k for k in ("localization", "recall") if k in r and r[k]["after"] is not None and not r[k]["held"])
-                for r in mine if any(k in r and r[k]["after"] is not None and not r[k]["held"]
-                                     for k in ("localization", "recall"))]}
-        out[exp]["met"] = (out[exp]["answers_held"] == out[exp]["answers_rows"] == len(locs)
-                           and out[exp]["r90_held"] == out[exp]["r90_rows"] == len(recs))
+        for scope, mine in ((exp, [r for r in rows if r["experiment"] == exp]),
+                            (f"{exp}, VISTA", [r for r in rows if r["experiment"] == exp and r["method"] == "vista"])):
+            answers = _tally([r["localization"] for r in mine if "localization" in r])
+            recall = _tally([r["recall"] for r in mine if "recall" in r])
+            missed = [f"{r['condition']} / {r['label']}: {k}" for r in mine for k in ("localization", "recall")
+                      if k in r and r[k]["held"] is False]
+            complete = all(t["held"] == t["rows"] for t in (answers, recall))
+            out[scope] = {"answers": answers, "r90": recall, "missed": missed,
+                          "met": False if missed else (True if complete else None)}
     return out
 
 
@@ -247,13 +285,19 @@ def _rec(x: dict | None) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    """The comparison as a Markdown table: answers and R@100/90/80 before -> after, and the verdict."""
+    """The rerun rows as a Markdown table: answers and R@100/90/80 before and after, and the verdict."""
     lines = ["| experiment | condition | method | answer before | answer after | R@100 / 90 / 80 (relevant) before "
              "| after | R@90 Δ | held |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         loc, rec = r.get("localization"), r.get("recall")
-        held = [x["held"] for x in (loc, rec) if x is not None and x["after"] is not None]
-        verdict = "not rerun" if not held else ("yes" if all(held) else "**no**")
+        parts = [x for x in (loc, rec) if x is not None and x["after"] is not None]
+        if not parts:
+            continue
+        held = [x["held"] for x in parts]
+        verdict = "**no**" if False in held else "yes" if all(h is True for h in held) else \
+            "answer yes, R@90 not graded" if held[0] is True else "not graded"
+        if r["flight_pairs"] != PREVIOUS_FLIGHT_PAIRS[r["experiment"]]:
+            verdict += f" ({r['flight_pairs']} of {PREVIOUS_FLIGHT_PAIRS[r['experiment']]} flight pairs)"
         delta = "–" if rec is None or rec.get("R@90_delta") is None else f"{rec['R@90_delta']:+.1f}"
         lines.append(f"| {r['experiment']} | {r['condition']} | {r['label']} | "
                      f"{'–' if loc is None else _answer(loc['before'], r['overlapping'])} | "
@@ -265,26 +309,29 @@ def markdown(rows: list[dict]) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--results", type=Path, default=Path("/tmp/exp-rerun/sim"),
-                    help="the experiments' --out folder")
+    ap.add_argument("--results", type=Path, nargs="+", default=[Path("/tmp/exp-rerun/sim")],
+                    help="the experiments' --out folders or results-NAME.json files; per row the one with the "
+                         "most flight pairs")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "experiments_rerun.json")
     ap.add_argument("--markdown", action="store_true", help="also print the comparison as a Markdown table")
     args = ap.parse_args()
-    if not args.results.is_dir():
-        raise SystemExit(f"{args.results}: no such folder (run vista experiment --out there first)")
     results = load_results(args.results)
     rows = compare(results)
-    out = {"command": _common.command(), "machine": _common.machine(), "results": str(args.results),
+    out = {"command": _common.command(), "machine": _common.machine(), "results": [str(p) for p, _ in results],
            "previous": "docs/RESULTS.md at commit 17fcaf3 (tables of b852c96's run)",
            "criterion": f"map-level answers no worse (successes >= before, false localisations <= before) and "
                         f"R@90 (hull IoU, pooled) >= before - {R90_TOLERANCE} points, on every row",
-           "runs": {name: {"seeds": r["seeds"], "wall_s": r.get("wall_s"), "pending": r.get("pending", [])}
-                    for name, r in results.items()},
-           "summary": summary(rows), "rows": rows, "maps": maps(args.results)}
+           "runs": {str(p): {"experiment": r["experiment"], "seeds": r["seeds"], "wall_s": r.get("wall_s"),
+                             "methods": sorted({m for c in r["conditions"].values() for m in c["methods"]}),
+                             "pending": r.get("pending", [])} for p, r in results},
+           "summary": summary(rows), "rows": rows,
+           "maps": [m for runs in dict.fromkeys((p.parent / "runs").resolve() for p, _ in results) for m in maps(runs)]}
     _common.write_json(args.out, out)
     for name, s in out["summary"].items():
-        print(f"{name}: answers held {s['answers_held']}/{s['answers_rows']} (unchanged {s['answers_unchanged']}), "
-              f"R@90 within {R90_TOLERANCE} points {s['r90_held']}/{s['r90_rows']}"
+        a, r = s["answers"], s["r90"]
+        print(f"{name}: answers held {a['held']}/{a['rows']} (missed {a['missed']}, not graded {a['not_graded']}, "
+              f"not rerun {a['not_rerun']}); R@90 within {R90_TOLERANCE} points {r['held']}/{r['rows']} (missed "
+              f"{r['missed']}, not graded {r['not_graded']}, not rerun {r['not_rerun']}); met: {s['met']}"
               + (f"; missed: {'; '.join(s['missed'])}" if s["missed"] else ""))
     if args.markdown:
         print(markdown(rows))
