@@ -1,6 +1,6 @@
 """The simulator experiments rerun after the triangulation change, against the previous round's tables; writes JSON.
 
-    python benchmarks/experiments_rerun.py [--results /tmp/exp-rerun/sim] [--markdown]
+    python benchmarks/experiments_rerun.py [--results DIR_OR_FILE ...] [--markdown] [--previous-code SRC]
                                            [--out benchmarks/results/experiments_rerun.json]
 
 Reads DIR/results-highbay.json and DIR/results-seasons.json, written by
@@ -17,6 +17,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import _common
@@ -243,6 +247,78 @@ def maps(runs: Path) -> list[dict]:
     return out
 
 
+# run with the previous round's code on PYTHONPATH: its landmarks of each run's own tracks, into OUT/NAME.npz
+_PREVIOUS_TRIANGULATION = """
+import json, sys
+from pathlib import Path
+import numpy as np
+from vista_core.data.sequence import load_sequence
+from vista_core.frontend import tracks as tracks_mod
+from vista_core.mapping.runs import build_map
+from vista_core.params import from_dict
+out = Path(sys.argv[1])
+for run in sys.argv[2:]:
+    info = json.loads((Path(run) / "run.json").read_text(encoding="utf-8"))
+    seq = load_sequence(info["sequence"])
+    tracks = tracks_mod.load(Path(run) / "tracks.npz", len(seq.poses))
+    mapping = {k: v for k, v in info["params"]["mapping"].items() if k in ("min_detections", "chi2_quantile",
+                                                                          "max_iterations")}
+    lm, stats = build_map(seq, tracks, from_dict({"mapping": mapping}), workers=1)
+    np.savez(out / (Path(run).name + ".npz"), track=lm.track, mu=lm.mu, cov=lm.cov)
+    (out / (Path(run).name + ".json")).write_text(json.dumps(stats["discarded"]), encoding="utf-8")
+"""
+
+
+def previous_triangulation(runs: list[Path], code: Path) -> dict[str, dict]:
+    """Each run's tracks triangulated by the previous round's code in \`\`code\`\`, beside the run's own map."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from vista_core.mapping.runs import load_run
+    from vista_core.mapping.triangulation import subtended_angle
+    if not (code / "vista_core" / "mapping" / "triangulation.py").is_file():
+        raise SystemExit(f"{code}: no vista_core/mapping/triangulation.py (extract git archive 259332a vista_core there)")
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "PYTHONPATH": str(code)}
+        subprocess.run([sys.executable, "-c", _PREVIOUS_TRIANGULATION, tmp, *map(str, runs)], check=True, env=env,
+                       cwd=tmp)
+        for run_dir in runs:
+            run = load_run(run_dir)
+            seq = run.sequence()
+            with np.load(Path(tmp) / f"{run_dir.name}.npz") as z:
+                old = {k: z[k] for k in z.files}
+            m = run.map
+            common, i_old, i_new = np.intersect1d(old["track"], m.track, return_indices=True)
+            sig_old = np.sqrt(np.linalg.eigvalsh(old["cov"][i_old])[:, -1])
+            sig_new = np.sqrt(np.linalg.eigvalsh(m.cov[i_new])[:, -1])
+            ratio = sig_new / sig_old
+            T = seq.groundtruth.T_world_odom
+            tree = cKDTree(seq.groundtruth.centers())
+            tracks = run.tracks()
+            only = []
+            for name, source, ids in (("new", m, np.setdiff1d(m.track, old["track"])),
+                                      ("old", None, np.setdiff1d(old["track"], m.track))):
+                for tid in ids:
+                    mu = m.mu[m.track == tid][0] if source is not None else old["mu"][old["track"] == tid][0]
+                    cov = m.cov[m.track == tid][0] if source is not None else old["cov"][old["track"] == tid][0]
+                    frames, _ = tracks.detections(int(np.flatnonzero(tracks.track_id == tid)[0]))
+                    only.append({"kept_by": name, "track": int(tid), "detections": int(len(frames)),
+                                 "parallax_deg": round(float(subtended_angle(seq.poses[frames, :3, 3], mu)), 2),
+                                 "sigma_max_m": round(float(np.sqrt(np.linalg.eigvalsh(cov)[-1])), 3),
+                                 "nearest_object_m": round(float(tree.query(T[:3, :3] @ mu + T[:3, 3])[0]), 3)})
+            out[run_dir.name] = {
+                "landmarks_previous": int(len(old["track"])), "landmarks_now": len(m), "common": int(len(common)),
+                "previous_dropped": json.loads((Path(tmp) / f"{run_dir.name}.json").read_text(encoding="utf-8")),
+                "max_position_change_m": float(np.linalg.norm(old["mu"][i_old] - m.mu[i_new], axis=1).max())
+                if len(common) else None,
+                "sigma_max_ratio_now_over_previous": {"median": float(np.median(ratio)), "max": float(ratio.max()),
+                                                      "share_larger_1pct": float(np.mean(ratio > 1.01))}
+                if len(common) else None,
+                "kept_by_one_only": only}
+    return out
+
+
 def _tally(parts: list[dict]) -> dict:
     """Rows held, missed, rerun but not graded (fewer flight pairs), and not rerun."""
     run = [x for x in parts if x["after"] is not None]
@@ -314,6 +390,8 @@ def main() -> int:
                          "most flight pairs")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "experiments_rerun.json")
     ap.add_argument("--markdown", action="store_true", help="also print the comparison as a Markdown table")
+    ap.add_argument("--previous-code", type=Path, help="the previous round's vista_core (git archive 259332a "
+                                                       "vista_core, extracted): triangulate the rerun's tracks with it")
     args = ap.parse_args()
     results = load_results(args.results)
     rows = compare(results)
@@ -326,6 +404,9 @@ def main() -> int:
                              "pending": r.get("pending", [])} for p, r in results},
            "summary": summary(rows), "rows": rows,
            "maps": [m for runs in dict.fromkeys((p.parent / "runs").resolve() for p, _ in results) for m in maps(runs)]}
+    if args.previous_code is not None:
+        runs = sorted({(Path(p).parent / "runs" / m["run"]).resolve() for p, _ in results for m in maps(Path(p).parent / "runs")})
+        out["previous_triangulation"] = {"code": str(args.previous_code), "runs": previous_triangulation(runs, args.previous_code)}
     _common.write_json(args.out, out)
     for name, s in out["summary"].items():
         a, r = s["answers"], s["r90"]
