@@ -390,6 +390,9 @@ def main() -> int:
                          "most flight pairs")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "experiments_rerun.json")
     ap.add_argument("--markdown", action="store_true", help="also print the comparison as a Markdown table")
+    ap.add_argument("--control", type=Path, nargs="*", default=[],
+                    help="results-NAME.json of a control (e.g. the same search on maps with the previous round's "
+                         "landmarks): its rows are stored beside the comparison, not graded")
     ap.add_argument("--previous-code", type=Path, help="the previous round's vista_core (git archive 259332a "
                                                        "vista_core, extracted): triangulate the rerun's tracks with it")
     args = ap.parse_args()
@@ -404,6 +407,12 @@ def main() -> int:
                              "pending": r.get("pending", [])} for p, r in results},
            "summary": summary(rows), "rows": rows,
            "maps": [m for runs in dict.fromkeys((p.parent / "runs").resolve() for p, _ in results) for m in maps(runs)]}
+    if args.control:
+        out["control"] = {str(p): {"conditions": {c: {m: {"localization": r.get("localization"),
+                                                         "pooled": r["pooled"], "top": r.get("top"),
+                                                         "per_pair": r["per_pair"]} for m, r in v["methods"].items()}
+                                                 for c, v in res["conditions"].items()}, "seeds": res["seeds"]}
+                          for p, res in load_results(args.control)}
     if args.previous_code is not None:
         runs = sorted({(Path(p).parent / "runs" / m["run"]).resolve() for p, _ in results for m in maps(Path(p).parent / "runs")})
         out["previous_triangulation"] = {"code": str(args.previous_code), "runs": previous_triangulation(runs, args.previous_code)}
