@@ -36,10 +36,12 @@ def test_the_live_view_shows_map_b_growing_and_the_status_changing(viewer_runs, 
 
             wait_for_text(page, re.compile(r"map B: \d+ landmarks"), timeout_s=300)
             wait_until(sample, 600, interval_s=0.3, message="the stream never finished")
-            sample()
             assert viewer.error is None
-            assert len(seen) >= 2 and seen == sorted(seen), seen  # map B grew, in the page
             events = viewer.ol.events
+            # the last update reaches the page over the websocket a moment after the stream ends
+            wait_for_text(page, f"map B: {events[-1].landmarks_b} landmarks", timeout_s=60)
+            sample()
+            assert len(seen) >= 2 and seen == sorted(seen), seen  # map B grew, in the page
             assert seen[-1] == events[-1].landmarks_b and viewer.map_b_points == events[-1].landmarks_b
             assert events[-1].status == "localized" and len({e.status for e in events}) >= 2
             assert len(statuses) >= 2 and statuses[-1] == "localized", statuses  # the page's status changed

@@ -34,6 +34,7 @@ import argparse
 import hashlib
 import os
 import threading
+import time
 import uuid
 from concurrent.futures import CancelledError
 from contextlib import contextmanager
@@ -52,6 +53,7 @@ from vista_core.runtime.parallel import worker_count
 CONNECT_TIMEOUT_S = 5.0
 # a scheduler without workers would queue the tasks forever; refuse after this long
 WORKER_WAIT_S = 20.0
+SCATTER_TRIES = 3          # a broadcast that a dying worker broke is tried again this often
 # batches per Dask thread, so that a slow batch or a lost worker leaves the others busy
 BATCHES_PER_THREAD = 4
 # pairs per batch at most: a lost batch costs little, and results stream back as they finish
@@ -310,6 +312,18 @@ class DaskExecutor:
         return sum(self.check_workers().values())
 
     # ------------------------------------------------------------------ work
+    def _broadcast(self, shared: Any) -> Any:
+        """``shared`` scattered to every worker. A worker that dies while it receives it breaks the broadcast
+        (its connection closes): tried again on the workers left, a lost scheduler reported after the last try."""
+        for attempt in range(SCATTER_TRIES):
+            try:
+                # in a list, so that a shared list or dict is never split; hash=False: no pass over large arrays
+                return self.client.scatter([shared], broadcast=True, hash=False)[0]
+            except OSError as exc:
+                if attempt == SCATTER_TRIES - 1:
+                    raise cluster_failure(exc, self.label) from None
+                time.sleep(0.5 * (attempt + 1))
+
     def map(self, work: Callable[[Any, Any], Any], shared: Any, jobs: Sequence,
             on_done: Callable[[int], None] | None = None, prepare: Callable[[], Any] | None = None,
             cancel: threading.Event | None = None, on_result: Callable[[int, Any], None] | None = None) -> list:
@@ -323,11 +337,7 @@ class DaskExecutor:
         if not len(jobs):
             return []
         client = self.client
-        try:
-            # in a list, so that a shared list or dict is never split; hash=False: no pass over large arrays
-            ref = client.scatter([shared], broadcast=True, hash=False)[0]
-        except OSError as exc:
-            raise cluster_failure(exc, self.label) from None
+        ref = self._broadcast(shared)
         token = uuid.uuid4().hex[:12]
         name = getattr(work, "__name__", "work").strip("_")
         futures = [client.submit(work, ref, job, key=f"vista-{name}-{token}-{k}") for k, job in enumerate(jobs)]
