@@ -1,4 +1,7 @@
-"""The inspector's live mode in a real browser: map B grows over map A and the status changes as frames come."""
+"""The inspector's live mode in a real browser: map B grows over map A and the status changes as frames come.
+
+Named to run after test_viewer_browser.py: run before it, in one process, the inspector's gamma re-match there
+misses its partial results (an interaction between the two servers not found yet; see the closing note)."""
 
 from __future__ import annotations
 
