@@ -216,19 +216,15 @@ def track_sequence(sequence, params: VistaParams, masks_dir=None,
     t0 = time.perf_counter()
     prm = params.tracking
     tracker = Tracker(params)
-    current: list[np.ndarray] = []
-
-    def frames():
-        for i in range(len(sequence)):
-            current[:] = [sequence.image(i)]
-            yield current[0]
-    it = tracker.run(frames(), sequence.poses, sequence.camera.K)
     detect = FrameDetector(prm)
+    frames = range(len(sequence))
     if progress:
-        it = wrap(it, len(sequence), f"tracking {sequence.root.name}", "frame")
+        frames = wrap(frames, len(sequence), f"tracking {sequence.root.name}", "frame")
     cols: list[list[np.ndarray]] = [[], [], [], []]
-    for k, labels in it:
-        ids, c, area = detect(labels, current[0])
+    for k in frames:
+        rgb = sequence.image(k)
+        labels = tracker.step(rgb, sequence.poses[k], sequence.camera.K)
+        ids, c, area = detect(labels, rgb)
         cols[0].append(ids)
         cols[1].append(np.full(len(ids), k))
         cols[2].append(c)
