@@ -76,3 +76,9 @@ def make_read_only(sliders: dict, note, address: str | None) -> None:
     for handle in sliders.values():
         handle.disabled = True
     note.content = READ_ONLY_NOTE.format(address=address or "an unknown address")
+
+
+def server_url(server) -> str:
+    """The address to open a viser server's page at (loopback when it listens on every interface)."""
+    host = server.get_host()
+    return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{server.get_port()}"

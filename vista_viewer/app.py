@@ -355,8 +355,7 @@ class ViewerApp:
 
     @property
     def url(self) -> str:
-        host = self.server.get_host()
-        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.port}"
+        return access.server_url(self.server)
 
     def wait_idle(self, timeout: float = 60.0) -> bool:
         return self.recomputer.wait_idle(timeout)

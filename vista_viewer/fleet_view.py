@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from vista_viewer import scene as S
+from vista_viewer.access import server_url
 
 # the links' colours by verdict: the inspector's correct / wrong / unknown
 VERDICT_COLORS = {"used": S.CORRECT, "rejected": S.WRONG, "not_localized": S.UNKNOWN}
@@ -124,8 +125,7 @@ class FleetViewer:
 
     @property
     def url(self) -> str:
-        host = self.server.get_host()
-        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.server.get_port()}"
+        return server_url(self.server)
 
     def stop(self) -> None:
         self.server.stop()

@@ -20,6 +20,7 @@ import numpy as np
 from vista_core.localization.answer import STATUSES
 from vista_core.localization.online import Event, OnlineLocalizer, first_localized, status_timeline
 from vista_viewer import scene as S
+from vista_viewer.access import server_url
 
 # timeline colours per status (localized, ambiguous, not_localized) and before the first event
 STATUS_COLORS = {"localized": S.CORRECT, "ambiguous": S.UNKNOWN, "not_localized": (150, 150, 150)}
@@ -192,8 +193,7 @@ class LiveViewer:
 
     @property
     def url(self) -> str:
-        host = self.server.get_host()
-        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.server.get_port()}"
+        return server_url(self.server)
 
     def stop(self) -> None:
         self._stop.set()
