@@ -62,3 +62,30 @@ def test_wilson_interval():
     assert lo == 0.0 and 0.277 < hi < 0.278
     lo, hi = wilson_interval(5, 10)
     assert lo < 0.5 < hi and abs((0.5 - lo) - (hi - 0.5)) < 1e-12
+
+
+def test_methods_option_runs_a_subset_and_reuses_the_rest(quick):
+    labels = next((quick / "matches").glob("*-vista")) / "labels.npz"
+    stamp = labels.stat().st_mtime_ns
+    assert main(["experiment", "quick", "--out", str(quick), "--quiet", "--methods", "sos-match,vista"]) == 0
+    res = json.loads((quick / "results-quick.json").read_text())
+    assert set(res["conditions"]["highbay-1 nadir/nadir"]["methods"]) == {"vista", "sos-match"}
+    assert set(res["conditions"]["highbay-1, maps that do not overlap"]["methods"]) == {"vista"}
+    assert labels.stat().st_mtime_ns == stamp  # nothing searched again
+    assert main(["experiment", "quick", "--out", str(quick), "--quiet"]) == 0  # every method's tables back
+    res = json.loads((quick / "results-quick.json").read_text())
+    assert set(res["conditions"]["highbay-1 nadir/nadir"]["methods"]) == {"vista", "vista-size", "sos-match", "orb"}
+
+
+def test_methods_option_refuses_what_cannot_run(tmp_path):
+    from vista_core.experiments.model import ExperimentError
+    from vista_core.experiments.runner import run_experiment
+    with pytest.raises(ExperimentError, match="unknown method.*nonsense"):
+        run_experiment("quick", tmp_path, methods=("vista", "nonsense"))
+    with pytest.raises(ExperimentError, match="no condition of 'quick' runs vista-topk"):
+        run_experiment("quick", tmp_path, methods=("vista-topk",))
+    with pytest.raises(ExperimentError, match="no methods to choose"):
+        run_experiment("online-quick", tmp_path, methods=("vista",))
+    assert list(tmp_path.iterdir()) == []  # refused before anything is written
+    with pytest.raises(SystemExit):
+        main(["experiment", "quick", "--out", str(tmp_path), "--methods", " , "])

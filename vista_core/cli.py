@@ -219,10 +219,18 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _method_list(text: str) -> tuple[str, ...]:
+    methods = tuple(m.strip() for m in text.split(",") if m.strip())
+    if not methods:
+        raise argparse.ArgumentTypeError("give at least one method")
+    return methods
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     _announce(args, f"{args.name} -> {args.out}")
     from vista_core.experiments.runner import run_experiment
-    run_experiment(args.name, args.out, args.workers, args.quiet, seeds=args.seeds, cluster=args.cluster)
+    run_experiment(args.name, args.out, args.workers, args.quiet, seeds=args.seeds, cluster=args.cluster,
+                   methods=args.methods)
     print(f"wrote {args.out / f'results-{args.name}.md'} and {args.out / f'results-{args.name}.json'}")
     return 0
 
@@ -433,6 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--workers", type=int, default=0, help="processes (0 = all cores)")
     p.add_argument("--seeds", type=int, default=None, help="flight pairs per condition (default: the experiment's, 10)")
+    p.add_argument("--methods", type=_method_list, default=None, metavar="M,M,...",
+                   help="run only these methods, e.g. vista-topk,sos-match (default: every condition's own); "
+                        "a later run with more reuses what is done")
     p.add_argument("--quiet", action="store_true")
     add_cluster_argument(p)
     p.set_defaults(func=cmd_experiment)

@@ -20,15 +20,15 @@ def conditions(frames: int = HIGHBAY_FRAMES) -> tuple[Condition, ...]:
     nadir = Flight("highbay-1", "nadir", "lawnmower", frames=frames, coverage=COVERAGE)
     oblique = Flight("highbay-1", "oblique", "loop", frames=frames, coverage=COVERAGE)
     take = lambda f: replace(f, odom_frame="takeoff")  # noqa: E731
-    methods = ("vista", "vista-prefilter", "sos-match", "orb")
+    methods = ("vista", "vista-topk", "vista-prefilter", "sos-match", "orb")
     return (Condition("highbay-1 nadir/nadir", nadir, nadir, methods=methods),
             Condition("highbay-1 nadir/oblique", nadir, oblique, methods=methods),
             Condition("highbay-1 nadir/oblique, takeoff frames", take(nadir), take(oblique), methods=methods),
             # the same flights with the window grid on the (shared) odometry frame: windows coincide
             Condition("highbay-1 nadir/oblique, takeoff frames, grid on the frame", take(nadir), take(oblique),
-                      methods=("vista",), overrides=(("submaps", "grid_origin", "frame"),)),
+                      methods=("vista", "vista-topk"), overrides=(("submaps", "grid_origin", "frame"),)),
             Condition("highbay-1, maps that do not overlap", nadir, nadir,
-                      methods=("vista", "vista-prefilter", "sos-match"), overlapping=False))
+                      methods=("vista", "vista-topk", "vista-prefilter", "sos-match"), overlapping=False))
 
 
 EXPERIMENT = Experiment("highbay", conditions())

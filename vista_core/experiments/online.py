@@ -25,7 +25,8 @@ import numpy as np
 
 from vista_core.data.files import atomic_write_text
 from vista_core.evaluation.protocol import true_transform
-from vista_core.experiments.model import COVERAGE, FOREST_FRAMES, HIGHBAY_FRAMES, Condition, Experiment, Flight
+from vista_core.experiments.model import (ASSOCIATION_K, COVERAGE, FOREST_FRAMES, HIGHBAY_FRAMES, Condition,
+                                          Experiment, Flight)
 from vista_core.experiments.pooling import wilson_interval
 from vista_core.experiments.steps import log, run_dir, simulate_and_map
 from vista_core.localization.answer import localization_error, run_localize, succeeded
@@ -33,7 +34,8 @@ from vista_core.params import VistaParams
 from vista_core.runtime.parallel import parallel_map
 
 NOTE = ("B streamed at full speed against A's map (vista localize --online); updates every online.update_every "
-        "frames and at each group end")
+        "frames and at each group end; the full experiment searches descriptor-proposed associations "
+        f"(association.top_k = {ASSOCIATION_K}), the quick one all-to-all")
 # the online loop re-searches B's changed windows at every update: fewer updates than the default for the budget
 UPDATE_EVERY = 25
 
@@ -53,8 +55,11 @@ def _conditions(frames: int, forest_frames: int, coverage: float, overrides: tup
                       overrides=online))
 
 
-EXPERIMENT = Experiment("online", _conditions(HIGHBAY_FRAMES, FOREST_FRAMES, COVERAGE, ()), tables=(), note=NOTE,
-                        online=True)
+# descriptor-proposed associations: an update's search then takes seconds, not minutes, on 2 cores
+# (benchmarks/association_speed.json: 2.3 ms against 83 ms per submap pair and core, the same answers)
+EXPERIMENT = Experiment("online", _conditions(HIGHBAY_FRAMES, FOREST_FRAMES, COVERAGE,
+                                              (("association", "top_k", ASSOCIATION_K),)),
+                        tables=(), note=NOTE, online=True)
 # short flights over the hall's middle, small submaps, the indoor conditions only: for tests and a quick look
 QUICK = Experiment("online-quick", tuple(c for c in _conditions(40, 40, 0.3, (("submaps", "max_landmarks", 12),))
                                          if c.a.scene == "highbay-1"), seeds=2, tables=(), note=NOTE, online=True)
@@ -157,8 +162,11 @@ def first_overlap_frame(submaps_a, mu_b: np.ndarray, last_frame_b: np.ndarray, T
 
 
 def online_folder(out: Path, cond: Condition, k: int) -> Path:
-    """DIR/online/COND-sK-uN: flight pair k of ``cond`` streamed with an update every N frames."""
-    return out / "online" / f"{cond.slug}-s{k}-u{cond.params().online.update_every}"
+    """DIR/online/COND-sK-uN[-kM]: flight pair k of ``cond`` streamed with an update every N frames (and M
+    descriptor-proposed associations per landmark, when not all-to-all)."""
+    params = cond.params()
+    top_k = f"-k{params.association.top_k}" if params.association.proposes else ""
+    return out / "online" / f"{cond.slug}-s{k}-u{params.online.update_every}{top_k}"
 
 
 def _stream(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executor=None) -> Path:

@@ -33,11 +33,12 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from vista_core.data.files import atomic_write_text
 from vista_core.experiments.online import run_online_experiment
-from vista_core.experiments.model import METHOD_LABELS, Condition, Experiment, ExperimentError, Flight
+from vista_core.experiments.model import METHOD_LABELS, METHODS, Condition, Experiment, ExperimentError, Flight
 from vista_core.experiments.pooling import evaluate_fleet, pool_method
 from vista_core.experiments.registry import EXPERIMENTS, experiment
 from vista_core.experiments.steps import (DaskSteps, log, match, match_folder, match_search, orb, orb_folder, prompt_of,
@@ -52,15 +53,18 @@ __all__ = ["EXPERIMENTS", "Experiment", "ExperimentError", "run_experiment"]
 
 
 def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: bool = False,
-                   seeds: int | None = None, cluster=None) -> dict:
+                   seeds: int | None = None, cluster=None, methods: tuple[str, ...] | None = None) -> dict:
     """Run experiment ``name`` into ``out`` (resuming what is there); returns results.json's content.
+
+    ``methods``: run only these of each condition's methods (conditions left with none are skipped); the
+    results then hold only them, and a later run with more methods reuses every folder already made.
 
     ``cluster`` (a spec such as "local:2" or "tcp://HOST:PORT", or an open executor): the steps run
     as Dask tasks there (simulate -> map per flight, localise and evaluate after each search) and
     every search's submap pairs in batches over its workers; DIR must then be a folder every
     worker can reach. None (or "local"): as before, processes and threads of this machine.
     """
-    exp = experiment(name)
+    exp = _only_methods(experiment(name), methods)
     n_seeds = exp.seeds if seeds is None else int(seeds)
     if n_seeds < 1:
         raise ExperimentError("an experiment needs at least one flight pair (--seeds)")
@@ -78,6 +82,25 @@ def run_experiment(name: str, out: str | os.PathLike, workers: int = 0, quiet: b
         finally:
             if steps is not None:
                 steps.close()
+
+
+def _only_methods(exp: Experiment, methods: tuple[str, ...] | None) -> Experiment:
+    """``exp`` with each condition's methods cut to ``methods`` (None: all of them)."""
+    if methods is None:
+        return exp
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown:
+        raise ExperimentError(f"unknown method(s) {', '.join(unknown)} (known: {', '.join(METHODS)})")
+    if exp.online or exp.fleets:
+        raise ExperimentError(f"experiment {exp.name!r} has no methods to choose from (--methods is for the "
+                              "conditions of highbay, seasons, ablation, quick, all)")
+    conditions = tuple(replace(c, methods=tuple(m for m in c.methods if m in methods)) for c in exp.conditions)
+    conditions = tuple(c for c in conditions if c.methods)
+    if not conditions:
+        offered = sorted({m for c in exp.conditions for m in c.methods})
+        raise ExperimentError(f"no condition of {exp.name!r} runs {', '.join(methods)} (its methods: "
+                              f"{', '.join(offered)})")
+    return replace(exp, conditions=conditions)
 
 
 def _run_conditions(exp: Experiment, n_seeds: int, out: Path, workers: int, quiet: bool,

@@ -28,7 +28,7 @@ def season(a: str, b: str, frames: int = FOREST_FRAMES) -> Condition:
     """Forest season ``a`` against season ``b``, every method."""
     return Condition(f"{a} vs {b}", Flight("forest", "nadir", "lawnmower", a, frames=frames, coverage=COVERAGE),
                      Flight("forest", "nadir", "lawnmower", b, frames=frames, coverage=COVERAGE), "forest",
-                     ("vista", "vista-size", "vista-prefilter", "id-order", "sos-match", "orb"))
+                     ("vista", "vista-topk", "vista-size", "vista-prefilter", "id-order", "sos-match", "orb"))
 
 
 EXPERIMENT = Experiment("seasons", tuple(season(a, b) for a, b in SEASON_PAIRS)
@@ -37,4 +37,5 @@ EXPERIMENT = Experiment("seasons", tuple(season(a, b) for a, b in SEASON_PAIRS)
                                             coverage=COVERAGE),
                                      Flight("forest", "nadir", "lawnmower", "summer-2", frames=FOREST_FRAMES,
                                             coverage=COVERAGE),
-                                     "forest", ("vista", "vista-prefilter", "sos-match"), overlapping=False),))
+                                     "forest", ("vista", "vista-topk", "vista-prefilter", "sos-match"),
+                                     overlapping=False),))
