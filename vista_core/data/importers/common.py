@@ -20,7 +20,7 @@ from typing import Iterator
 import numpy as np
 
 from vista_core.data.files import atomic_directory
-from vista_core.data.geometry import make_pose, matrix_to_quat, quat_to_matrix
+from vista_core.data.geometry import interpolate_poses as geometry_interpolate
 from vista_core.data.sequence import (MAX_FRAMES, MAX_TIMESTAMP_S, MAX_TRAJECTORY_BYTES, MAX_TRAJECTORY_LINES,
                                       Camera, DatasetError, format_tum, image_header, load_sequence, read_camera,
                                       read_text_file, read_tum, shown_path, write_camera)
@@ -137,19 +137,6 @@ def read_trajectory(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 # ----------------------------------------------------------------------------- poses
 
-def slerp(q0: np.ndarray, q1: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """Spherical interpolation of unit quaternions (N, 4) at fractions ``alpha`` (N,)."""
-    q1 = np.where((np.sum(q0 * q1, axis=1) < 0)[:, None], -q1, q1)
-    dot = np.clip(np.sum(q0 * q1, axis=1), -1.0, 1.0)
-    theta = np.arccos(dot)
-    small = theta < 1e-6
-    s = np.sin(np.where(small, 1.0, theta))
-    w0 = np.where(small, 1 - alpha, np.sin((1 - alpha) * theta) / s)
-    w1 = np.where(small, alpha, np.sin(alpha * theta) / s)
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
 @dataclass(frozen=True)
 class Interpolated:
     poses: np.ndarray      # (K, 4, 4) at the kept query times
@@ -158,12 +145,10 @@ class Interpolated:
     in_gap: int            # query times between two poses further apart than max_gap
 
 
-def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, query: np.ndarray, max_gap: float,
-                      quats: np.ndarray | None = None) -> Interpolated:
-    """Poses at ``query`` times: slerp of the rotation, linear translation, between the two
-    trajectory poses around each time; times outside the trajectory or in a gap longer
-    than ``max_gap`` seconds get none. ``stamps`` must increase strictly; ``quats`` are the
-    poses' rotations as (qx, qy, qz, qw) when already known."""
+def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, query: np.ndarray, max_gap: float) -> Interpolated:
+    """Poses at ``query`` times, interpolated as ``geometry.interpolate_poses`` does between the two
+    trajectory poses around each time; times outside the trajectory or in a gap longer than
+    ``max_gap`` seconds get none. ``stamps`` must increase strictly."""
     query = np.asarray(query, dtype=float)
     n = len(stamps)
     inside = (query >= stamps[0]) & (query <= stamps[-1])
@@ -175,12 +160,8 @@ def interpolate_poses(stamps: np.ndarray, poses: np.ndarray, query: np.ndarray, 
     exact = np.isclose(query, t0, rtol=0, atol=1e-9) | np.isclose(query, t1, rtol=0, atol=1e-9)
     gap_ok = ((t1 - t0) <= max_gap) | exact
     kept = inside & gap_ok
-    i, q = i[kept], query[kept]
-    alpha = np.clip((q - stamps[i]) / (stamps[i + 1] - stamps[i]), 0.0, 1.0)
-    quats = matrix_to_quat(poses[:, :3, :3]) if quats is None else quats
-    rot = quat_to_matrix(slerp(quats[i], quats[i + 1], alpha))
-    trans = (1 - alpha)[:, None] * poses[i, :3, 3] + alpha[:, None] * poses[i + 1, :3, 3]
-    return Interpolated(make_pose(rot, trans), kept, int((~inside).sum()), int((inside & ~gap_ok).sum()))
+    return Interpolated(geometry_interpolate(stamps, poses, query[kept]), kept, int((~inside).sum()),
+                        int((inside & ~gap_ok).sum()))
 
 
 def nearest(sorted_values: np.ndarray, query: np.ndarray) -> np.ndarray:

@@ -6,7 +6,7 @@ radial-tangential``, ``distortion_coefficients: [k1, k2, p1, p2]``, ``resolution
 ``T_BS``: the camera in the body frame) and a body trajectory: ``--trajectory`` (a TUM file,
 seconds, e.g. from the user's VIO) or ``mav0/state_groundtruth_estimate0/data.csv``
 (nanoseconds, position, then quaternion w x y z). Camera poses are T_world_body(t) · T_BS at
-the image timestamps (slerp + linear between the body poses).
+the image timestamps (geodesic rotation + linear position between the body poses).
 """
 
 from __future__ import annotations

@@ -186,7 +186,7 @@ def _import(args: argparse.Namespace, bag: Path, reader, start: float) -> Import
             if not stamp > previous:
                 report.drop("stamp_not_after_previous")
                 continue
-            interp = interpolate_poses(t_pose, poses, np.array([stamp]), args.max_gap, quats=Q)
+            interp = interpolate_poses(t_pose, poses, np.array([stamp]), args.max_gap)
             if not interp.kept[0]:
                 report.drop("outside_trajectory" if interp.outside else "in_trajectory_gap")
                 continue
