@@ -21,6 +21,8 @@ from pathlib import Path
 import _common  # noqa: F401  (this checkout first on sys.path)
 from _common import ROOT, machine, write_json
 
+import numpy as np
+
 from vista_core.experiments.online import run_online_experiment
 from vista_core.experiments.registry import EXPERIMENTS
 from vista_core.runtime.parallel import worker_count
@@ -38,10 +40,13 @@ def main() -> None:
     ap.add_argument("--only", action="append", default=None, help="only the condition of this name (repeatable)")
     ap.add_argument("--update-every", type=int, default=None,
                     help="online.update_every for every condition (default: the experiment's)")
+    ap.add_argument("--confirm-updates", type=int, default=None,
+                    help="online.confirm_updates for every condition (default: the parameter's, 2; 1: report at once)")
     ap.add_argument("--workers", type=int, default=0)
     args = ap.parse_args()
     exp = EXPERIMENTS["online-quick" if args.quick else "online"]
-    cadence = f"_u{args.update_every}" if args.update_every is not None else ""
+    cadence = (f"_u{args.update_every}" if args.update_every is not None else "") \
+        + (f"_c{args.confirm_updates}" if args.confirm_updates is not None else "")
     out = args.out or ROOT / "benchmarks" / "results" / f"online{'_quick' if args.quick else ''}{cadence}.json"
     if args.only:
         unknown = set(args.only) - {c.name for c in exp.conditions}
@@ -52,19 +57,32 @@ def main() -> None:
         exp = replace(exp, conditions=tuple(replace(c, overrides=c.overrides + (("online", "update_every",
                                                                                    args.update_every),))
                                             for c in exp.conditions))
+    if args.confirm_updates is not None:
+        exp = replace(exp, conditions=tuple(replace(c, overrides=c.overrides + (("online", "confirm_updates",
+                                                                                   args.confirm_updates),))
+                                            for c in exp.conditions))
     seeds = args.seeds or exp.seeds
     t0 = time.perf_counter()
     res = run_online_experiment(exp, seeds, args.data, worker_count(args.workers), quiet=False)
     summary = {}
     for name, c in res["conditions"].items():
         summary[name] = {k: v for k, v in c.items() if k != "per_pair"}
+        # the frame rate the loop keeps up with: frames over processing seconds
+        summary[name]["keeps_up_with_fps_median"] = round(float(np.median([r["frames"] / r["wall_s"]
+                                                                           for r in c["per_pair"]])), 2)
+        summary[name]["frame_rate_fps"] = round(float(np.median([(r["frames"] - 1) / r["flight_s"]
+                                                                 for r in c["per_pair"]])), 2)
         summary[name]["targets_met"] = {
             "false_localized": c["false_localized"] == 0,
             "latency_median": c["latency_median_s"] is not None and c["latency_median_s"] <= 2.0,
-            "real_time_factor": c["real_time_factor_median"] is not None and c["real_time_factor_median"] >= 1.0}
+            "real_time_factor": c["real_time_factor_median"] is not None and c["real_time_factor_median"] >= 1.0,
+            "fix_within_quarter_after_overlap": None if not c["overlapping"]
+            else c["fix_within_quarter_after_overlap"] == c["flight_pairs"]}
     command = "python benchmarks/online.py" + (" --quick" if args.quick else "") + f" --seeds {seeds}" \
         + "".join(f" --only '{name}'" for name in args.only or ()) \
-        + (f" --update-every {args.update_every}" if args.update_every is not None else "")
+        + (f" --update-every {args.update_every}" if args.update_every is not None else "") \
+        + (f" --confirm-updates {args.confirm_updates}" if args.confirm_updates is not None else "") \
+        + (f" --data {args.data}" if args.data != ROOT / "data" / "online-bench" else "")
     write_json(out, {"experiment": exp.name, "seeds": seeds, "command": command, "targets": TARGETS,
                           "machine": machine(), "wall_s": round(time.perf_counter() - t0, 1),
                           "conditions": summary, "per_pair": {n: c["per_pair"] for n, c in res["conditions"].items()}})

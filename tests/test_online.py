@@ -212,8 +212,9 @@ def test_the_command_writes_loc_json_run_and_match(online_pair, viewer_runs, tmp
     assert lines[0].startswith("[localize]") and lines[-1].startswith(f"wrote {loc / 'loc.json'}")
     events = _read_events(loc)
     assert events[-1]["final"] and load_localization(loc)["status"] == events[-1]["status"]
-    changes = sum(1 for a, b in zip([None] + [e["status"] for e in events], [e["status"] for e in events]) if a != b)
-    assert len(lines) - 2 == changes + (events[-2]["status"] == events[-1]["status"])  # one line per change, the final
+    said = [(e["status"], e["awaiting_confirmation"]) for e in events]
+    changes = sum(1 for a, b in zip([None] + said, said) if a != b)
+    assert len(lines) - 2 == changes + (said[-2] == said[-1])  # one line per change (or confirmation), the final
     run = load_run(loc / "run")
     assert run.info["online"] == {"frames_done": 20, "complete": True} and len(run.map) == events[-1]["landmarks_b"]
     assert (loc / "match" / "pairs.npz").exists()
@@ -267,3 +268,42 @@ def test_first_overlap_is_when_b_fills_one_of_a_s_windows():
     assert first_overlap_frame(sa, mu_b, last, T, 3) == 50
     assert first_overlap_frame(sa, mu_b, last, T, 4) is None
     assert first_overlap_frame(sa, mu_b[:2], last[:2], T, 3) is None
+
+
+def test_an_answer_is_reported_once_consecutive_updates_agree():
+    from vista_core.localization.online import confirmed
+    from vista_core.params import LocalizationParams
+    prm = LocalizationParams()
+    empty = np.zeros((0, 2), np.int64)
+
+    def answer(status, yaw_deg=0.0, x=0.0):
+        c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+        T = np.array([[c, -s, 0, x], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]) if status == "localized" else None
+        return localize_result(status, T, empty)
+
+    def localize_result(status, T, pairs):
+        from vista_core.localization.answer import Localization
+        return Localization(status, T, 0.5, 30.0, 0.0, pairs, pairs, 1)
+
+    mu_b = np.array([[10.0, 0, 0], [12.0, 2, 0]])
+    loc, none = answer("localized"), answer("not_localized")
+    assert confirmed([none], mu_b, 2, prm) and confirmed([loc], mu_b, 1, prm)
+    assert not confirmed([loc], mu_b, 2, prm)                    # the first answer waits for the next update
+    assert not confirmed([none, loc], mu_b, 2, prm)
+    assert confirmed([none, loc, answer("localized", 1.0, 0.1)], mu_b, 2, prm)  # agrees: reported
+    assert not confirmed([loc, answer("localized", 10.0)], mu_b, 2, prm)        # yaw 10 deg apart
+    # 3 deg of yaw moves B's centroid (11 m away) by 0.58 m: beyond the 0.5 m tolerance
+    assert not confirmed([loc, answer("localized", 3.0)], mu_b, 2, prm)
+    assert confirmed([answer("localized", 1.0), loc, loc], mu_b, 3, prm)       # 1 deg: 0.19 m, agrees
+    assert confirmed([loc, loc, loc], mu_b, 3, prm) and not confirmed([none, loc, loc], mu_b, 3, prm)
+
+
+def test_the_stream_reports_only_confirmed_answers(online_pair, online_result):
+    _, _, _, _, params = online_pair
+    res, _ = online_result
+    assert params.online.confirm_updates == 2
+    for prev, e in zip([None] + res.events[:-1], res.events):
+        if e.status == "localized" and not e.final:
+            assert prev is not None and (prev.status == "localized" or prev.awaiting_confirmation)
+        if e.awaiting_confirmation:
+            assert e.status == "not_localized" and e.T_ab is None and not e.final

@@ -337,6 +337,10 @@ class OnlineParams(ParamSection):
     section: ClassVar[str] = "online"
     update_every: int = param(10, "", "frames", "re-decide after this many frames (with the tracks ended by then); "
                                                 "also at the end of every tracker group of g frames", 1, 10**6)
+    confirm_updates: int = param(2, "", "updates", "report localized only once this many updates in a row have "
+                                                   "localised in agreement (localization's yaw and translation "
+                                                   "tolerances); 1: at once, as vista localize; the end of the "
+                                                   "stream always reports the offline answer", 1, 100)
 
 
 @dataclass(frozen=True)

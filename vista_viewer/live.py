@@ -59,7 +59,8 @@ def live_scene(ol: OnlineLocalizer, event: Event, points_a: np.ndarray) -> LiveS
         used = np.unique([j for _, j in event.supporting_pairs]).astype(np.int64)
         support = placed[used].reshape(-1, 2, 3) if len(used) else empty
     where = "moved by T_AB" if event.T_ab is not None else "beside map A (not localised)"
-    answer = f"**{event.status}** · confidence {event.confidence:.2f} · support {event.support:.0f} from " \
+    status = f"{event.status} (awaiting confirmation)" if event.awaiting_confirmation else event.status
+    answer = f"**{status}** · confidence {event.confidence:.2f} · support {event.support:.0f} from " \
              f"{len(event.supporting_pairs)} submap pairs"
     if event.T_ab is not None:
         yaw = float(np.degrees(np.arctan2(event.T_ab[1][0], event.T_ab[0][0])))

@@ -35,7 +35,8 @@ from vista_core.runtime.parallel import parallel_map
 
 NOTE = ("B streamed at full speed against A's map (vista localize --online); updates every online.update_every "
         "frames and at each group end; the full experiment searches descriptor-proposed associations "
-        f"(association.top_k = {ASSOCIATION_K}), the quick one all-to-all")
+        f"(association.top_k = {ASSOCIATION_K}), the quick one all-to-all; an answer is reported once "
+        "online.confirm_updates updates in a row agree")
 # the online loop re-searches B's changed windows at every update: fewer updates than the default for the budget
 UPDATE_EVERY = 25
 
@@ -162,11 +163,13 @@ def first_overlap_frame(submaps_a, mu_b: np.ndarray, last_frame_b: np.ndarray, T
 
 
 def online_folder(out: Path, cond: Condition, k: int) -> Path:
-    """DIR/online/COND-sK-uN[-kM]: flight pair k of ``cond`` streamed with an update every N frames (and M
-    descriptor-proposed associations per landmark, when not all-to-all)."""
+    """DIR/online/COND-sK-uN[-kM][-cC]: flight pair k of ``cond`` streamed with an update every N frames (M
+    descriptor-proposed associations per landmark, when not all-to-all; C updates to confirm an answer, when
+    not 1)."""
     params = cond.params()
     top_k = f"-k{params.association.top_k}" if params.association.proposes else ""
-    return out / "online" / f"{cond.slug}-s{k}-u{params.online.update_every}{top_k}"
+    confirm = f"-c{params.online.confirm_updates}" if params.online.confirm_updates != 1 else ""
+    return out / "online" / f"{cond.slug}-s{k}-u{params.online.update_every}{top_k}{confirm}"
 
 
 def _stream(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executor=None) -> Path:

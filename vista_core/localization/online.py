@@ -17,6 +17,12 @@ offline stages themselves, driven incrementally:
   ``submaps.grid_origin: frame`` the windows stay where they are as B grows; with ``extent`` they move
   whenever B's lowest x or y does, and more pairs run again;
 * the answer is ``localization.answer.localize``, the rule of ``vista localize``.
+* an answer is reported as ``localized`` only once ``online.confirm_updates`` updates in a row (2 by
+  default) have localised and agree (``answer.agreement``: yaw and B's centroid within the localisation
+  tolerances); until then the event says ``not_localized``, ``awaiting_confirmation``. On the benchmark's
+  flights the rule's first answer, from a young map B barely above the support limits, was sometimes the
+  right place tilted by 3-4 degrees; the next update's was right (docs/RESULTS.md, online localisation).
+  The end of the stream reports the offline answer, confirmed or not.
 
 An ``Event`` per update: frame, stream timestamp, wall time, status, T_AB, confidence, support, the
 supporting pairs, landmarks and submaps of B so far, pairs searched so far and in this update, and the
@@ -36,7 +42,7 @@ is that of the ended tracks, so a landmark near the gate may come and go.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +51,7 @@ from vista_core.data.sequence import Camera
 from vista_core.errors import VistaError
 from vista_core.frontend import tracks as tracks_mod
 from vista_core.frontend.tracker import FrameDetector, Tracker
-from vista_core.localization.answer import STATUSES, Localization, localize
+from vista_core.localization.answer import STATUSES, Localization, agreement, localize
 from vista_core.mapping import landmark_map
 from vista_core.mapping.runs import Run, landmarks_of
 from vista_core.mapping.triangulation import ImageTiming, Solved, calibrate, solve_tracks
@@ -80,6 +86,7 @@ class Event:
     pairs_cached: int           # pairs of this update taken from the cache
     latency_s: float            # from the frame's arrival (push) to this event
     final: bool = False         # made by finish(): every track solved
+    awaiting_confirmation: bool = False  # the rule localised, but not yet in online.confirm_updates updates in a row
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -111,6 +118,18 @@ def status_timeline(events: list[Event], frames: int) -> np.ndarray:
         if e.frame < frames:
             out[e.frame:] = STATUSES.index(e.status)
     return out
+
+
+def confirmed(answers: list[Localization], mu_b: np.ndarray, n: int, prm) -> bool:
+    """Whether the latest of ``answers`` (one per update, oldest first) may be reported: it is not localized,
+    or the last ``n`` answers are all localized with transforms that agree (``answer.agreement`` about
+    the centroid of map B's landmarks ``mu_b``, under the localization section ``prm``)."""
+    recent = answers[-n:]
+    if not recent or recent[-1].status != "localized" or n == 1:
+        return True
+    if len(recent) < n or any(a.status != "localized" for a in recent):
+        return False
+    return bool(agreement(np.stack([a.T_ab for a in recent]), mu_b.mean(axis=0), prm).all())
 
 
 def _not_localized() -> Localization:
@@ -177,6 +196,7 @@ class OnlineLocalizer:
         self._solved_ids: list[np.ndarray] = []
         self._done_ids = np.zeros(0, np.int64)
         self._pairs_searched = 0
+        self._answers: list[Localization] = []  # every update's answer under the offline rule
         self._last: tuple | None = None  # (tracks, map, stats, search, localization) of the last update
         self.events: list[Event] = []
         self.timing = {"tracking_s": 0.0, "triangulation_s": 0.0, "map_s": 0.0, "search_s": 0.0, "localize_s": 0.0,
@@ -287,6 +307,11 @@ class OnlineLocalizer:
         loc = localize(found, self.reference.map.mu, lm.mu, self.reference.map.cov, lm.cov, self.params) \
             if found is not None else _not_localized()
         self.timing["localize_s"] += time.perf_counter() - t0
+        self._answers.append(loc)
+        unconfirmed = not final and not confirmed(self._answers, lm.mu, self.params.online.confirm_updates,
+                                                  self.params.localization)
+        if unconfirmed:  # not reported yet: the answer must hold over the next update(s) first
+            loc = replace(loc, status="not_localized", T_ab=None, candidate_T_ab=loc.T_ab)
         self.timing["updates"] += 1
         self._pairs_searched += ran
         self._last = (ended, lm, stats, found, loc)
@@ -295,7 +320,7 @@ class OnlineLocalizer:
                       None if loc.T_ab is None else [[float(x) for x in row] for row in loc.T_ab],
                       float(loc.confidence), float(loc.support), loc.supporting_pairs.astype(int).tolist(), len(lm),
                       0 if found is None else len(found.submaps_b), self._pairs_searched, ran, cached,
-                      time.time() - arrived, final)
+                      time.time() - arrived, final, unconfirmed)
         self.events.append(event)
         return event
 

@@ -69,7 +69,8 @@ def event_line(e: Event) -> str:
     if e.T_ab is not None:
         yaw = float(np.degrees(np.arctan2(e.T_ab[1][0], e.T_ab[0][0])))
         where = f", yaw {yaw:.1f}°, t = ({e.T_ab[0][3]:.2f}, {e.T_ab[1][3]:.2f}, {e.T_ab[2][3]:.2f}) m"
-    return (f"frame {e.frame} (t = {e.timestamp:.2f} s): {e.status} (confidence {e.confidence:.2f}, support "
+    status = f"{e.status}, awaiting confirmation" if e.awaiting_confirmation else e.status
+    return (f"frame {e.frame} (t = {e.timestamp:.2f} s): {status} (confidence {e.confidence:.2f}, support "
             f"{e.support:.0f} from {len(e.supporting_pairs)} submap pairs){where}; {e.landmarks_b} landmarks in B, "
             f"{e.pairs_searched} pairs searched{' [final]' if e.final else ''}")
 
@@ -125,8 +126,8 @@ def run_online(reference: str | os.PathLike, sequence: str | os.PathLike, out: s
                     log.write(json.dumps(e.to_json()) + "\n")
                     log.flush()
                     os.fsync(log.fileno())
-                    if e.status != status or e.final:
-                        status = e.status
+                    if (e.status, e.awaiting_confirmation) != status or e.final:
+                        status = (e.status, e.awaiting_confirmation)
                         if say is not None:
                             say(event_line(e))
 
