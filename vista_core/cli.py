@@ -132,6 +132,12 @@ def cmd_map(args: argparse.Namespace) -> int:
                   f"± {1000 * timing['readout_sigma_s']:.1f} ms")
         elif timing.get("readout_s"):
             print(f"rolling-shutter readout {1000 * timing['readout_s']:.1f} ms (camera.json)")
+        centre = tri.get("camera_centre") or {}
+        if centre.get("mode") == "estimate":
+            print("camera centre against the poses' (estimated from the tracks' residuals, camera x y z): offset "
+                  + " ".join(f"{1000 * v:.1f}" for v in centre["offset_m"]) + " ± "
+                  + " ".join(f"{1000 * v:.1f}" for v in centre["offset_sigma_m"]) + " mm, carried as "
+                  + " ".join(f"{1000 * v:.1f}" for v in centre["uncertainty_m"]) + " mm")
     return 0
 
 

@@ -14,6 +14,13 @@ and per track σ² = (SSR + ν_0 σ_seq²) / (2n - 3 + ν_0), each at least σ_p
 the centroid's scatter, not the pose error or the centroid's bias, so the data may only raise σ. The solution does not depend on σ
 (isotropic noise, fixed cameras); the covariance scales with σ², and the chi-square gate
 tests a track's residuals against σ_seq.
+
+Errors shared by a whole track do not show in its residuals, and the data may only widen what
+they leave: an estimated image timing (``image_timing: estimate``) and an estimated camera
+centre (``camera_centre: estimate``, the optical centre's offset from the poses' in the camera
+frame, searched like the timing on the longest tracks) each carry their uncertainty into every
+landmark's covariance (J Jᵀ σ², J from the track re-solved at ± σ). The centre is not moved:
+its uncertainty per axis is the estimated offset and the estimate's standard error together.
 """
 
 from __future__ import annotations
@@ -48,6 +55,9 @@ class TriangulationResult:
     timing: "ImageTiming | None" = None   # the images' time offset and readout used (None: read at the timestamps)
     timing_mode: str = "camera"
     timing_search: dict = field(default_factory=dict)  # per sweep (value s, median mean squared residual px²)
+    centre: "CameraCentre | None" = None  # the camera centre's offset and uncertainty carried (None: at the poses')
+    centre_mode: str = "pose"
+    centre_search: dict = field(default_factory=dict)  # per axis (offset m, median mean squared residual px²)
 
     def counts(self) -> dict[str, int]:
         return {name: int((self.status == k).sum()) for k, name in enumerate(REASONS)}
@@ -67,7 +77,14 @@ class TriangulationResult:
                 "noise_model": self.noise_model, "sequence_pixel_sigma": round(float(self.sequence_sigma), 4),
                 "kept_pixel_sigma": quantiles(self.pixel_sigma[ok]),
                 "kept_parallax_deg": quantiles(self.parallax[ok]),
-                "image_timing": self.timing_summary()}
+                "image_timing": self.timing_summary(), "camera_centre": self.centre_summary()}
+
+    def centre_summary(self) -> dict:
+        c = self.centre or CameraCentre()
+        return {"mode": self.centre_mode, "offset_m": [round(v, 5) for v in c.offset_m],
+                "offset_sigma_m": [round(v, 5) for v in c.sigma_m],
+                "uncertainty_m": [round(float(v), 5) for v in c.uncertainty_m],
+                "search": {k: [[round(a, 5), round(b, 4)] for a, b in v] for k, v in self.centre_search.items()}}
 
     def timing_summary(self) -> dict:
         t = self.timing or ImageTiming()
@@ -218,15 +235,27 @@ TIMING_BOOTSTRAP = 200
 TIMING_SWEEPS = 6
 
 
-def _residual_scores(tracks, poses, camera, timestamps, timings: list[ImageTiming], rows, prm,
-                     workers: int = 0) -> np.ndarray:
-    """(candidates, tracks): each row track's mean squared reprojection residual (px²) under each timing."""
+def _job_scores(jobs: list, candidates: int, poses, camera, prm, workers: int = 0) -> np.ndarray:
+    """(candidates, tracks): each job's mean squared reprojection residual (px²), the jobs candidate by candidate."""
     gate_free = dataclass_replace(prm, min_parallax=0.0, noise_model="fixed")
-    jobs = [job for timing in timings for job in track_jobs(tracks, poses, camera, timestamps, timing, rows)]
     out = parallel_map(_work, jobs, (poses, camera.K, gate_free), workers, min_jobs=200, chunksize=64)
     chi2 = np.array([r[3] for r in out], float)
     dof = np.array([max(2 * len(j[0]) - 3, 1) for j in jobs], float)
-    return (chi2 * prm.pixel_sigma ** 2 / dof).reshape(len(timings), len(rows))
+    return (chi2 * prm.pixel_sigma ** 2 / dof).reshape(candidates, -1)
+
+
+def _residual_scores(tracks, poses, camera, timestamps, timings: list[ImageTiming], rows, prm,
+                     workers: int = 0) -> np.ndarray:
+    """(candidates, tracks): each row track's mean squared reprojection residual (px²) under each timing."""
+    jobs = [job for timing in timings for job in track_jobs(tracks, poses, camera, timestamps, timing, rows)]
+    return _job_scores(jobs, len(timings), poses, camera, prm, workers)
+
+
+def _fitting_rows(tracks, prm: MappingParams) -> np.ndarray:
+    """The tracks a calibration search fits: the TIMING_TRACKS longest with at least max(n_min, 5) detections."""
+    lengths = tracks.lengths
+    eligible = np.flatnonzero(lengths >= max(prm.min_detections, 5))
+    return eligible[np.argsort(-lengths[eligible], kind="stable")][:TIMING_TRACKS]
 
 
 def _bagged_minimum(values: np.ndarray, scores: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -251,9 +280,7 @@ def estimate_timing(tracks, poses: np.ndarray, camera: Camera, timestamps: np.nd
     for both."""
     dt = np.diff(np.asarray(timestamps, float))
     dt = dt[dt > 0]
-    lengths = tracks.lengths
-    eligible = np.flatnonzero(lengths >= max(prm.min_detections, 5))
-    rows = eligible[np.argsort(-lengths[eligible], kind="stable")][:TIMING_TRACKS]
+    rows = _fitting_rows(tracks, prm)
     if len(dt) == 0 or len(rows) == 0:
         return ImageTiming(), {}
     frame_s = float(np.median(dt))
@@ -288,27 +315,139 @@ def estimate_timing(tracks, poses: np.ndarray, camera: Camera, timestamps: np.nd
     return ImageTiming(value["offset"], value["readout"], sigma["offset"], sigma["readout"], centre), searches
 
 
+def _perturbed_covariance(n_tracks: int, rows: np.ndarray, perturbations: list[tuple[list, list, float]], poses,
+                          camera: Camera, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(T, 3, 3): Σ_k J_k J_kᵀ over perturbations k, each (the rows' jobs at -σ_k, at +σ_k, scale) with
+    J_k = (x₊ - x₋) · scale from the rows re-solved (no parallax gate) both ways."""
+    out = np.zeros((n_tracks, 3, 3))
+    gate_free = dataclass_replace(prm, min_parallax=0.0)
+    for minus, plus, scale in perturbations:
+        ends = [np.array([x[1] for x in parallel_map(_work, jobs, (poses, camera.K, gate_free), workers, min_jobs=200,
+                                                     chunksize=32)], float).reshape(-1, 3) for jobs in (minus, plus)]
+        step = (ends[1] - ends[0]) * scale
+        step = np.where(np.isfinite(step), step, 0.0)
+        out[rows] += np.einsum("ni,nj->nij", step, step)
+    return out
+
+
 def timing_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray, timing: ImageTiming,
                       solved: np.ndarray, prm: MappingParams, workers: int = 0) -> np.ndarray:
     """(T, 3, 3): what the estimated timing's own uncertainty adds to each solved track's covariance,
     Σ_k J_k J_kᵀ σ_k² over offset and readout, J_k from the track re-solved at the estimate ± σ_k."""
-    out = np.zeros((len(tracks), 3, 3))
     rows = np.flatnonzero(solved)
-    gate_free = dataclass_replace(prm, min_parallax=0.0)
+    perturbations = []
     for name, sigma in (("offset", timing.offset_sigma_s), ("readout", timing.readout_sigma_s)):
         if sigma <= 0 or len(rows) == 0:
             continue
-        ends, values = [], []
-        for sign in (-1.0, 1.0):
-            moved = timing.moved(**{name: sign * sigma})
-            values.append(moved.offset_s if name == "offset" else moved.readout_s)
-            res = parallel_map(_work, track_jobs(tracks, poses, camera, timestamps, moved, rows),
-                               (poses, camera.K, gate_free), workers, min_jobs=200, chunksize=32)
-            ends.append(np.array([x[1] for x in res], float).reshape(-1, 3))
-        step = (ends[1] - ends[0]) * (sigma / max(values[1] - values[0], 1e-12))
-        step = np.where(np.isfinite(step), step, 0.0)
-        out[rows] += np.einsum("ni,nj->nij", step, step)
+        moved = [timing.moved(**{name: sign * sigma}) for sign in (-1.0, 1.0)]
+        values = [m.offset_s if name == "offset" else m.readout_s for m in moved]
+        perturbations.append((*[track_jobs(tracks, poses, camera, timestamps, m, rows) for m in moved],
+                              sigma / max(values[1] - values[0], 1e-12)))
+    return _perturbed_covariance(len(tracks), rows, perturbations, poses, camera, prm, workers)
+
+
+# the camera-centre search, per camera axis: offsets within half the fitted tracks' median baseline (beyond it the
+# tracks' geometry is another one), so that the bagged spread is the data's and not the grid's
+CENTRE_GRID = np.linspace(-0.5, 0.5, 17)
+CENTRE_AXES = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class CameraCentre:
+    """The camera's optical centre against its pose's, in the camera frame (m): the offset under which the
+    tracks reproject best and that estimate's standard error, per axis. The triangulation keeps the poses'
+    centres and carries ``uncertainty_m`` = sqrt(offset² + σ²) per axis into the covariances."""
+
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sigma_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def uncertainty_m(self) -> np.ndarray:
+        return np.hypot(np.asarray(self.offset_m, float), np.asarray(self.sigma_m, float))
+
+
+def shifted_poses(poses: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Camera-to-frame poses (..., 4, 4) with their centres moved by ``offset`` (3,), given in the camera frame."""
+    out = np.array(poses, float)
+    out[..., :3, 3] += out[..., :3, :3] @ np.asarray(offset, float)
     return out
+
+
+def _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) -> list:
+    """``track_jobs`` with every job's own poses spelled out (the frames' poses where the timing is exact)."""
+    return [(f, uv, poses[f] if own is None else own)
+            for f, uv, own in track_jobs(tracks, poses, camera, timestamps, timing, rows)]
+
+
+def _moved_jobs(jobs: list, offset: np.ndarray) -> list:
+    return [(f, uv, shifted_poses(own, offset)) for f, uv, own in jobs]
+
+
+def median_baseline(jobs: list) -> float:
+    """The median over the jobs of the largest distance between two of a track's camera centres (m)."""
+    from scipy.spatial.distance import pdist
+    spans = [pdist(own[np.linspace(0, len(own) - 1, min(len(own), PARALLAX_CAMERAS)).astype(int), :3, 3]).max()
+             for _, _, own in jobs if len(own) > 1]
+    return float(np.median(spans)) if spans else 0.0
+
+
+def estimate_centre(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, timing: ImageTiming,
+                    prm: MappingParams, workers: int = 0) -> tuple[CameraCentre, dict]:
+    """The camera centre's offset from the poses' (camera frame) under which the longest tracks reproject best,
+    with standard errors; and the final searches per axis (offset m, median over tracks of the mean squared
+    residual in px²). Offsets within ±CENTRE_GRID of the tracks' median baseline; coordinate descent over the
+    three axes until none moves, then each axis bagged over resampled tracks at the others' values."""
+    rows = _fitting_rows(tracks, prm)
+    base = _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) if len(rows) else []
+    baseline = median_baseline(base)
+    if not base or not np.isfinite(baseline) or baseline <= 0:
+        return CameraCentre(), {}
+    grid = CENTRE_GRID * baseline
+    value = np.zeros(3)
+
+    def sweep(axis: int) -> np.ndarray:
+        jobs = []
+        for v in grid:
+            offset = value.copy()
+            offset[axis] = v
+            jobs += _moved_jobs(base, offset)
+        return _job_scores(jobs, len(grid), poses, camera, prm, workers)
+
+    moved, last = True, {}
+    for _ in range(TIMING_SWEEPS):
+        if not moved:
+            break
+        moved = False
+        for axis in range(3):
+            scores = sweep(axis)
+            last[axis] = scores
+            ok = np.all(np.isfinite(scores), axis=0)
+            if not ok.any():
+                return CameraCentre(), {}
+            best = float(grid[int(np.argmin(np.median(scores[:, ok], axis=1)))])
+            moved |= best != value[axis]
+            value[axis] = best
+    sigma, searches = np.zeros(3), {}
+    for axis in range(3):
+        value[axis], sigma[axis], curve = _bagged_minimum(grid, sweep(axis) if moved else last[axis])
+        searches[CENTRE_AXES[axis]] = [(float(v), float(c)) for v, c in zip(grid, curve)]
+    if not np.all(np.isfinite(value)):
+        return CameraCentre(), {}
+    return CameraCentre(tuple(float(v) for v in value), tuple(float(v) for v in sigma)), searches
+
+
+def centre_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, timing: ImageTiming,
+                      centre: CameraCentre, solved: np.ndarray, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(T, 3, 3): what the camera centre's uncertainty adds to each solved track's covariance, Σ_k J_k J_kᵀ u_k²
+    over the camera axes, J_k from the track re-solved with its centres moved by ± u_k along axis k."""
+    rows = np.flatnonzero(solved)
+    base = _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) if len(rows) else []
+    perturbations = []
+    for axis, u in enumerate(centre.uncertainty_m):
+        if u > 0 and base:
+            ends = [_moved_jobs(base, np.eye(3)[axis] * sign * u) for sign in (-1.0, 1.0)]
+            perturbations.append((ends[0], ends[1], 0.5))
+    return _perturbed_covariance(len(tracks), rows, perturbations, poses, camera, prm, workers)
 
 
 @dataclass(frozen=True)
@@ -381,10 +520,15 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     timing, searches = (timing, {}) if timing is not None else resolve_timing(tracks, poses, camera, timestamps, prm, workers)
     result = calibrate(solve_tracks(tracks, poses, camera, prm, workers, progress, timestamps, timing), prm, timing,
                        searches)
+    solved = np.all(np.isfinite(result.covariance), axis=(1, 2))
     if timing.offset_sigma_s > 0 or timing.readout_sigma_s > 0:  # an estimated timing is uncertain, and so each landmark
-        extra = timing_covariance(tracks, poses, camera, timestamps, timing,
-                                  np.all(np.isfinite(result.covariance), axis=(1, 2)), prm, workers)
+        extra = timing_covariance(tracks, poses, camera, timestamps, timing, solved, prm, workers)
         result = dataclass_replace(result, covariance=result.covariance + extra)
+    if prm.camera_centre == "estimate":  # so is the camera centre against the poses'
+        centre, searches = estimate_centre(tracks, poses, camera, timestamps, timing, prm, workers)
+        extra = centre_covariance(tracks, poses, camera, timestamps, timing, centre, solved, prm, workers)
+        result = dataclass_replace(result, covariance=result.covariance + extra, centre=centre,
+                                   centre_mode="estimate", centre_search=searches)
     return dataclass_replace(result, seconds=time.perf_counter() - t0)
 
 
