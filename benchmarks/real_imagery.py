@@ -4,8 +4,9 @@
 
 TUM (tum-fr1-rpy-part): landmarks, share of tracks kept and why the rest were dropped, depth
 error (median, p90, share within 10 %) and calibration (share within 1σ/2σ along the ray, NEES)
-against the Kinect depth images, for the default triangulation and, from the same tracks, the
-fixed σ without a parallax gate and with it.
+against the Kinect depth images, for the default triangulation and, from the same tracks, without
+the camera mount's uncertainty, the fixed σ without a parallax gate and with it, and the paper's
+centroid detections.
 Brighton (brighton-beach): map size and extent; the photos split into two disjoint halves (first
 and second half of the flight), the second half's poses moved by a known rigid offset, each
 half mapped and localised against the other (`vista localize`, preset field); the answer's
@@ -70,7 +71,8 @@ def tum(data: Path, work: Path) -> dict:
     # the same masks with the paper's centroid detections (the desk preset anchors them)
     centroid_params = from_dict({"tracking": {"detection_point": "centroid"}}, preset("desk"))
     centroid_tracks = track_sequence(seq, centroid_params)[0]
-    variants = {"default": ({}, tracks), "fixed_sigma": ({"noise_model": "fixed"}, tracks),
+    variants = {"default": ({}, tracks), "mount_not_carried": ({"camera_mount": "pose"}, tracks),
+                "fixed_sigma": ({"noise_model": "fixed"}, tracks),
                 "no_parallax_gate": ({"noise_model": "fixed", "min_parallax": 0.0}, tracks),
                 "centroid_detections": ({}, centroid_tracks)}
     for name, (mapping, variant_tracks) in variants.items():

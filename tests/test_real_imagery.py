@@ -33,6 +33,9 @@ def test_track_quality_measures_the_landmarks_against_depth(tmp_path, capsys):
     timing = tri["image_timing"]                  # desk estimates the Kinect's timing from the tracks
     assert timing["mode"] == "estimate" and 0.0 <= timing["readout_s"] <= 0.06 and abs(timing["offset_s"]) <= 0.02
     assert "image timing" in printed
+    mount = tri["camera_mount"]                   # and the camera's mount on the motion-capture poses
+    assert mount["mode"] == "estimate" and len(mount["uncertainty"]) == 6 and min(mount["uncertainty"]) >= 0.0
+    assert "camera mount" in printed
     assert main(["track-quality", str(run), "--json", str(tmp_path / "q.json")]) == 0
     acc = json.loads((tmp_path / "q.json").read_text())["landmark_accuracy"]
     assert acc["truth"] == "depth" and acc["landmarks"] > 0

@@ -10,6 +10,7 @@ seasons, trackers, experiments) are read when it is built, for the same reason.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -132,12 +133,12 @@ def cmd_map(args: argparse.Namespace) -> int:
                   f"± {1000 * timing['readout_sigma_s']:.1f} ms")
         elif timing.get("readout_s"):
             print(f"rolling-shutter readout {1000 * timing['readout_s']:.1f} ms (camera.json)")
-        centre = tri.get("camera_centre") or {}
-        if centre.get("mode") == "estimate":
-            print("camera centre against the poses' (estimated from the tracks' residuals, camera x y z): offset "
-                  + " ".join(f"{1000 * v:.1f}" for v in centre["offset_m"]) + " ± "
-                  + " ".join(f"{1000 * v:.1f}" for v in centre["offset_sigma_m"]) + " mm, carried as "
-                  + " ".join(f"{1000 * v:.1f}" for v in centre["uncertainty_m"]) + " mm")
+        mount = tri.get("camera_mount") or {}
+        if mount.get("mode") == "estimate":
+            u = mount["uncertainty"]
+            print("camera mount against the poses (estimated from the tracks' residuals), carried as: translation "
+                  + " ".join(f"{1000 * v:.1f}" for v in u[:3]) + " mm, rotation "
+                  + " ".join(f"{math.degrees(v):.2f}" for v in u[3:]) + "° (camera x y z)")
     return 0
 
 

@@ -175,12 +175,14 @@ class MappingParams(ParamSection):
                                               "(absent: a global shutter); estimate, the time offset and readout "
                                               "under which the tracks reproject best, their uncertainty carried "
                                               "into the covariances (preset desk)", choices=("camera", "estimate"))
-    camera_centre: str = param("pose", "", "", "where the camera's optical centre is against the pose's: pose, exactly "
-                                              "there; estimate, the offset in the camera frame (a lever arm, a hand-eye "
-                                              "calibration error) under which the tracks reproject best is searched per "
-                                              "axis, and the centre's uncertainty, offset² + its standard error² per "
-                                              "axis, carried into the covariances; the landmarks stay where the poses "
-                                              "put them (preset desk)", choices=("pose", "estimate"))
+    camera_mount: str = param("pose", "", "", "the camera's pose against the poses': pose, exactly theirs; estimate, "
+                                             "the mount in the camera frame (three translations, three rotations: a "
+                                             "hand-eye calibration's error; a rotation also stands for a principal-"
+                                             "point error) under which the tracks reproject best, each axis searched "
+                                             "over the range that moves the tracks' depths by up to half, and its "
+                                             "uncertainty, offset² + standard error² per axis, carried into the "
+                                             "covariances; the landmarks stay where the poses put them (preset desk)",
+                               choices=("pose", "estimate"))
     chi2_quantile: float = param(0.999, "", "probability", "chi-square gate on the reprojection error", 0.5, 1.0 - 1e-12)
     max_iterations: int = param(50, "", "iterations", "Levenberg-Marquardt iteration limit", 1, 10**5)
 
@@ -616,7 +618,7 @@ def scaled_lengths(factor: float, base: Mapping[str, Mapping[str, Any]] | None =
 PRESETS["room"] = {}
 # the real-imagery presets gate on parallax: a hand-held camera's centroids are far noisier than the renderer's
 PRESETS["desk"] = {**scaled_lengths(0.25), "mapping": {"min_parallax": 2.0, "image_timing": "estimate",
-                                                        "camera_centre": "estimate"},
+                                                        "camera_mount": "estimate"},
                    "tracking": {"detection_point": "anchored"}}
 # field also takes survey photos: at 60-80 % forward overlap an object is in two consecutive photos, rarely three
 PRESETS["field"] = {**PRESETS["forest"], "mapping": {"min_detections": 2, "min_parallax": 2.0}}

@@ -17,9 +17,10 @@ tests a track's residuals against σ_seq.
 
 Errors shared by a whole track do not show in its residuals, and the data may only widen what
 they leave: an estimated image timing (``image_timing: estimate``) and an estimated camera
-centre (``camera_centre: estimate``, the optical centre's offset from the poses' in the camera
-frame, searched like the timing on the longest tracks) each carry their uncertainty into every
-landmark's covariance (J Jᵀ σ², J from the track re-solved at ± σ). The centre is not moved:
+mount (``camera_mount: estimate``, the camera's translation and rotation against the poses in
+the camera frame, a hand-eye calibration's error; a rotation also stands for a principal-point
+error; searched like the timing on the longest tracks) each carry their uncertainty into every
+landmark's covariance (J Jᵀ σ², J from the track re-solved at ± σ). The mount is not applied:
 its uncertainty per axis is the estimated offset and the estimate's standard error together.
 """
 
@@ -55,9 +56,9 @@ class TriangulationResult:
     timing: "ImageTiming | None" = None   # the images' time offset and readout used (None: read at the timestamps)
     timing_mode: str = "camera"
     timing_search: dict = field(default_factory=dict)  # per sweep (value s, median mean squared residual px²)
-    centre: "CameraCentre | None" = None  # the camera centre's offset and uncertainty carried (None: at the poses')
-    centre_mode: str = "pose"
-    centre_search: dict = field(default_factory=dict)  # per axis (offset m, median mean squared residual px²)
+    mount: "CameraMount | None" = None  # the camera's mount on the poses and its uncertainty carried (None: the poses')
+    mount_mode: str = "pose"
+    mount_search: dict = field(default_factory=dict)  # per axis (offset m or rad, median mean squared residual px²)
 
     def counts(self) -> dict[str, int]:
         return {name: int((self.status == k).sum()) for k, name in enumerate(REASONS)}
@@ -77,14 +78,15 @@ class TriangulationResult:
                 "noise_model": self.noise_model, "sequence_pixel_sigma": round(float(self.sequence_sigma), 4),
                 "kept_pixel_sigma": quantiles(self.pixel_sigma[ok]),
                 "kept_parallax_deg": quantiles(self.parallax[ok]),
-                "image_timing": self.timing_summary(), "camera_centre": self.centre_summary()}
+                "image_timing": self.timing_summary(), "camera_mount": self.mount_summary()}
 
-    def centre_summary(self) -> dict:
-        c = self.centre or CameraCentre()
-        return {"mode": self.centre_mode, "offset_m": [round(v, 5) for v in c.offset_m],
-                "offset_sigma_m": [round(v, 5) for v in c.sigma_m],
-                "uncertainty_m": [round(float(v), 5) for v in c.uncertainty_m],
-                "search": {k: [[round(a, 5), round(b, 4)] for a, b in v] for k, v in self.centre_search.items()}}
+    def mount_summary(self) -> dict:
+        """The mount per axis x, y, z (m) and rx, ry, rz (rad), its standard error and the uncertainty carried."""
+        m = self.mount or CameraMount()
+        return {"mode": self.mount_mode, "axes": list(MOUNT_AXES), "offset": [round(v, 6) for v in m.offset],
+                "offset_sigma": [round(v, 6) for v in m.sigma],
+                "uncertainty": [round(float(v), 6) for v in m.uncertainty],
+                "search": {k: [[round(a, 6), round(b, 4)] for a, b in v] for k, v in self.mount_search.items()}}
 
     def timing_summary(self) -> dict:
         t = self.timing or ImageTiming()
@@ -346,31 +348,38 @@ def timing_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.
     return _perturbed_covariance(len(tracks), rows, perturbations, poses, camera, prm, workers)
 
 
-# the camera-centre search, per camera axis: offsets within half the fitted tracks' median baseline (beyond it the
-# tracks' geometry is another one), so that the bagged spread is the data's and not the grid's
-CENTRE_GRID = np.linspace(-0.5, 0.5, 17)
-CENTRE_AXES = ("x", "y", "z")
+# the camera mount's search: per axis (three translations in the camera frame, three rotations about its axes) a grid
+# over the range that moves the fitted tracks' median depth by up to MOUNT_DEPTH_CHANGE of itself, found from each
+# axis's depth sensitivity at MOUNT_PROBE of the tracks' median baseline (translations) or parallax (rotations)
+MOUNT_GRID = np.linspace(-1.0, 1.0, 17)
+MOUNT_FINE = 0.25   # the final, bagged search: this share of the range about the minimum (two steps either side)
+MOUNT_DEPTH_CHANGE = 0.5
+MOUNT_PROBE = 0.05
+MOUNT_AXES = ("x", "y", "z", "rx", "ry", "rz")
 
 
 @dataclass(frozen=True)
-class CameraCentre:
-    """The camera's optical centre against its pose's, in the camera frame (m): the offset under which the
-    tracks reproject best and that estimate's standard error, per axis. The triangulation keeps the poses'
-    centres and carries ``uncertainty_m`` = sqrt(offset² + σ²) per axis into the covariances."""
+class CameraMount:
+    """The camera's pose against its pose's, in the camera frame: translations (m) and rotations (rad) about its
+    axes x, y, z, under which the tracks reproject best, and each estimate's standard error. The triangulation keeps
+    the poses and carries ``uncertainty`` = sqrt(offset² + σ²) per axis into the covariances."""
 
-    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    sigma_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    offset: tuple[float, ...] = (0.0,) * 6
+    sigma: tuple[float, ...] = (0.0,) * 6
 
     @property
-    def uncertainty_m(self) -> np.ndarray:
-        return np.hypot(np.asarray(self.offset_m, float), np.asarray(self.sigma_m, float))
+    def uncertainty(self) -> np.ndarray:
+        return np.hypot(np.asarray(self.offset, float), np.asarray(self.sigma, float))
 
 
-def shifted_poses(poses: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """Camera-to-frame poses (..., 4, 4) with their centres moved by ``offset`` (3,), given in the camera frame."""
-    out = np.array(poses, float)
-    out[..., :3, 3] += out[..., :3, :3] @ np.asarray(offset, float)
-    return out
+def mounted_poses(poses: np.ndarray, mount: np.ndarray) -> np.ndarray:
+    """Camera-to-frame poses (..., 4, 4) composed with a mount (6,): translation (m), then rotation vector (rad),
+    both in the camera frame."""
+    from scipy.spatial.transform import Rotation
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_rotvec(np.asarray(mount[3:], float)).as_matrix()
+    m[:3, 3] = mount[:3]
+    return np.asarray(poses, float) @ m
 
 
 def _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) -> list:
@@ -379,73 +388,98 @@ def _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) -> list:
             for f, uv, own in track_jobs(tracks, poses, camera, timestamps, timing, rows)]
 
 
-def _moved_jobs(jobs: list, offset: np.ndarray) -> list:
-    return [(f, uv, shifted_poses(own, offset)) for f, uv, own in jobs]
+def _mounted_jobs(jobs: list, mount: np.ndarray) -> list:
+    return [(f, uv, mounted_poses(own, mount)) for f, uv, own in jobs]
 
 
-def median_baseline(jobs: list) -> float:
-    """The median over the jobs of the largest distance between two of a track's camera centres (m)."""
+def _solutions(jobs: list, poses, camera: Camera, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(jobs, 3): each job's gate-free solution (NaN where none)."""
+    gate_free = dataclass_replace(prm, min_parallax=0.0)
+    return np.array([x[1] for x in parallel_map(_work, jobs, (poses, camera.K, gate_free), workers, min_jobs=200,
+                                                chunksize=32)], float).reshape(-1, 3)
+
+
+def mount_ranges(jobs: list, poses, camera: Camera, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(6,): per mount axis the offset that moves the jobs' median depth (from their mean camera centre) by
+    MOUNT_DEPTH_CHANGE of itself, to first order; 0 where the axis does not move it or nothing solves."""
     from scipy.spatial.distance import pdist
     spans = [pdist(own[np.linspace(0, len(own) - 1, min(len(own), PARALLAX_CAMERAS)).astype(int), :3, 3]).max()
              for _, _, own in jobs if len(own) > 1]
-    return float(np.median(spans)) if spans else 0.0
+    x0 = _solutions(jobs, poses, camera, prm, workers)
+    centres = np.array([own[:, :3, 3].mean(axis=0) for _, _, own in jobs]).reshape(-1, 3)
+    depth = np.linalg.norm(x0 - centres, axis=1)
+    parallax = [subtended_angle(own[:, :3, 3], x) for (_, _, own), x in zip(jobs, x0) if np.all(np.isfinite(x))]
+    if not spans or not parallax or not np.isfinite(depth).any():
+        return np.zeros(6)
+    probe = MOUNT_PROBE * np.array([np.median(spans)] * 3 + [np.radians(np.median(parallax))] * 3)
+    ranges = np.zeros(6)
+    for axis in range(6):
+        if not probe[axis] > 0:
+            continue
+        ends = [np.linalg.norm(_solutions(_mounted_jobs(jobs, np.eye(6)[axis] * sign * probe[axis]), poses, camera,
+                                          prm, workers) - centres, axis=1) for sign in (-1.0, 1.0)]
+        rate = np.abs(ends[1] - ends[0]) / (2 * probe[axis] * depth)
+        rate = float(np.median(rate[np.isfinite(rate)])) if np.isfinite(rate).any() else 0.0
+        ranges[axis] = MOUNT_DEPTH_CHANGE / rate if rate > 0 else 0.0
+    return ranges
 
 
-def estimate_centre(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, timing: ImageTiming,
-                    prm: MappingParams, workers: int = 0) -> tuple[CameraCentre, dict]:
-    """The camera centre's offset from the poses' (camera frame) under which the longest tracks reproject best,
-    with standard errors; and the final searches per axis (offset m, median over tracks of the mean squared
-    residual in px²). Offsets within ±CENTRE_GRID of the tracks' median baseline; coordinate descent over the
-    three axes until none moves, then each axis bagged over resampled tracks at the others' values."""
+def estimate_mount(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, timing: ImageTiming,
+                   prm: MappingParams, workers: int = 0) -> tuple[CameraMount, dict]:
+    """The camera's mount against the poses (camera frame) under which the longest tracks reproject best, with
+    standard errors; and the final searches per axis (offset, median over tracks of the mean squared residual in
+    px²). Each axis over ±``mount_ranges``; coordinate descent over the six axes until none moves, then each axis
+    bagged over resampled tracks at the others' values, on a finer grid about its minimum. An axis that does not move the depths is left at 0 ± 0."""
     rows = _fitting_rows(tracks, prm)
     base = _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) if len(rows) else []
-    baseline = median_baseline(base)
-    if not base or not np.isfinite(baseline) or baseline <= 0:
-        return CameraCentre(), {}
-    grid = CENTRE_GRID * baseline
-    value = np.zeros(3)
+    if not base:
+        return CameraMount(), {}
+    ranges = mount_ranges(base, poses, camera, prm, workers)
+    axes = [a for a in range(6) if np.isfinite(ranges[a]) and ranges[a] > 0]
+    value = np.zeros(6)
 
-    def sweep(axis: int) -> np.ndarray:
+    def sweep(axis: int, grid: np.ndarray | None = None) -> np.ndarray:
         jobs = []
-        for v in grid:
-            offset = value.copy()
-            offset[axis] = v
-            jobs += _moved_jobs(base, offset)
-        return _job_scores(jobs, len(grid), poses, camera, prm, workers)
+        for v in MOUNT_GRID * ranges[axis] if grid is None else grid:
+            mount = value.copy()
+            mount[axis] = v
+            jobs += _mounted_jobs(base, mount)
+        return _job_scores(jobs, len(MOUNT_GRID), poses, camera, prm, workers)
 
     moved, last = True, {}
     for _ in range(TIMING_SWEEPS):
         if not moved:
             break
         moved = False
-        for axis in range(3):
+        for axis in axes:
             scores = sweep(axis)
             last[axis] = scores
             ok = np.all(np.isfinite(scores), axis=0)
             if not ok.any():
-                return CameraCentre(), {}
-            best = float(grid[int(np.argmin(np.median(scores[:, ok], axis=1)))])
+                return CameraMount(), {}
+            best = float(MOUNT_GRID[int(np.argmin(np.median(scores[:, ok], axis=1)))] * ranges[axis])
             moved |= best != value[axis]
             value[axis] = best
-    sigma, searches = np.zeros(3), {}
-    for axis in range(3):
-        value[axis], sigma[axis], curve = _bagged_minimum(grid, sweep(axis) if moved else last[axis])
-        searches[CENTRE_AXES[axis]] = [(float(v), float(c)) for v, c in zip(grid, curve)]
+    sigma, searches = np.zeros(6), {}
+    for axis in axes:   # bagged on a finer grid about the minimum: two coarse steps either side
+        grid = value[axis] + MOUNT_GRID * MOUNT_FINE * ranges[axis]
+        value[axis], sigma[axis], curve = _bagged_minimum(grid, sweep(axis, grid))
+        searches[MOUNT_AXES[axis]] = [(float(v), float(c)) for v, c in zip(grid, curve)]
     if not np.all(np.isfinite(value)):
-        return CameraCentre(), {}
-    return CameraCentre(tuple(float(v) for v in value), tuple(float(v) for v in sigma)), searches
+        return CameraMount(), {}
+    return CameraMount(tuple(float(v) for v in value), tuple(float(v) for v in sigma)), searches
 
 
-def centre_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, timing: ImageTiming,
-                      centre: CameraCentre, solved: np.ndarray, prm: MappingParams, workers: int = 0) -> np.ndarray:
-    """(T, 3, 3): what the camera centre's uncertainty adds to each solved track's covariance, Σ_k J_k J_kᵀ u_k²
-    over the camera axes, J_k from the track re-solved with its centres moved by ± u_k along axis k."""
+def mount_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, timing: ImageTiming,
+                     mount: CameraMount, solved: np.ndarray, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(T, 3, 3): what the mount's uncertainty adds to each solved track's covariance, Σ_k J_k J_kᵀ over the six
+    axes, J_k from the track re-solved with its cameras moved by ± u_k along axis k (u: ``mount.uncertainty``)."""
     rows = np.flatnonzero(solved)
     base = _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) if len(rows) else []
     perturbations = []
-    for axis, u in enumerate(centre.uncertainty_m):
+    for axis, u in enumerate(mount.uncertainty):
         if u > 0 and base:
-            ends = [_moved_jobs(base, np.eye(3)[axis] * sign * u) for sign in (-1.0, 1.0)]
+            ends = [_mounted_jobs(base, np.eye(6)[axis] * sign * u) for sign in (-1.0, 1.0)]
             perturbations.append((ends[0], ends[1], 0.5))
     return _perturbed_covariance(len(tracks), rows, perturbations, poses, camera, prm, workers)
 
@@ -524,11 +558,11 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     if timing.offset_sigma_s > 0 or timing.readout_sigma_s > 0:  # an estimated timing is uncertain, and so each landmark
         extra = timing_covariance(tracks, poses, camera, timestamps, timing, solved, prm, workers)
         result = dataclass_replace(result, covariance=result.covariance + extra)
-    if prm.camera_centre == "estimate":  # so is the camera centre against the poses'
-        centre, searches = estimate_centre(tracks, poses, camera, timestamps, timing, prm, workers)
-        extra = centre_covariance(tracks, poses, camera, timestamps, timing, centre, solved, prm, workers)
-        result = dataclass_replace(result, covariance=result.covariance + extra, centre=centre,
-                                   centre_mode="estimate", centre_search=searches)
+    if prm.camera_mount == "estimate":  # so is the camera's mount on the poses
+        mount, searches = estimate_mount(tracks, poses, camera, timestamps, timing, prm, workers)
+        extra = mount_covariance(tracks, poses, camera, timestamps, timing, mount, solved, prm, workers)
+        result = dataclass_replace(result, covariance=result.covariance + extra, mount=mount,
+                                   mount_mode="estimate", mount_search=searches)
     return dataclass_replace(result, seconds=time.perf_counter() - t0)
 
 
