@@ -322,10 +322,8 @@ def _perturbed_covariance(n_tracks: int, rows: np.ndarray, perturbations: list[t
     """(T, 3, 3): Σ_k J_k J_kᵀ over perturbations k, each (the rows' jobs at -σ_k, at +σ_k, scale) with
     J_k = (x₊ - x₋) · scale from the rows re-solved (no parallax gate) both ways."""
     out = np.zeros((n_tracks, 3, 3))
-    gate_free = dataclass_replace(prm, min_parallax=0.0)
     for minus, plus, scale in perturbations:
-        ends = [np.array([x[1] for x in parallel_map(_work, jobs, (poses, camera.K, gate_free), workers, min_jobs=200,
-                                                     chunksize=32)], float).reshape(-1, 3) for jobs in (minus, plus)]
+        ends = [_solutions(jobs, poses, camera, prm, workers) for jobs in (minus, plus)]
         step = (ends[1] - ends[0]) * scale
         step = np.where(np.isfinite(step), step, 0.0)
         out[rows] += np.einsum("ni,nj->nij", step, step)
@@ -360,8 +358,8 @@ MOUNT_AXES = ("x", "y", "z", "rx", "ry", "rz")
 
 @dataclass(frozen=True)
 class CameraMount:
-    """The camera's pose against its pose's, in the camera frame: translations (m) and rotations (rad) about its
-    axes x, y, z, under which the tracks reproject best, and each estimate's standard error. The triangulation keeps
+    """Where the camera sits against the given poses (its mount), in the camera frame: translations (m) and
+    rotations (rad) about its axes x, y, z under which the tracks reproject best, and each one's standard error. The triangulation keeps
     the poses and carries ``uncertainty`` = sqrt(offset² + σ²) per axis into the covariances."""
 
     offset: tuple[float, ...] = (0.0,) * 6
