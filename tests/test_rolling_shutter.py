@@ -145,6 +145,9 @@ def test_camera_json_readout_is_validated(tmp_path):
 def test_presets():
     assert VistaParams().mapping.image_timing == "camera"
     assert preset("desk").mapping.image_timing == "estimate"
+    # the mount is estimated for the desk only: the room, field and experiment presets keep the poses' cameras
+    assert preset("desk").mapping.camera_mount == "estimate"
+    assert all(preset(name).mapping.camera_mount == "pose" for name in ("room", "field", "forest", "exp0", "exp1"))
 
 
 @pytest.mark.parametrize("axis, error", [(2, -0.012), (3, np.radians(1.5))])
