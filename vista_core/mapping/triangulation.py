@@ -14,6 +14,14 @@ and per track σ² = (SSR + ν_0 σ_seq²) / (2n - 3 + ν_0), each at least σ_p
 the centroid's scatter, not the pose error or the centroid's bias, so the data may only raise σ. The solution does not depend on σ
 (isotropic noise, fixed cameras); the covariance scales with σ², and the chi-square gate
 tests a track's residuals against σ_seq.
+
+Errors shared by a whole track do not show in its residuals, and the data may only widen what
+they leave: an estimated image timing (``image_timing: estimate``) and an estimated camera
+mount (``camera_mount: estimate``, the camera's translation and rotation against the poses in
+the camera frame, a hand-eye calibration's error; a rotation also stands for a principal-point
+error; searched like the timing on the longest tracks) each carry their uncertainty into every
+landmark's covariance (J Jᵀ σ², J from the track re-solved at ± σ). The mount is not applied:
+its uncertainty per axis is the estimated offset and the estimate's standard error together.
 """
 
 from __future__ import annotations
@@ -48,6 +56,9 @@ class TriangulationResult:
     timing: "ImageTiming | None" = None   # the images' time offset and readout used (None: read at the timestamps)
     timing_mode: str = "camera"
     timing_search: dict = field(default_factory=dict)  # per sweep (value s, median mean squared residual px²)
+    mount: "CameraMount | None" = None  # the camera's mount on the poses and its uncertainty carried (None: the poses')
+    mount_mode: str = "pose"
+    mount_search: dict = field(default_factory=dict)  # per axis (offset m or rad, median mean squared residual px²)
 
     def counts(self) -> dict[str, int]:
         return {name: int((self.status == k).sum()) for k, name in enumerate(REASONS)}
@@ -67,7 +78,15 @@ class TriangulationResult:
                 "noise_model": self.noise_model, "sequence_pixel_sigma": round(float(self.sequence_sigma), 4),
                 "kept_pixel_sigma": quantiles(self.pixel_sigma[ok]),
                 "kept_parallax_deg": quantiles(self.parallax[ok]),
-                "image_timing": self.timing_summary()}
+                "image_timing": self.timing_summary(), "camera_mount": self.mount_summary()}
+
+    def mount_summary(self) -> dict:
+        """The mount per axis x, y, z (m) and rx, ry, rz (rad), its standard error and the uncertainty carried."""
+        m = self.mount or CameraMount()
+        return {"mode": self.mount_mode, "axes": list(MOUNT_AXES), "offset": [round(v, 6) for v in m.offset],
+                "offset_sigma": [round(v, 6) for v in m.sigma],
+                "uncertainty": [round(float(v), 6) for v in m.uncertainty],
+                "search": {k: [[round(a, 6), round(b, 4)] for a, b in v] for k, v in self.mount_search.items()}}
 
     def timing_summary(self) -> dict:
         t = self.timing or ImageTiming()
@@ -218,15 +237,27 @@ TIMING_BOOTSTRAP = 200
 TIMING_SWEEPS = 6
 
 
-def _residual_scores(tracks, poses, camera, timestamps, timings: list[ImageTiming], rows, prm,
-                     workers: int = 0) -> np.ndarray:
-    """(candidates, tracks): each row track's mean squared reprojection residual (px²) under each timing."""
+def _job_scores(jobs: list, candidates: int, poses, camera, prm, workers: int = 0) -> np.ndarray:
+    """(candidates, tracks): each job's mean squared reprojection residual (px²), the jobs candidate by candidate."""
     gate_free = dataclass_replace(prm, min_parallax=0.0, noise_model="fixed")
-    jobs = [job for timing in timings for job in track_jobs(tracks, poses, camera, timestamps, timing, rows)]
     out = parallel_map(_work, jobs, (poses, camera.K, gate_free), workers, min_jobs=200, chunksize=64)
     chi2 = np.array([r[3] for r in out], float)
     dof = np.array([max(2 * len(j[0]) - 3, 1) for j in jobs], float)
-    return (chi2 * prm.pixel_sigma ** 2 / dof).reshape(len(timings), len(rows))
+    return (chi2 * prm.pixel_sigma ** 2 / dof).reshape(candidates, -1)
+
+
+def _residual_scores(tracks, poses, camera, timestamps, timings: list[ImageTiming], rows, prm,
+                     workers: int = 0) -> np.ndarray:
+    """(candidates, tracks): each row track's mean squared reprojection residual (px²) under each timing."""
+    jobs = [job for timing in timings for job in track_jobs(tracks, poses, camera, timestamps, timing, rows)]
+    return _job_scores(jobs, len(timings), poses, camera, prm, workers)
+
+
+def _fitting_rows(tracks, prm: MappingParams) -> np.ndarray:
+    """The tracks a calibration search fits: the TIMING_TRACKS longest with at least max(n_min, 5) detections."""
+    lengths = tracks.lengths
+    eligible = np.flatnonzero(lengths >= max(prm.min_detections, 5))
+    return eligible[np.argsort(-lengths[eligible], kind="stable")][:TIMING_TRACKS]
 
 
 def _bagged_minimum(values: np.ndarray, scores: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -251,9 +282,7 @@ def estimate_timing(tracks, poses: np.ndarray, camera: Camera, timestamps: np.nd
     for both."""
     dt = np.diff(np.asarray(timestamps, float))
     dt = dt[dt > 0]
-    lengths = tracks.lengths
-    eligible = np.flatnonzero(lengths >= max(prm.min_detections, 5))
-    rows = eligible[np.argsort(-lengths[eligible], kind="stable")][:TIMING_TRACKS]
+    rows = _fitting_rows(tracks, prm)
     if len(dt) == 0 or len(rows) == 0:
         return ImageTiming(), {}
     frame_s = float(np.median(dt))
@@ -288,27 +317,169 @@ def estimate_timing(tracks, poses: np.ndarray, camera: Camera, timestamps: np.nd
     return ImageTiming(value["offset"], value["readout"], sigma["offset"], sigma["readout"], centre), searches
 
 
+def _perturbed_covariance(n_tracks: int, rows: np.ndarray, perturbations: list[tuple[list, list, float]], poses,
+                          camera: Camera, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(T, 3, 3): Σ_k J_k J_kᵀ over perturbations k, each (the rows' jobs at -σ_k, at +σ_k, scale) with
+    J_k = (x₊ - x₋) · scale from the rows re-solved (no parallax gate) both ways."""
+    out = np.zeros((n_tracks, 3, 3))
+    for minus, plus, scale in perturbations:
+        ends = [_solutions(jobs, poses, camera, prm, workers) for jobs in (minus, plus)]
+        step = (ends[1] - ends[0]) * scale
+        step = np.where(np.isfinite(step), step, 0.0)
+        out[rows] += np.einsum("ni,nj->nij", step, step)
+    return out
+
+
 def timing_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray, timing: ImageTiming,
                       solved: np.ndarray, prm: MappingParams, workers: int = 0) -> np.ndarray:
     """(T, 3, 3): what the estimated timing's own uncertainty adds to each solved track's covariance,
     Σ_k J_k J_kᵀ σ_k² over offset and readout, J_k from the track re-solved at the estimate ± σ_k."""
-    out = np.zeros((len(tracks), 3, 3))
     rows = np.flatnonzero(solved)
-    gate_free = dataclass_replace(prm, min_parallax=0.0)
+    perturbations = []
     for name, sigma in (("offset", timing.offset_sigma_s), ("readout", timing.readout_sigma_s)):
         if sigma <= 0 or len(rows) == 0:
             continue
-        ends, values = [], []
-        for sign in (-1.0, 1.0):
-            moved = timing.moved(**{name: sign * sigma})
-            values.append(moved.offset_s if name == "offset" else moved.readout_s)
-            res = parallel_map(_work, track_jobs(tracks, poses, camera, timestamps, moved, rows),
-                               (poses, camera.K, gate_free), workers, min_jobs=200, chunksize=32)
-            ends.append(np.array([x[1] for x in res], float).reshape(-1, 3))
-        step = (ends[1] - ends[0]) * (sigma / max(values[1] - values[0], 1e-12))
-        step = np.where(np.isfinite(step), step, 0.0)
-        out[rows] += np.einsum("ni,nj->nij", step, step)
-    return out
+        moved = [timing.moved(**{name: sign * sigma}) for sign in (-1.0, 1.0)]
+        values = [m.offset_s if name == "offset" else m.readout_s for m in moved]
+        perturbations.append((*[track_jobs(tracks, poses, camera, timestamps, m, rows) for m in moved],
+                              sigma / max(values[1] - values[0], 1e-12)))
+    return _perturbed_covariance(len(tracks), rows, perturbations, poses, camera, prm, workers)
+
+
+# the camera mount's search: per axis (three translations in the camera frame, three rotations about its axes) a grid
+# over the range that moves the fitted tracks' median depth by up to MOUNT_DEPTH_CHANGE of itself, found from each
+# axis's depth sensitivity at MOUNT_PROBE of the tracks' median baseline (translations) or parallax (rotations)
+MOUNT_GRID = np.linspace(-1.0, 1.0, 17)
+MOUNT_FINE = 0.25   # the final, bagged search: this share of the range about the minimum (two steps either side)
+MOUNT_DEPTH_CHANGE = 0.5
+MOUNT_PROBE = 0.05
+MOUNT_AXES = ("x", "y", "z", "rx", "ry", "rz")
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """Where the camera sits against the given poses (its mount), in the camera frame: translations (m) and
+    rotations (rad) about its axes x, y, z under which the tracks reproject best, and each one's standard error. The triangulation keeps
+    the poses and carries ``uncertainty`` = sqrt(offset² + σ²) per axis into the covariances."""
+
+    offset: tuple[float, ...] = (0.0,) * 6
+    sigma: tuple[float, ...] = (0.0,) * 6
+
+    @property
+    def uncertainty(self) -> np.ndarray:
+        return np.hypot(np.asarray(self.offset, float), np.asarray(self.sigma, float))
+
+
+def mounted_poses(poses: np.ndarray, mount: np.ndarray) -> np.ndarray:
+    """Camera-to-frame poses (..., 4, 4) composed with a mount (6,): translation (m), then rotation vector (rad),
+    both in the camera frame."""
+    from scipy.spatial.transform import Rotation
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_rotvec(np.asarray(mount[3:], float)).as_matrix()
+    m[:3, 3] = mount[:3]
+    return np.asarray(poses, float) @ m
+
+
+def _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) -> list:
+    """``track_jobs`` with every job's own poses spelled out (the frames' poses where the timing is exact)."""
+    return [(f, uv, poses[f] if own is None else own)
+            for f, uv, own in track_jobs(tracks, poses, camera, timestamps, timing, rows)]
+
+
+def _mounted_jobs(jobs: list, mount: np.ndarray) -> list:
+    return [(f, uv, mounted_poses(own, mount)) for f, uv, own in jobs]
+
+
+def _solutions(jobs: list, poses, camera: Camera, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(jobs, 3): each job's gate-free solution (NaN where none)."""
+    gate_free = dataclass_replace(prm, min_parallax=0.0)
+    return np.array([x[1] for x in parallel_map(_work, jobs, (poses, camera.K, gate_free), workers, min_jobs=200,
+                                                chunksize=32)], float).reshape(-1, 3)
+
+
+def mount_ranges(jobs: list, poses, camera: Camera, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(6,): per mount axis the offset that moves the jobs' median depth (from their mean camera centre) by
+    MOUNT_DEPTH_CHANGE of itself, to first order; 0 where the axis does not move it or nothing solves."""
+    from scipy.spatial.distance import pdist
+    spans = [pdist(own[np.linspace(0, len(own) - 1, min(len(own), PARALLAX_CAMERAS)).astype(int), :3, 3]).max()
+             for _, _, own in jobs if len(own) > 1]
+    x0 = _solutions(jobs, poses, camera, prm, workers)
+    centres = np.array([own[:, :3, 3].mean(axis=0) for _, _, own in jobs]).reshape(-1, 3)
+    depth = np.linalg.norm(x0 - centres, axis=1)
+    parallax = [subtended_angle(own[:, :3, 3], x) for (_, _, own), x in zip(jobs, x0) if np.all(np.isfinite(x))]
+    if not spans or not parallax or not np.isfinite(depth).any():
+        return np.zeros(6)
+    probe = MOUNT_PROBE * np.array([np.median(spans)] * 3 + [np.radians(np.median(parallax))] * 3)
+    ranges = np.zeros(6)
+    for axis in range(6):
+        if not probe[axis] > 0:
+            continue
+        ends = [np.linalg.norm(_solutions(_mounted_jobs(jobs, np.eye(6)[axis] * sign * probe[axis]), poses, camera,
+                                          prm, workers) - centres, axis=1) for sign in (-1.0, 1.0)]
+        rate = np.abs(ends[1] - ends[0]) / (2 * probe[axis] * depth)
+        rate = float(np.median(rate[np.isfinite(rate)])) if np.isfinite(rate).any() else 0.0
+        ranges[axis] = MOUNT_DEPTH_CHANGE / rate if rate > 0 else 0.0
+    return ranges
+
+
+def estimate_mount(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, timing: ImageTiming,
+                   prm: MappingParams, workers: int = 0) -> tuple[CameraMount, dict]:
+    """The camera's mount against the poses (camera frame) under which the longest tracks reproject best, with
+    standard errors; and the final searches per axis (offset, median over tracks of the mean squared residual in
+    px²). Each axis over ±``mount_ranges``; coordinate descent over the six axes until none moves, then each axis
+    bagged over resampled tracks at the others' values, on a finer grid about its minimum. An axis that does not move the depths is left at 0 ± 0."""
+    rows = _fitting_rows(tracks, prm)
+    base = _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) if len(rows) else []
+    if not base:
+        return CameraMount(), {}
+    ranges = mount_ranges(base, poses, camera, prm, workers)
+    axes = [a for a in range(6) if np.isfinite(ranges[a]) and ranges[a] > 0]
+    value = np.zeros(6)
+
+    def sweep(axis: int, grid: np.ndarray | None = None) -> np.ndarray:
+        jobs = []
+        for v in MOUNT_GRID * ranges[axis] if grid is None else grid:
+            mount = value.copy()
+            mount[axis] = v
+            jobs += _mounted_jobs(base, mount)
+        return _job_scores(jobs, len(MOUNT_GRID), poses, camera, prm, workers)
+
+    moved, last = True, {}
+    for _ in range(TIMING_SWEEPS):
+        if not moved:
+            break
+        moved = False
+        for axis in axes:
+            scores = sweep(axis)
+            last[axis] = scores
+            ok = np.all(np.isfinite(scores), axis=0)
+            if not ok.any():
+                return CameraMount(), {}
+            best = float(MOUNT_GRID[int(np.argmin(np.median(scores[:, ok], axis=1)))] * ranges[axis])
+            moved |= best != value[axis]
+            value[axis] = best
+    sigma, searches = np.zeros(6), {}
+    for axis in axes:   # bagged on a finer grid about the minimum: two coarse steps either side
+        grid = value[axis] + MOUNT_GRID * MOUNT_FINE * ranges[axis]
+        value[axis], sigma[axis], curve = _bagged_minimum(grid, sweep(axis, grid))
+        searches[MOUNT_AXES[axis]] = [(float(v), float(c)) for v, c in zip(grid, curve)]
+    if not np.all(np.isfinite(value)):
+        return CameraMount(), {}
+    return CameraMount(tuple(float(v) for v in value), tuple(float(v) for v in sigma)), searches
+
+
+def mount_covariance(tracks, poses: np.ndarray, camera: Camera, timestamps: np.ndarray | None, timing: ImageTiming,
+                     mount: CameraMount, solved: np.ndarray, prm: MappingParams, workers: int = 0) -> np.ndarray:
+    """(T, 3, 3): what the mount's uncertainty adds to each solved track's covariance, Σ_k J_k J_kᵀ over the six
+    axes, J_k from the track re-solved with its cameras moved by ± u_k along axis k (u: ``mount.uncertainty``)."""
+    rows = np.flatnonzero(solved)
+    base = _explicit_jobs(tracks, poses, camera, timestamps, timing, rows) if len(rows) else []
+    perturbations = []
+    for axis, u in enumerate(mount.uncertainty):
+        if u > 0 and base:
+            ends = [_mounted_jobs(base, np.eye(6)[axis] * sign * u) for sign in (-1.0, 1.0)]
+            perturbations.append((ends[0], ends[1], 0.5))
+    return _perturbed_covariance(len(tracks), rows, perturbations, poses, camera, prm, workers)
 
 
 @dataclass(frozen=True)
@@ -381,10 +552,15 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
     timing, searches = (timing, {}) if timing is not None else resolve_timing(tracks, poses, camera, timestamps, prm, workers)
     result = calibrate(solve_tracks(tracks, poses, camera, prm, workers, progress, timestamps, timing), prm, timing,
                        searches)
+    solved = np.all(np.isfinite(result.covariance), axis=(1, 2))
     if timing.offset_sigma_s > 0 or timing.readout_sigma_s > 0:  # an estimated timing is uncertain, and so each landmark
-        extra = timing_covariance(tracks, poses, camera, timestamps, timing,
-                                  np.all(np.isfinite(result.covariance), axis=(1, 2)), prm, workers)
+        extra = timing_covariance(tracks, poses, camera, timestamps, timing, solved, prm, workers)
         result = dataclass_replace(result, covariance=result.covariance + extra)
+    if prm.camera_mount == "estimate":  # so is the camera's mount on the poses
+        mount, searches = estimate_mount(tracks, poses, camera, timestamps, timing, prm, workers)
+        extra = mount_covariance(tracks, poses, camera, timestamps, timing, mount, solved, prm, workers)
+        result = dataclass_replace(result, covariance=result.covariance + extra, mount=mount,
+                                   mount_mode="estimate", mount_search=searches)
     return dataclass_replace(result, seconds=time.perf_counter() - t0)
 
 
