@@ -125,7 +125,7 @@ def write_client(out: Path, recording: bytes, overlay: str, instructions: str) -
 
 # ----------------------------------------------------------------------------- the overlay
 
-_OVERLAY_CSS = (
+OVERLAY_CSS = (
     "#vista-overlay{position:fixed;top:12px;left:12px;z-index:10000;max-width:min(34em,46vw);padding:10px 14px;"
     "background:rgba(255,255,255,0.92);color:#111;border-radius:8px;box-shadow:0 1px 6px rgba(0,0,0,0.25);"
     "font:13px/1.35 system-ui,sans-serif;pointer-events:none}"
@@ -186,7 +186,7 @@ def overlay_html(data: ST.InspectorData, snap: ST.Snapshot, pair: tuple[int, int
     legend = "".join(f'<li><span style="background:rgb{tuple(int(c) for c in rgb)}"></span>{esc(text)}</li>'
                      for rgb, text in legend_items(snap))
     body = "".join(f"<p>{esc(x)}</p>" for x in lines)
-    return (f"<style>{_OVERLAY_CSS}</style><div id=\"vista-overlay\" role=\"note\">"
+    return (f"<style>{OVERLAY_CSS}</style><div id=\"vista-overlay\" role=\"note\">"
             f"<h1>VISTA: where map B sits in map A</h1><p class=\"sub\">{esc(names)}</p>"
             f"<p class=\"answer\"><b>{esc(head)}</b></p>{body}<ul>{legend}</ul></div>")
 
@@ -344,7 +344,6 @@ def export_demo(source: "ViewerApp | ST.InspectorData", out_dir: str | Path, *, 
 
     Shows ``pair`` (default: the strongest). The folder appears whole or not at all.
     """
-    from vista_core.data.files import atomic_directory
     from vista_viewer.app import ViewerApp
     out = Path(out_dir)
     if out.exists() and not overwrite:
@@ -369,17 +368,25 @@ def export_demo(source: "ViewerApp | ST.InspectorData", out_dir: str | Path, *, 
     finally:
         with _quiet():
             rec_app.stop()
-    done = Exported(out, shown, duration, len(recording), len(recording) <= EMBED_LIMIT_BYTES)
+    return write_export(out, recording, duration, overlay, overwrite, "VISTA inspector demo", "the tour", shown)
+
+
+def write_export(out: Path, recording: bytes, duration_s: float, overlay: str, overwrite: bool, title: str,
+                 played: str, pair: tuple[int, int] | None = None) -> Exported:
+    """The export folder (see the module docstring) of ``recording``, whole or not at all. ``title`` heads
+    its README.txt, ``played``: what the play button pauses."""
+    from vista_core.data.files import atomic_directory
+    done = Exported(out, pair, duration_s, len(recording), len(recording) <= EMBED_LIMIT_BYTES)
     with atomic_directory(out, overwrite) as tmp:
         write_client(tmp, recording, overlay, serve_instructions(out))
         (tmp / RECORDING).write_bytes(recording)
         embedded = "also opens from disk (double-click index.html)" if done.embedded else \
             "is too large to open from disk: serve it"
         (tmp / "README.txt").write_text(
-            "VISTA inspector demo: a viser recording with viser's client, no VISTA needed.\n\n"
+            f"{title}: a viser recording with viser's client, no VISTA needed.\n\n"
             f"    {done.serve_command()}\n    then open http://127.0.0.1:8000/\n\n"
-            f"(any static file server will do; this one {embedded}; space or the play button pauses the tour)\n",
-            encoding="utf-8")
+            f"(any static file server will do; this one {embedded}; space or the play button pauses {played}, "
+            f"the bar under it scrubs)\n", encoding="utf-8")
     return done
 
 

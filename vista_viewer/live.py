@@ -19,6 +19,7 @@ import numpy as np
 
 from vista_core.localization.answer import STATUSES
 from vista_core.localization.online import Event, OnlineLocalizer, first_localized, status_timeline
+from vista_core.matching.submaps import Submaps
 from vista_viewer import scene as S
 from vista_viewer.access import server_url
 
@@ -27,37 +28,36 @@ STATUS_COLORS = {"localized": S.CORRECT, "ambiguous": S.UNKNOWN, "not_localized"
 NO_EVENT = (60, 60, 60)
 FIRST_FIX = S.HIGHLIGHT
 TIMELINE_SIZE = (36, 480)  # px (height, width)
+HUD_TIMELINE_SIZE = (30, 240)  # px of the timeline standing in the scene (a recording's): the first fix stays visible
 FRAME_WIDTH = 320          # px of the current frame shown
 MAX_POINTS = 50_000
 
 
 @dataclass(frozen=True)
 class LiveScene:
-    """What the page shows after an update."""
+    """What the page shows after an update: map B's drawing in B's own frame, and where that frame goes."""
 
-    points_b: np.ndarray       # (N, 3) map B where it is drawn (moved by T_AB once localised, else beside A)
-    windows_b: np.ndarray      # (12 K, 2, 3) B's submap windows, where map B is drawn
-    supporting_b: np.ndarray   # (12 L, 2, 3) the windows of B behind the answer
+    place_b: np.ndarray        # (4, 4) B's frame into the scene: T_AB once localised, else beside map A
+    windows_b: np.ndarray      # (12 K, 2, 3) B's submap windows, in B's frame
+    supporting_b: np.ndarray   # (12 L, 2, 3) the windows of B behind the answer, in B's frame
     status: str
     summary: str               # the answer and counts, markdown
 
 
-def live_scene(ol: OnlineLocalizer, event: Event, points_a: np.ndarray) -> LiveScene:
-    """The drawing of the localizer's last update (``event``)."""
-    last = ol.last
-    lm, found = last[1], last[3]
-    mu = lm.mu[S.subsample(len(lm), MAX_POINTS)]
-    T = np.asarray(event.T_ab, float) if event.T_ab is not None else S.beside_transform(points_a, lm.mu)
+def live_scene(mu_b: np.ndarray, submaps_b: Submaps | None, event: Event, points_a: np.ndarray) -> LiveScene:
+    """The drawing of an update (``event``) that left map B with landmarks ``mu_b`` (B's frame) and submaps
+    ``submaps_b`` (None before B had one)."""
+    T = np.asarray(event.T_ab, float) if event.T_ab is not None else S.beside_transform(points_a, mu_b)
     empty = np.zeros((0, 2, 3))
     windows, support = empty, empty
-    if found is not None and len(found.submaps_b):
-        sb = found.submaps_b
-        z = (float(lm.mu[:, 2].min()), float(lm.mu[:, 2].max())) if len(lm) else (0.0, 1.0)
+    if submaps_b is not None and len(submaps_b):
+        sb = submaps_b
+        z = (float(mu_b[:, 2].min()), float(mu_b[:, 2].max())) if len(mu_b) else (0.0, 1.0)
         boxes = S.window_boxes(sb.centers, sb.window_size, z).reshape(len(sb), 12, 2, 3)
-        placed = S.transform_points(T, boxes.reshape(-1, 3)).reshape(boxes.shape)
-        windows = placed.reshape(-1, 2, 3)
+        windows = boxes.reshape(-1, 2, 3)
         used = np.unique([j for _, j in event.supporting_pairs]).astype(np.int64)
-        support = placed[used].reshape(-1, 2, 3) if len(used) else empty
+        used = used[used < len(sb)]
+        support = boxes[used].reshape(-1, 2, 3) if len(used) else empty
     where = "moved by T_AB" if event.T_ab is not None else "beside map A (not localised)"
     answer = f"**{event.status}** · confidence {event.confidence:.2f} · support {event.support:.0f} from " \
              f"{len(event.supporting_pairs)} submap pairs"
@@ -68,7 +68,117 @@ def live_scene(ol: OnlineLocalizer, event: Event, points_a: np.ndarray) -> LiveS
                f"\n\nmap B: {event.landmarks_b} landmarks, {event.submaps_b} submaps, {where}"
                f"\n\npairs searched: {event.pairs_searched} (this update {event.pairs_run} run, "
                f"{event.pairs_cached} from the cache)")
-    return LiveScene(S.transform_points(T, mu), windows, support, event.status, summary)
+    return LiveScene(T, windows, support, event.status, summary)
+
+
+def first_fix_text(events: list[Event], t0: float) -> str:
+    """The first localisation in words (``t0``: the stream's first timestamp)."""
+    first = first_localized(events)
+    if first is None:
+        return "first localisation: not yet"
+    return f"first localisation: frame {first.frame} ({first.timestamp - t0:.2f} s into the flight)"
+
+
+class OnlineScene:
+    """The online story's scene nodes on a viser server: map A; map B as a frame placed beside A, or by T_AB
+    once localised, its landmarks added in parts as it grows; B's submap windows and those behind the answer.
+    With ``hud`` also the status and the timeline as scene nodes above map A (a recording holds no panels)."""
+
+    def __init__(self, server, points_a: np.ndarray, frames: int, t0: float, hud: bool = False,
+                 title: str = "VISTA online"):
+        scene = server.scene
+        self.server, self.points_a, self.frames, self.t0 = server, points_a, frames, t0
+        mu_a = points_a
+        self.unit = float(max(np.ptp(mu_a[:, :2], axis=0).max(), 1e-3)) / 100 if len(mu_a) else 0.01
+        scene.set_up_direction("+z")
+        if len(mu_a):  # framed on map A from above and to the side (B, beside it until localised, comes into view)
+            centre, extent = mu_a.mean(0), float(max(np.ptp(mu_a, axis=0).max(), 1e-3))
+            cam = server.initial_camera
+            cam.up = (0.0, 0.0, 1.0)
+            cam.look_at = tuple(centre)
+            cam.position = tuple(centre + np.array([0.0, -0.7, 0.9]) * extent)
+        scene.add_point_cloud("/live/map_a", mu_a.astype(np.float32), np.tile(S.MAP_COLORS["a"], (len(mu_a), 1)),
+                              point_size=0.6 * self.unit, point_shape="circle")
+        self.frame_b = scene.add_frame("/live/map_b", show_axes=False)
+        self.parts: list = []
+        self._part_names = 0
+        self.drawn_tracks = np.zeros(0, np.int64)
+        self.map_b_points = 0
+        self.windows = scene.add_line_segments("/live/map_b/windows", np.zeros((1, 2, 3), np.float32),
+                                               (90, 90, 160), thickness=1.0, thickness_units="screen", visible=False)
+        self.support = scene.add_line_segments("/live/map_b/support", np.zeros((1, 2, 3), np.float32), S.SUPPORT,
+                                               thickness=3.0, thickness_units="screen", visible=False)
+        self.hud = self._add_hud(title) if hud else None
+
+    def _add_hud(self, title: str) -> tuple:
+        """The status label and the timeline image, standing above the far edge of map A, facing the camera."""
+        scene, mu_a = self.server.scene, self.points_a
+        lo, hi = (mu_a.min(0), mu_a.max(0)) if len(mu_a) else (np.zeros(3), np.ones(3))
+        extent = float(max(np.ptp(mu_a, axis=0).max(), 1e-3)) if len(mu_a) else 1.0
+        h, w = HUD_TIMELINE_SIZE
+        width = extent
+        height = width * h / w
+        upright = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # the image plane (x, y) into the x-z plane
+        base = np.array([(lo[0] + hi[0]) / 2, hi[1], hi[2] + 0.15 * extent])
+        image = scene.add_image("/live/hud/timeline", self._timeline([]), render_width=width, render_height=height,
+                                wxyz=upright, position=tuple(base + [0.0, 0.0, height / 2]))
+        label = scene.add_label("/live/hud/status", f"{title}\nno answer yet",
+                                position=tuple(base + [-width / 2, 0.0, height * 1.1]), anchor="bottom-left",
+                                font_screen_scale=1.2)
+        self._hud_top = base + [0.0, 0.0, 1.5 * height]
+        return image, label
+
+    def hud_top(self) -> np.ndarray:
+        """A point at the top of the status and timeline (the scene's origin without them)."""
+        return self._hud_top if self.hud is not None else np.zeros(3)
+
+    def _timeline(self, events: list[Event]) -> np.ndarray:
+        return timeline_image(events, self.frames, HUD_TIMELINE_SIZE)
+
+    def show(self, event: Event, events: list[Event], tracks_b: np.ndarray, mu_b: np.ndarray,
+             submaps_b: Submaps | None) -> LiveScene:
+        """Draw the update ``event`` (the last of ``events``): map B of landmarks ``mu_b`` (B's frame) of the
+        tracks ``tracks_b``, its submaps ``submaps_b``."""
+        ls = live_scene(mu_b, submaps_b, event, self.points_a)
+        self._show_points(np.asarray(tracks_b, np.int64), np.asarray(mu_b, float))
+        wxyz, pos = S.pose_wxyz_position(ls.place_b)
+        self.frame_b.wxyz, self.frame_b.position = wxyz, pos
+        for handle, segs in ((self.windows, ls.windows_b), (self.support, ls.supporting_b)):
+            if len(segs):
+                handle.points = S.viser_segments(segs)
+            handle.visible = len(segs) > 0
+        if self.hud is not None:
+            image, label = self.hud
+            image.image = self._timeline(events)
+            label.text = hud_text(ls, event, events, self.t0)
+        return ls
+
+    def _show_points(self, tracks_b: np.ndarray, mu_b: np.ndarray) -> None:
+        """B's landmarks: only the new ones as a new part while B only grows, else all of them anew."""
+        scene = self.server.scene
+        new = ~np.isin(tracks_b, self.drawn_tracks)
+        grown = len(tracks_b) - int(new.sum()) == len(self.drawn_tracks) and len(tracks_b) <= MAX_POINTS
+        if not grown:
+            for part in self.parts:
+                part.remove()
+            self.parts, self.map_b_points = [], 0
+            keep = S.subsample(len(mu_b), MAX_POINTS)
+            new = np.zeros(len(mu_b), bool)
+            new[keep] = True
+        if new.any():
+            pts = mu_b[new].astype(np.float32)
+            self._part_names += 1
+            self.parts.append(scene.add_point_cloud(f"/live/map_b/part{self._part_names}", pts,
+                                                    np.tile(S.MAP_COLORS["b"], (len(pts), 1)),
+                                                    point_size=0.6 * self.unit, point_shape="circle"))
+            self.map_b_points += len(pts)
+        self.drawn_tracks = tracks_b.copy()
+
+
+def hud_text(ls: LiveScene, event: Event, events: list[Event], t0: float) -> str:
+    """The scene label's text of an update: the summary as plain lines, and the first localisation."""
+    plain = ls.summary.replace("**", "").replace("\n\n", "\n")
+    return f"{plain}\n{first_fix_text(events, t0)}"
 
 
 def timeline_image(events: list[Event], frames: int, size: tuple[int, int] = TIMELINE_SIZE) -> np.ndarray:
@@ -107,24 +217,9 @@ class LiveViewer:
         self._build()
 
     def _build(self) -> None:
-        scene, gui = self.server.scene, self.server.gui
-        mu_a = self.reference.map.mu
-        self.unit = float(max(np.ptp(mu_a[:, :2], axis=0).max(), 1e-3)) / 100 if len(mu_a) else 0.01
-        scene.set_up_direction("+z")
-        if len(mu_a):  # framed on map A from above and to the side (B, beside it until localised, comes into view)
-            centre, extent = mu_a.mean(0), float(max(np.ptp(mu_a, axis=0).max(), 1e-3))
-            cam = self.server.initial_camera
-            cam.up = (0.0, 0.0, 1.0)
-            cam.look_at = tuple(centre)
-            cam.position = tuple(centre + np.array([0.0, -0.7, 0.9]) * extent)
-        scene.add_point_cloud("/live/map_a", mu_a.astype(np.float32), np.tile(S.MAP_COLORS["a"], (len(mu_a), 1)),
-                              point_size=0.6 * self.unit, point_shape="circle")
-        self.map_b = None
-        self.map_b_points = 0
-        self.windows = scene.add_line_segments("/live/windows_b", np.zeros((1, 2, 3), np.float32), (90, 90, 160),
-                                               thickness=1.0, thickness_units="screen", visible=False)
-        self.support = scene.add_line_segments("/live/support_b", np.zeros((1, 2, 3), np.float32), S.SUPPORT,
-                                               thickness=3.0, thickness_units="screen", visible=False)
+        gui = self.server.gui
+        self.drawing = OnlineScene(self.server, self.reference.map.mu, len(self.sequence),
+                                   float(self.sequence.timestamps[0]) if len(self.sequence) else 0.0)
         gui.add_markdown(f"**VISTA online** · `{self.sequence.root.name}` streamed against "
                          f"`{self.reference.root.name}` (orange: map A, blue: map B)")
         self.progress = gui.add_markdown(f"frame 0 of {len(self.sequence)}")
@@ -173,23 +268,16 @@ class LiveViewer:
         self.progress.content = f"frame {k + 1} of {len(self.sequence)} (t = {self.sequence.timestamps[k]:.2f} s)"
 
     def _show(self, event: Event) -> None:
-        ls = live_scene(self.ol, event, self.reference.map.mu)
-        scene = self.server.scene
-        colors = np.tile(S.MAP_COLORS["b"], (len(ls.points_b), 1))
-        # a new node under the same name: points and colours change length together
-        self.map_b = scene.add_point_cloud("/live/map_b", ls.points_b.astype(np.float32), colors,
-                                           point_size=0.6 * self.unit, point_shape="circle")
-        self.map_b_points = len(ls.points_b)
-        for handle, segs in ((self.windows, ls.windows_b), (self.support, ls.supporting_b)):
-            if len(segs):
-                handle.points = S.viser_segments(segs)
-            handle.visible = len(segs) > 0
+        lm, found = self.ol.last[1], self.ol.last[3]
+        ls = self.drawing.show(event, self.ol.events, lm.track, lm.mu, None if found is None else found.submaps_b)
         self.answer.content = ls.summary
         self.timeline.image = timeline_image(self.ol.events, len(self.sequence))
-        first = first_localized(self.ol.events)
-        if first is not None:
-            self.first_fix.content = f"first localisation: frame {first.frame} " \
-                                     f"({first.timestamp - float(self.sequence.timestamps[0]):.2f} s into the flight)"
+        self.first_fix.content = first_fix_text(self.ol.events, self.drawing.t0)
+
+    @property
+    def map_b_points(self) -> int:
+        """Landmarks of map B drawn."""
+        return self.drawing.map_b_points
 
     @property
     def url(self) -> str:

@@ -38,6 +38,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -301,3 +302,32 @@ class OnlineLocalizer:
 
     def close(self) -> None:
         self._rematcher.close()
+
+
+def solved_at_events(tracks: tracks_mod.Tracks, events: list[Event], group_size: int,
+                     labels_at: Callable[[int], np.ndarray | None]) -> list[np.ndarray]:
+    """Per event, the ids of the tracks the stream had solved by then, from the finished stream's tracks:
+    ``OnlineLocalizer``'s rule replayed. At an update after frame k, every track seen by then is solved
+    unless it is still alive, in frame k's label image (``labels_at(k)``; None: those with a detection in
+    frame k); at the end of a group (k + 1 a multiple of g) and at the final event, all of them."""
+    lengths = tracks.lengths
+    seen = lengths > 0
+    first = np.full(len(tracks.track_id), np.iinfo(np.int64).max, np.int64)
+    if seen.any():
+        first[seen] = np.minimum.reduceat(tracks.frame, tracks.offsets[:-1][seen])
+    ids = tracks.track_id.astype(np.int64)
+    solved = np.zeros(len(ids), bool)
+    out = []
+    for e in events:
+        k = e.frame
+        todo = np.ones(len(ids), bool) if e.final else first <= k
+        if not e.final and (k + 1) % group_size != 0:
+            labels = labels_at(k)
+            if labels is not None:
+                alive = np.unique(labels[labels > 0]).astype(np.int64)
+            else:
+                alive = np.unique(tracks.track_id[np.repeat(np.arange(len(ids)), lengths)[tracks.frame == k]])
+            todo &= ~np.isin(ids, alive)
+        solved |= todo
+        out.append(ids[solved])
+    return out

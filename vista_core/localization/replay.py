@@ -32,6 +32,7 @@ import numpy as np
 from vista_core.data.files import atomic_write_bytes, atomic_write_text
 from vista_core.data.sequence import open_stream
 from vista_core.errors import VistaError
+from vista_core.localization.answer import STATUSES
 from vista_core.localization.online import Event, OnlineLocalizer, OnlineResult, first_localized
 from vista_core.mapping.runs import load_run, run_info, save_run_files
 from vista_core.matching.match_files import save_run_match
@@ -167,3 +168,80 @@ def _write_answer(out: Path, reference: Path, result: OnlineResult, params: Vist
             "online": online, "params": to_dict(params)}
     atomic_write_text(out / "loc.json", json.dumps(info, indent=2) + "\n")
     return info
+
+
+# ----------------------------------------------------------------------------- reading a LOC folder back
+
+MAX_EVENTS_BYTES = 1 << 28
+
+
+class EventsError(VistaError):
+    """A LOC/events.jsonl that cannot be read back; the message names the file and the line."""
+
+
+_EVENT_NUMBERS = ("timestamp", "wall_time", "confidence", "support", "latency_s")
+_EVENT_COUNTS = ("frame", "landmarks_b", "submaps_b", "pairs_searched", "pairs_run", "pairs_cached")
+
+
+def _event(value: object, fail: Callable[[str], EventsError]) -> Event:
+    """One line's JSON object as an Event, every field checked."""
+    from vista_core.data.files import json_matrix, short
+    if not isinstance(value, dict):
+        raise fail(f"not a JSON object, got {short(value)}")
+    missing = [k for k in ("status", "T_ab", "supporting_pairs", *_EVENT_NUMBERS, *_EVENT_COUNTS) if k not in value]
+    if missing:
+        raise fail(f"the event has no {missing[0]!r}")
+    if value["status"] not in STATUSES:
+        raise fail(f"status {short(value['status'])} is none of {', '.join(STATUSES)}")
+    for k in _EVENT_COUNTS:
+        v = value[k]
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 1 << 53:
+            raise fail(f"{k} must be a whole number from 0, got {short(v)}")
+    for k in _EVENT_NUMBERS:
+        v = value[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(float(v)):
+            raise fail(f"{k} must be a finite number, got {short(v)}")
+    T = value["T_ab"]
+    if T is not None and (json_matrix(T) is None or value["status"] != "localized"):
+        raise fail("T_ab must be a 4 x 4 nested list of finite numbers, and null unless localized")
+    pairs = value["supporting_pairs"]
+    if not isinstance(pairs, list) or not all(
+            isinstance(p, list) and len(p) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
+                                                        and 0 <= x < 1 << 31 for x in p) for p in pairs):
+        raise fail("supporting_pairs must be a list of [i, j] submap indices")
+    final = value.get("final", False)
+    if not isinstance(final, bool):
+        raise fail(f"final must be true or false, got {short(final)}")
+    return Event(status=value["status"], T_ab=json_matrix(T) if T is not None else None, supporting_pairs=pairs,
+                 final=final, **{k: float(value[k]) for k in _EVENT_NUMBERS}, **{k: value[k] for k in _EVENT_COUNTS})
+
+
+def read_events(path: str | os.PathLike) -> list[Event]:
+    """A LOC/events.jsonl as written by ``run_online``: one event per line, frames in order. A truncated
+    last line, a line that is not an event, frames going back or no event at all is an EventsError naming
+    the file (and the line)."""
+    from vista_core.data.files import parse_json, read_bytes
+    path = Path(path)
+    data = read_bytes(path, MAX_EVENTS_BYTES, lambda msg: EventsError(f"{path}: {msg}"))
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise EventsError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    lines = text.split("\n")
+    if lines[-1]:
+        raise EventsError(f"{path}:{len(lines)}: the last line is cut short (no line end): a stream killed "
+                          f"while writing it")
+    events: list[Event] = []
+    for n, line in enumerate(lines[:-1], 1):
+        def fail(msg: str, n: int = n) -> EventsError:
+            return EventsError(f"{path}:{n}: {msg}")
+
+        e = _event(parse_json(line, fail), fail)
+        if events and e.frame < events[-1].frame:
+            raise fail(f"frame {e.frame} comes after frame {events[-1].frame}")
+        if events and events[-1].final:
+            raise fail("an event after the final one")
+        events.append(e)
+    if not events:
+        raise EventsError(f"{path}: no event (the stream made no update)")
+    return events
