@@ -27,14 +27,16 @@ def _announce_exposure(args: argparse.Namespace, controls: bool = True) -> None:
 def cmd_view_online(args: argparse.Namespace) -> int:
     """``vista view REF_RUN --online SEQUENCE``: the online localisation, live."""
     from vista_core.errors import VistaError
-    if args.run_b is not None or args.match is not None or args.export is not None:
-        raise VistaError("vista view --online takes one run (the reference), no RUN_B, --match or --export")
-    print(f"[view] streaming {args.online} against {args.run_a}", flush=True)
+    if args.run_b is not None or args.match is not None:
+        raise VistaError("vista view --online takes one run (the reference), no RUN_B or --match")
     from vista_core.cli import load_params
     from vista_core.localization.replay import parse_speed
     from vista_core.runtime.cluster import executor_for
+    if args.export is not None:
+        return export_streamed(args)
+    print(f"[view] streaming {args.online} against {args.run_a}", flush=True)
     from vista_viewer.live import serve_live
-    speed = parse_speed(args.speed)
+    speed = parse_speed(args.speed or "1")
     _announce_exposure(args, controls=False)
     with executor_for(args.cluster if args.cluster.kind != "local" else None, args.workers) as executor:
         serve_live(args.run_a, args.online, load_params(args), args.host, args.port, speed,
@@ -42,9 +44,50 @@ def cmd_view_online(args: argparse.Namespace) -> int:
     return 0
 
 
+def export_streamed(args: argparse.Namespace) -> int:
+    """``vista view REF_RUN --online SEQUENCE --export DIR``: stream SEQUENCE (as fast as it goes, unless
+    --speed says otherwise) into a LOC folder beside DIR, export its recording, remove the folder."""
+    import shutil
+    import os
+    import tempfile
+    from vista_core.cli import load_params
+    from vista_core.localization.replay import parse_speed, run_online
+    if args.export.exists() and not args.overwrite:  # refused before the stream, not after
+        raise FileExistsError(f"{args.export} already exists (use --overwrite to replace it)")
+    args.export.parent.mkdir(parents=True, exist_ok=True)
+    speed = parse_speed(args.speed or "max")
+    print(f"[view] streaming {args.online} against {args.run_a} for the recording", flush=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{args.export.name}.{os.getpid()}.", suffix=".tmp", dir=args.export.parent))
+    try:
+        run_online(args.run_a, args.online, tmp / "loc", load_params(args), speed, overwrite=True,
+                   workers=args.workers, cluster=args.cluster if args.cluster.kind != "local" else None,
+                   say=lambda line: print(f"[view] {line}", flush=True))
+        return export_online_run(tmp / "loc", args)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def export_online_run(loc: Path, args: argparse.Namespace) -> int:
+    """``vista view LOC --export DIR``: the recording of a finished online run."""
+    from vista_viewer.online_export import export_online
+    done = export_online(loc, args.export, overwrite=args.overwrite)
+    print(f"[view] exported the online run {loc}, a {done.duration_s:.0f} s recording "
+          f"({done.recording_bytes / 1e6:.1f} MB) to {args.export}", flush=True)
+    opened = f"open {args.export / 'index.html'} in a browser, or " if done.embedded else ""
+    print(f"[view] {opened}serve it: {done.serve_command()}  then open {done.url()}", flush=True)
+    return 0
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     if args.online is not None:
         return cmd_view_online(args)
+    from vista_viewer.online_export import is_online_run
+    if args.run_b is None and args.match is None and is_online_run(args.run_a):  # a LOC folder
+        from vista_core.errors import VistaError
+        if args.export is None:
+            raise VistaError(f"{args.run_a}: an online run is shown as a recording: add --export DIR (or view "
+                             f"its map with vista view REF_RUN {args.run_a / 'run'} --match {args.run_a / 'match'})")
+        return export_online_run(args.run_a, args)
     if args.run_b is None and args.match is None and (args.run_a / "fleet.json").is_file():  # a FLEET folder
         from vista_viewer.fleet_view import serve_fleet
         _announce_exposure(args, controls=False)
@@ -100,7 +143,9 @@ def register_view(sub) -> None:
     from vista_core.cli import add_params_args as _add_params_args
     from vista_core.runtime.cluster import add_cluster_argument
     p = sub.add_parser("view", help="inspect runs and their match in the browser")
-    p.add_argument("run_a", type=Path, metavar="RUN_A")
+    p.add_argument("run_a", type=Path, metavar="RUN_A",
+                   help="a run; or a FLEET folder; or, with --export, an online run's LOC folder (vista localize "
+                        "--online) played as a recording")
     p.add_argument("run_b", type=Path, nargs="?", default=None, metavar="RUN_B")
     p.add_argument("--match", type=Path, default=None, help="a `vista match` folder of RUN_A x RUN_B")
     p.add_argument("--export", type=Path, default=None, metavar="DIR",
@@ -109,7 +154,8 @@ def register_view(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="with --export: replace DIR if it exists")
     p.add_argument("--online", type=Path, default=None, metavar="SEQUENCE",
                    help="stream SEQUENCE against RUN_A and show the online localisation as it happens")
-    p.add_argument("--speed", default="1", help="--online: replay speed over real time (default 1), or max")
+    p.add_argument("--speed", default=None, help="--online: replay speed over real time (default 1; with --export: "
+                                                 "max), or max")
     _add_params_args(p)
     _server_args(p)
     add_cluster_argument(p)

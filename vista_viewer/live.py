@@ -121,6 +121,7 @@ class OnlineScene:
         upright = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # the image plane (x, y) into the x-z plane
         base = np.array([(lo[0] + hi[0]) / 2, hi[1], hi[2] + 0.15 * extent])
         image = scene.add_image("/live/hud/timeline", self._timeline([]), render_width=width, render_height=height,
+                                format="png",
                                 wxyz=upright, position=tuple(base + [0.0, 0.0, height / 2]))
         label = scene.add_label("/live/hud/status", f"{title}\nno answer yet",
                                 position=tuple(base + [-width / 2, 0.0, height * 1.1]), anchor="bottom-left",

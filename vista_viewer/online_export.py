@@ -59,8 +59,9 @@ class OnlineStory:
 
 
 def is_online_run(path: Path) -> bool:
-    """Whether ``path`` is an online run's LOC folder (it holds events.jsonl)."""
-    return (Path(path) / "events.jsonl").exists()
+    """Whether ``path`` is an online run's LOC folder (it holds events.jsonl, or loc.json beside run/)."""
+    path = Path(path)
+    return (path / "events.jsonl").exists() or ((path / "loc.json").is_file() and (path / "run").is_dir())
 
 
 def load_story(loc: str | Path) -> OnlineStory:
@@ -115,6 +116,12 @@ def map_b_at(story: OnlineStory) -> Iterator[tuple[Event, np.ndarray, np.ndarray
         yield event, track[rows], mu, sub
 
 
+def stream_name(story: OnlineStory) -> str:
+    """The streamed sequence's folder name (the LOC folder's, when its run does not say)."""
+    seq = story.run_b.info.get("sequence")
+    return Path(seq).name if isinstance(seq, str) and seq else story.loc.name
+
+
 def step_times(events: list[Event]) -> np.ndarray:
     """When each event comes in the recording (s): at its stream time, squeezed into ``STORY_S``, every event
     at least ``MIN_STEP_S`` after the one before."""
@@ -131,7 +138,7 @@ def record_story(story: OnlineStory, server) -> tuple[bytes, float]:
     from vista_viewer import layers as L
     mu_a = story.reference.map.mu
     drawing = OnlineScene(server, mu_a, story.frames, story.t0, hud=True,
-                          title=f"VISTA online · {story.run_b.root.parent.name} against {story.reference.root.name}")
+                          title=f"VISTA online · {stream_name(story)} against {story.reference.root.name}")
     lm_b = story.run_b.map.mu
     beside = S.transform_points(S.beside_transform(mu_a, lm_b), lm_b)
     top = drawing.hud_top()
@@ -174,7 +181,7 @@ def overlay_html(story: OnlineStory) -> str:
     body = "".join(f"<p>{esc(x)}</p>" for x in lines)
     return (f"<style>{OVERLAY_CSS}{_BELOW}</style><div id=\"vista-overlay\" role=\"note\">"
             f"<h1>VISTA online: map B localised in map A as it flies</h1>"
-            f"<p class=\"sub\">{esc(story.loc.name)} · {esc(story.reference.root.name)}</p>"
+            f"<p class=\"sub\">{esc(stream_name(story))} streamed against {esc(story.reference.root.name)}</p>"
             f"<p class=\"answer\"><b>{esc(head)}</b></p>{body}<ul>{items}</ul></div>")
 
 
