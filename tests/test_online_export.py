@@ -19,19 +19,6 @@ def _vista(*args: str):
                           timeout=600, cwd=ROOT)
 
 
-@pytest.fixture(scope="session")
-def online_loc(viewer_runs, tmp_path_factory) -> Path:
-    """A finished online run: the oblique viewer sequence streamed against the nadir run (an update every 10
-    frames; not localised at first, then localised)."""
-    from vista_core.localization.replay import run_online
-    from vista_core.mapping.runs import load_run
-    seq = load_run(viewer_runs["oblique"]).sequence_path
-    loc = tmp_path_factory.mktemp("online-export") / "loc"
-    run_online(viewer_runs["nadir"], seq, loc, viewer_runs["params"].replace(online={"update_every": 10}),
-               workers=2)
-    return loc
-
-
 def decode(recording: bytes) -> dict:
     """A .viser file's messages and the lengths of its binary buffers (viser's layout: sizes, zstd, msgpack)."""
     import msgspec
