@@ -156,7 +156,7 @@ def test_read_events_refuses_hostile_lines(tmp_path):
         "huge": (json.dumps(good).replace('"frame": 3', '"frame": ' + "9" * 400), ":1: frame must be"),
         "deep": ("[" * 5000 + "]" * 5000, ":1: JSON nested"),
         "status": (json.dumps({**good, "status": "lost"}), ":1: status lost is none of"),
-        "T without fix": (json.dumps({**good, "T_ab": np.eye(4).tolist()}), "null unless localized"),
+        "T ragged": (json.dumps({**good, "T_ab": [[1, 0], [0, 1]]}), "T_ab must be a 4 x 4"),
         "pairs": (json.dumps({**good, "supporting_pairs": [[1, "x"]]}), "supporting_pairs must be"),
         "back": (json.dumps(good) + "\n" + json.dumps({**good, "frame": 1}), ":2: frame 1 comes after frame 3"),
         "after final": (json.dumps({**good, "final": True}) + "\n" + json.dumps(good), ":2: an event after the final"),
@@ -168,10 +168,30 @@ def test_read_events_refuses_hostile_lines(tmp_path):
         with pytest.raises(EventsError) as err:
             read_events(path)
         assert str(err.value).startswith(str(path)) and expected in str(err.value), (name, str(err.value))
-    (tmp_path / "ok.jsonl").write_text(json.dumps(good) + "\n", encoding="utf-8")
-    assert read_events(tmp_path / "ok.jsonl")[0].frame == 3
+    (tmp_path / "ok.jsonl").write_text(json.dumps({**good, "T_ab": np.eye(4).tolist()}) + "\n", encoding="utf-8")
+    ok = read_events(tmp_path / "ok.jsonl")[0]
+    assert ok.frame == 3 and ok.T_ab is None  # a transform that is no answer places nothing
     import os
     fifo = tmp_path / "fifo.jsonl"
     os.mkfifo(fifo)
     with pytest.raises(EventsError, match="FIFO"):
         read_events(fifo)
+
+
+def test_view_online_export_streams_then_exports_and_leaves_no_stream_behind(viewer_runs, tmp_path):
+    from tests.test_online import ONLINE_PARAMS, _short_stream
+    from vista_core.mapping.runs import load_run
+    stream = _short_stream(load_run(viewer_runs["oblique"]).sequence_path, tmp_path / "stream", 20)
+    (tmp_path / "p.yaml").write_text(ONLINE_PARAMS)
+    site = tmp_path / "site" / "story"
+    r = _vista("view", str(viewer_runs["nadir"]), "--online", str(stream), "--export", str(site),
+               "--params", str(tmp_path / "p.yaml"), "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    assert "[view] frame 4 " in r.stdout and "exported the online run" in r.stdout
+    rec = decode((site / "scene.viser").read_bytes())
+    steps = [m for _, m in rec["messages"] if m.get("name") == "/live/hud/status" and m["type"] == "SceneNodeUpdateMessage"]
+    assert len(steps) == 5 and "final" in steps[-1]["updates"]["text"]  # frames 4, 9, 14, 19 and the final update
+    assert sorted(p.name for p in site.parent.iterdir()) == ["story"]  # the stream's LOC folder is gone
+    bad = _vista("view", str(viewer_runs["nadir"]), "--online", str(stream), "--match", str(viewer_runs["match"]),
+                 "--export", str(tmp_path / "x"))
+    assert bad.returncode == 2 and "no RUN_B or --match" in bad.stderr and not (tmp_path / "x").exists()

@@ -4,8 +4,9 @@ A thread replays the sequence into ``vista_core.localization.online.OnlineLocali
 (``vista_core.localization.replay.paced``) and the page follows: map B growing over map A (beside it
 until localised, then moved by T_AB), the current frame with its masks, B's submap windows searched so
 far (those behind the answer highlighted), the answer, and a timeline of the status against the frames
-with the first localisation marked. ``live_scene`` turns the localizer's state into what is drawn (plain
-arrays, testable without a server); the maths is the core's.
+with the first localisation marked. ``live_scene`` turns an update (map B, its submaps, the event) into
+what is drawn (plain arrays, testable without a server); ``OnlineScene`` draws it on a server, here and in
+the recording of a finished online run (``online_export``); the maths is the core's.
 """
 
 from __future__ import annotations

@@ -202,8 +202,10 @@ def _event(value: object, fail: Callable[[str], EventsError]) -> Event:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(float(v)):
             raise fail(f"{k} must be a finite number, got {short(v)}")
     T = value["T_ab"]
-    if T is not None and (json_matrix(T) is None or value["status"] != "localized"):
-        raise fail("T_ab must be a 4 x 4 nested list of finite numbers, and null unless localized")
+    if T is not None and json_matrix(T) is None:
+        raise fail("T_ab must be a 4 x 4 nested list of finite numbers or null")
+    if value["status"] != "localized":  # a transform that is no answer places nothing (as load_localization)
+        T = None
     pairs = value["supporting_pairs"]
     if not isinstance(pairs, list) or not all(
             isinstance(p, list) and len(p) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
