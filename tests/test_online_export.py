@@ -82,6 +82,25 @@ def test_the_export_plays_one_step_per_event_map_b_growing_and_the_status_changi
     assert not np.allclose(placed[times[0]], np.asarray(first.T_ab)[:3, 3], atol=0.5)
     timeline = [t for t, m in messages if m.get("name") == "/live/hud/timeline" and m["type"] == "SceneNodeUpdateMessage"]
     assert set(timeline) <= set(times) and len(timeline) >= 2
+    frames = [t for t, m in messages if m.get("name") == "/live/hud/frame" and m["type"] == "SceneNodeUpdateMessage"]
+    # the frame of each event, with its masks (the final event's frame is the last one's: nothing to send)
+    assert frames == [t for i, t in enumerate(times) if i == 0 or events[i].frame != events[i - 1].frame]
+
+
+def test_without_the_sequence_the_story_is_told_without_frames(online_loc):
+    import dataclasses
+    from tests.browser import free_port
+    import viser
+    from vista_viewer.online_export import load_story, overlay_html, record_story
+    story = dataclasses.replace(load_story(online_loc), sequence=None, sequence_note="the sequence is gone")
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        recording, duration = record_story(story, server)
+    finally:
+        server.stop()
+    names = {m.get("name") for _, m in decode(recording)["messages"]}
+    assert "/live/hud/status" in names and "/live/hud/frame" not in names and duration > 0
+    assert "(no frames: the sequence is gone)" in overlay_html(story)
 
 
 def test_the_solved_tracks_replay_the_stream_s_rule(online_loc):

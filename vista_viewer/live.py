@@ -29,6 +29,7 @@ STATUS_COLORS = {"localized": S.CORRECT, "ambiguous": S.UNKNOWN, "not_localized"
 NO_EVENT = (60, 60, 60)
 FIRST_FIX = S.HIGHLIGHT
 TIMELINE_SIZE = (36, 480)  # px (height, width)
+HUD_ELEVATION_DEG = 55.0      # the recording's camera looks down this steeply (layers.framing's default)
 HUD_TIMELINE_SIZE = (30, 240)  # px of the timeline standing in the scene (a recording's): the first fix stays visible
 FRAME_WIDTH = 320          # px of the current frame shown
 MAX_POINTS = 50_000
@@ -72,6 +73,13 @@ def live_scene(mu_b: np.ndarray, submaps_b: Submaps | None, event: Event, points
     return LiveScene(T, windows, support, event.status, summary)
 
 
+def frame_picture(rgb: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
+    """The frame with its track masks tinted, ``FRAME_WIDTH`` px wide."""
+    over = S.mask_overlay(rgb, labels) if labels is not None else rgb
+    h = over.shape[0] * FRAME_WIDTH // over.shape[1]
+    return cv2.resize(over, (FRAME_WIDTH, max(h, 1)), interpolation=cv2.INTER_AREA)
+
+
 def first_fix_text(events: list[Event], t0: float) -> str:
     """The first localisation in words (``t0``: the stream's first timestamp)."""
     first = first_localized(events)
@@ -83,10 +91,11 @@ def first_fix_text(events: list[Event], t0: float) -> str:
 class OnlineScene:
     """The online story's scene nodes on a viser server: map A; map B as a frame placed beside A, or by T_AB
     once localised, its landmarks added in parts as it grows; B's submap windows and those behind the answer.
-    With ``hud`` also the status and the timeline as scene nodes above map A (a recording holds no panels)."""
+    With ``hud`` also the status and the timeline as scene nodes above map A (a recording holds no panels),
+    and, given ``frame_shape`` (the camera's (H, W)), the current frame with its masks beside them."""
 
     def __init__(self, server, points_a: np.ndarray, frames: int, t0: float, hud: bool = False,
-                 title: str = "VISTA online"):
+                 title: str = "VISTA online", frame_shape: tuple[int, int] | None = None):
         scene = server.scene
         self.server, self.points_a, self.frames, self.t0 = server, points_a, frames, t0
         mu_a = points_a
@@ -109,25 +118,39 @@ class OnlineScene:
                                                (90, 90, 160), thickness=1.0, thickness_units="screen", visible=False)
         self.support = scene.add_line_segments("/live/map_b/support", np.zeros((1, 2, 3), np.float32), S.SUPPORT,
                                                thickness=3.0, thickness_units="screen", visible=False)
-        self.hud = self._add_hud(title) if hud else None
+        self.frame_node = None
+        self.hud = self._add_hud(title, frame_shape) if hud else None
 
-    def _add_hud(self, title: str) -> tuple:
-        """The status label and the timeline image, standing above the far edge of map A, facing the camera."""
+    def _add_hud(self, title: str, frame_shape: tuple[int, int] | None) -> tuple:
+        """The status label over the timeline image (and the frame to its right), above the far edge of map A,
+        tilted to face a camera looking down at ``HUD_ELEVATION_DEG`` from the -y side."""
         scene, mu_a = self.server.scene, self.points_a
         lo, hi = (mu_a.min(0), mu_a.max(0)) if len(mu_a) else (np.zeros(3), np.ones(3))
         extent = float(max(np.ptp(mu_a, axis=0).max(), 1e-3)) if len(mu_a) else 1.0
         h, w = HUD_TIMELINE_SIZE
         width = extent
         height = width * h / w
-        upright = (np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)  # the image plane (x, y) into the x-z plane
+        tilt = np.radians(90.0 - HUD_ELEVATION_DEG)  # the image plane (x, y) turned about x to face the camera
+        facing = (np.cos(tilt / 2), np.sin(tilt / 2), 0.0, 0.0)
+        up = np.array([0.0, np.cos(tilt), np.sin(tilt)])  # the images' upward direction in the scene
         base = np.array([(lo[0] + hi[0]) / 2, hi[1], hi[2] + 0.15 * extent])
         image = scene.add_image("/live/hud/timeline", self._timeline([]), render_width=width, render_height=height,
-                                format="png",
-                                wxyz=upright, position=tuple(base + [0.0, 0.0, height / 2]))
+                                format="png", wxyz=facing, position=tuple(base + up * height / 2))
+        tallest = height
+        if frame_shape is not None:  # the frame to the right of the timeline, their feet level
+            fw = 0.5 * width
+            fh = fw * frame_shape[0] / max(frame_shape[1], 1)
+            blank = np.zeros((max(FRAME_WIDTH * frame_shape[0] // max(frame_shape[1], 1), 1), FRAME_WIDTH, 3),
+                             np.uint8)
+            self.frame_node = scene.add_image("/live/hud/frame", blank, render_width=fw, render_height=fh,
+                                              format="jpeg", jpeg_quality=80, wxyz=facing,
+                                              position=tuple(base + [width / 2 + 0.05 * width + fw / 2, 0, 0]
+                                                             + up * fh / 2))
+            tallest = fh
         label = scene.add_label("/live/hud/status", f"{title}\nno answer yet",
-                                position=tuple(base + [-width / 2, 0.0, height * 1.1]), anchor="bottom-left",
-                                font_screen_scale=1.2)
-        self._hud_top = base + [0.0, 0.0, 1.5 * height]
+                                position=tuple(base + [-width / 2, 0.0, 0.0] + up * (tallest + 0.1 * height)),
+                                anchor="bottom-left", font_screen_scale=1.2)
+        self._hud_top = base + up * (tallest + 2.0 * height)
         return image, label
 
     def hud_top(self) -> np.ndarray:
@@ -138,9 +161,9 @@ class OnlineScene:
         return timeline_image(events, self.frames, HUD_TIMELINE_SIZE)
 
     def show(self, event: Event, events: list[Event], tracks_b: np.ndarray, mu_b: np.ndarray,
-             submaps_b: Submaps | None) -> LiveScene:
+             submaps_b: Submaps | None, frame: np.ndarray | None = None) -> LiveScene:
         """Draw the update ``event`` (the last of ``events``): map B of landmarks ``mu_b`` (B's frame) of the
-        tracks ``tracks_b``, its submaps ``submaps_b``."""
+        tracks ``tracks_b``, its submaps ``submaps_b``; with a HUD frame, ``frame`` (``frame_picture``)."""
         ls = live_scene(mu_b, submaps_b, event, self.points_a)
         self._show_points(np.asarray(tracks_b, np.int64), np.asarray(mu_b, float))
         wxyz, pos = S.pose_wxyz_position(ls.place_b)
@@ -153,6 +176,8 @@ class OnlineScene:
             image, label = self.hud
             image.image = self._timeline(events)
             label.text = hud_text(ls, event, events, self.t0)
+            if self.frame_node is not None and frame is not None:
+                self.frame_node.image = frame
         return ls
 
     def _show_points(self, tracks_b: np.ndarray, mu_b: np.ndarray) -> None:
@@ -264,9 +289,7 @@ class LiveViewer:
             self.done.set()
 
     def _show_frame(self, k: int, rgb: np.ndarray) -> None:
-        over = S.mask_overlay(rgb, self.ol.labels)
-        h = over.shape[0] * FRAME_WIDTH // over.shape[1]
-        self.frame_image.image = cv2.resize(over, (FRAME_WIDTH, h), interpolation=cv2.INTER_AREA)
+        self.frame_image.image = frame_picture(rgb, self.ol.labels)
         self.progress.content = f"frame {k + 1} of {len(self.sequence)} (t = {self.sequence.timestamps[k]:.2f} s)"
 
     def _show(self, event: Event) -> None:

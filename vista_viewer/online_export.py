@@ -6,6 +6,8 @@ behind the answer highlighted, and, above map A, the status and the answer (a la
 the status against the frames with the first localisation marked (an image). The frames are drawn by the
 live view's own ``live.OnlineScene`` on a viser server no browser joins, recorded with viser's serializer;
 the folder is the static export's (``export.write_export``): viser's client, scene.viser, README.txt.
+Beside the timeline, the frame of each event with its masks, when the streamed sequence is still where
+the run says.
 
 Made after the fact from the finished LOC folder alone (and the reference run that loc.json names): the
 events give each update's status, answer and counts; map B at each event is the final map's landmarks of
@@ -27,12 +29,13 @@ import numpy as np
 
 from vista_core.errors import VistaError
 from vista_core.localization.online import Event, first_localized, solved_at_events
+from vista_core.data.sequence import Sequence
 from vista_core.mapping.runs import Run
 from vista_core.matching.submaps import Submaps
 from vista_core.params import VistaParams
 from vista_viewer import scene as S
 from vista_viewer.export import OVERLAY_CSS, STATUS_WORDS, Exported, _free_port, _quiet, _Recorder, write_export
-from vista_viewer.live import NO_EVENT, FIRST_FIX, STATUS_COLORS, OnlineScene
+from vista_viewer.live import FIRST_FIX, NO_EVENT, STATUS_COLORS, OnlineScene, frame_picture
 
 STORY_S = 40.0      # the stream's flight time is squeezed into at most this long a recording
 MIN_STEP_S = 0.4    # every event stays on screen at least this long
@@ -56,6 +59,8 @@ class OnlineStory:
     frames: int                    # frames of the stream
     t0: float                      # the stream's first timestamp (s)
     tracks_at: list[np.ndarray]    # per event, the track ids of map B then
+    sequence: Sequence | None      # the streamed sequence, for its frames (None when it is not there)
+    sequence_note: str = ""        # why not
 
 
 def is_online_run(path: Path) -> bool:
@@ -101,7 +106,21 @@ def load_story(loc: str | Path) -> OnlineStory:
     ok = isinstance(first_s, (int, float)) and not isinstance(first_s, bool) and np.isfinite(first_s)
     t0 = first.timestamp - float(first_s) if first is not None and ok else events[0].timestamp
     tracks_at = solved_at_events(run_b.tracks(), events, params.tracking.group_size, run_b.labels)
-    return OnlineStory(loc, reference, run_b, params, events, frames, t0, tracks_at)
+    try:  # the frames are shown when the sequence is still where the stream read it
+        sequence, note = run_b.sequence(), ""
+    except VistaError as exc:
+        sequence, note = None, " ".join(str(exc).split())
+    return OnlineStory(loc, reference, run_b, params, events, frames, t0, tracks_at, sequence, note)
+
+
+def frame_at(story: OnlineStory, k: int) -> np.ndarray | None:
+    """Frame k with its masks (``live.frame_picture``), or None without the sequence or its image."""
+    if story.sequence is None:
+        return None
+    try:
+        return frame_picture(story.sequence.image(k), story.run_b.labels(k))
+    except VistaError:
+        return None
 
 
 def map_b_at(story: OnlineStory) -> Iterator[tuple[Event, np.ndarray, np.ndarray, Submaps | None]]:
@@ -137,8 +156,10 @@ def record_story(story: OnlineStory, server) -> tuple[bytes, float]:
     """The recording of ``story`` on ``server`` (no client): (the .viser bytes, its length in s)."""
     from vista_viewer import layers as L
     mu_a = story.reference.map.mu
+    cam = story.sequence.camera if story.sequence is not None else None
     drawing = OnlineScene(server, mu_a, story.frames, story.t0, hud=True,
-                          title=f"VISTA online · {stream_name(story)} against {story.reference.root.name}")
+                          title=f"VISTA online · {stream_name(story)} against {story.reference.root.name}",
+                          frame_shape=None if cam is None else (cam.height, cam.width))
     lm_b = story.run_b.map.mu
     beside = S.transform_points(S.beside_transform(mu_a, lm_b), lm_b)
     top = drawing.hud_top()
@@ -152,7 +173,7 @@ def record_story(story: OnlineStory, server) -> tuple[bytes, float]:
     times = step_times(story.events)
     for k, (event, tracks, mu, sub) in enumerate(map_b_at(story)):
         rec.sleep(float(times[k]) - rec.t)
-        drawing.show(event, story.events[:k + 1], tracks, mu, sub)
+        drawing.show(event, story.events[:k + 1], tracks, mu, sub, frame_at(story, event.frame))
     rec.sleep(END_HOLD_S)
     return rec.serializer.serialize(), rec.t
 
@@ -171,7 +192,9 @@ def overlay_html(story: OnlineStory) -> str:
              f"{last.submaps_b} submaps, {last.pairs_searched} submap pairs searched",
              "first localisation: " + ("never" if first is None else
                                       f"frame {first.frame}, {first.timestamp - story.t0:.2f} s into the flight"),
-             "above map A: the answer at each update, and the status against the frames"]
+             "above map A: the answer at each update, the status against the frames"
+             + (" and the frame with its masks" if story.sequence is not None else
+                f" (no frames: {story.sequence_note})")]
     legend = [(S.MAP_COLORS["a"], "map A"), (S.MAP_COLORS["b"], "map B"), ((90, 90, 160), "B's submap windows"),
               (S.SUPPORT, "windows behind the answer")] + \
              [(STATUS_COLORS[s], STATUS_WORDS[s].split(" (")[0]) for s in STATUS_COLORS] + \
