@@ -42,24 +42,32 @@ class LiveScene:
     place_b: np.ndarray        # (4, 4) B's frame into the scene: T_AB once localised, else beside map A
     windows_b: np.ndarray      # (12 K, 2, 3) B's submap windows, in B's frame
     supporting_b: np.ndarray   # (12 L, 2, 3) the windows of B behind the answer, in B's frame
+    supporting_a: np.ndarray   # (12 L', 2, 3) the windows of A behind the answer, in A's frame (the scene's)
     status: str
     summary: str               # the answer and counts, markdown
 
 
-def live_scene(mu_b: np.ndarray, submaps_b: Submaps | None, event: Event, points_a: np.ndarray) -> LiveScene:
+def _supporting_boxes(submaps: Submaps, points: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(every window's wireframe, those of the windows ``used``) as (12 K, 2, 3) segments, over ``points``'
+    height."""
+    z = (float(points[:, 2].min()), float(points[:, 2].max())) if len(points) else (0.0, 1.0)
+    boxes = S.window_boxes(submaps.centers, submaps.window_size, z).reshape(len(submaps), 12, 2, 3)
+    used = used[used < len(submaps)]
+    return boxes.reshape(-1, 2, 3), boxes[used].reshape(-1, 2, 3)
+
+
+def live_scene(mu_b: np.ndarray, submaps_b: Submaps | None, event: Event, points_a: np.ndarray,
+               submaps_a: Submaps | None = None) -> LiveScene:
     """The drawing of an update (``event``) that left map B with landmarks ``mu_b`` (B's frame) and submaps
-    ``submaps_b`` (None before B had one)."""
+    ``submaps_b`` (None before B had one); ``submaps_a``: A's, for A's side of the pairs behind the answer."""
     T = np.asarray(event.T_ab, float) if event.T_ab is not None else S.beside_transform(points_a, mu_b)
     empty = np.zeros((0, 2, 3))
-    windows, support = empty, empty
+    windows, support, support_a = empty, empty, empty
+    pairs = np.asarray(event.supporting_pairs, np.int64).reshape(-1, 2)
     if submaps_b is not None and len(submaps_b):
-        sb = submaps_b
-        z = (float(mu_b[:, 2].min()), float(mu_b[:, 2].max())) if len(mu_b) else (0.0, 1.0)
-        boxes = S.window_boxes(sb.centers, sb.window_size, z).reshape(len(sb), 12, 2, 3)
-        windows = boxes.reshape(-1, 2, 3)
-        used = np.unique([j for _, j in event.supporting_pairs]).astype(np.int64)
-        used = used[used < len(sb)]
-        support = boxes[used].reshape(-1, 2, 3) if len(used) else empty
+        windows, support = _supporting_boxes(submaps_b, mu_b, np.unique(pairs[:, 1]))
+    if submaps_a is not None and len(submaps_a) and len(pairs):
+        support_a = _supporting_boxes(submaps_a, points_a, np.unique(pairs[:, 0]))[1]
     where = "moved by T_AB" if event.T_ab is not None else "beside map A (not localised)"
     answer = f"**{event.status}** · confidence {event.confidence:.2f} · support {event.support:.0f} from " \
              f"{len(event.supporting_pairs)} submap pairs"
@@ -70,7 +78,7 @@ def live_scene(mu_b: np.ndarray, submaps_b: Submaps | None, event: Event, points
                f"\n\nmap B: {event.landmarks_b} landmarks, {event.submaps_b} submaps, {where}"
                f"\n\npairs searched: {event.pairs_searched} (this update {event.pairs_run} run, "
                f"{event.pairs_cached} from the cache)")
-    return LiveScene(T, windows, support, event.status, summary)
+    return LiveScene(T, windows, support, support_a, event.status, summary)
 
 
 def frame_picture(rgb: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
@@ -90,14 +98,17 @@ def first_fix_text(events: list[Event], t0: float) -> str:
 
 class OnlineScene:
     """The online story's scene nodes on a viser server: map A; map B as a frame placed beside A, or by T_AB
-    once localised, its landmarks added in parts as it grows; B's submap windows and those behind the answer.
+    once localised, its landmarks added in parts as it grows; B's submap windows, and the windows of both maps
+behind the answer (A's given ``submaps_a``).
     With ``hud`` also the status and the timeline as scene nodes above map A (a recording holds no panels),
     and, given ``frame_shape`` (the camera's (H, W)), the current frame with its masks beside them."""
 
     def __init__(self, server, points_a: np.ndarray, frames: int, t0: float, hud: bool = False,
-                 title: str = "VISTA online", frame_shape: tuple[int, int] | None = None):
+                 title: str = "VISTA online", frame_shape: tuple[int, int] | None = None,
+                 submaps_a: Submaps | None = None):
         scene = server.scene
         self.server, self.points_a, self.frames, self.t0 = server, points_a, frames, t0
+        self.submaps_a = submaps_a
         mu_a = points_a
         self.unit = float(max(np.ptp(mu_a[:, :2], axis=0).max(), 1e-3)) / 100 if len(mu_a) else 0.01
         scene.set_up_direction("+z")
@@ -118,6 +129,8 @@ class OnlineScene:
                                                (90, 90, 160), thickness=1.0, thickness_units="screen", visible=False)
         self.support = scene.add_line_segments("/live/map_b/support", np.zeros((1, 2, 3), np.float32), S.SUPPORT,
                                                thickness=3.0, thickness_units="screen", visible=False)
+        self.support_a = scene.add_line_segments("/live/support_a", np.zeros((1, 2, 3), np.float32), S.SUPPORT,
+                                                 thickness=3.0, thickness_units="screen", visible=False)
         self.frame_node = None
         self.hud = self._add_hud(title, frame_shape) if hud else None
 
@@ -164,11 +177,12 @@ class OnlineScene:
              submaps_b: Submaps | None, frame: np.ndarray | None = None) -> LiveScene:
         """Draw the update ``event`` (the last of ``events``): map B of landmarks ``mu_b`` (B's frame) of the
         tracks ``tracks_b``, its submaps ``submaps_b``; with a HUD frame, ``frame`` (``frame_picture``)."""
-        ls = live_scene(mu_b, submaps_b, event, self.points_a)
+        ls = live_scene(mu_b, submaps_b, event, self.points_a, self.submaps_a)
         self._show_points(np.asarray(tracks_b, np.int64), np.asarray(mu_b, float))
         wxyz, pos = S.pose_wxyz_position(ls.place_b)
         self.frame_b.wxyz, self.frame_b.position = wxyz, pos
-        for handle, segs in ((self.windows, ls.windows_b), (self.support, ls.supporting_b)):
+        for handle, segs in ((self.windows, ls.windows_b), (self.support, ls.supporting_b),
+                             (self.support_a, ls.supporting_a)):
             if len(segs):
                 handle.points = S.viser_segments(segs)
             handle.visible = len(segs) > 0
@@ -246,7 +260,8 @@ class LiveViewer:
     def _build(self) -> None:
         gui = self.server.gui
         self.drawing = OnlineScene(self.server, self.reference.map.mu, len(self.sequence),
-                                   float(self.sequence.timestamps[0]) if len(self.sequence) else 0.0)
+                                   float(self.sequence.timestamps[0]) if len(self.sequence) else 0.0,
+                                   submaps_a=self.ol.submaps_a)
         gui.add_markdown(f"**VISTA online** · `{self.sequence.root.name}` streamed against "
                          f"`{self.reference.root.name}` (orange: map A, blue: map B)")
         self.progress = gui.add_markdown(f"frame 0 of {len(self.sequence)}")

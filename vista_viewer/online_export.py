@@ -1,8 +1,8 @@
 """``vista view LOC --export DIR``: an online run (``vista localize --online``'s LOC folder) as a recording.
 
 The recording plays the story of the stream, one step per event of LOC/events.jsonl: map B growing over
-map A (beside it until localised, then moved by T_AB), B's submap windows searched so far with those
-behind the answer highlighted, and, above map A, the status and the answer (a label) and the timeline of
+map A (beside it until localised, then moved by T_AB), B's submap windows searched so far, the windows
+of both maps behind the answer highlighted, and, above map A, the status and the answer (a label) and the timeline of
 the status against the frames with the first localisation marked (an image). The frames are drawn by the
 live view's own ``live.OnlineScene`` on a viser server no browser joins, recorded with viser's serializer;
 the folder is the static export's (``export.write_export``): viser's client, scene.viser, README.txt.
@@ -156,10 +156,12 @@ def record_story(story: OnlineStory, server) -> tuple[bytes, float]:
     """The recording of ``story`` on ``server`` (no client): (the .viser bytes, its length in s)."""
     from vista_viewer import layers as L
     mu_a = story.reference.map.mu
+    from vista_core.matching import submaps as submaps_mod
     cam = story.sequence.camera if story.sequence is not None else None
+    submaps_a = submaps_mod.build(mu_a, story.params.submaps, story.reference.camera_tilt_deg)
     drawing = OnlineScene(server, mu_a, story.frames, story.t0, hud=True,
                           title=f"VISTA online · {stream_name(story)} against {story.reference.root.name}",
-                          frame_shape=None if cam is None else (cam.height, cam.width))
+                          frame_shape=None if cam is None else (cam.height, cam.width), submaps_a=submaps_a)
     lm_b = story.run_b.map.mu
     beside = S.transform_points(S.beside_transform(mu_a, lm_b), lm_b)
     top = drawing.hud_top()
@@ -196,7 +198,7 @@ def overlay_html(story: OnlineStory) -> str:
              + (" and the frame with its masks" if story.sequence is not None else
                 f" (no frames: {story.sequence_note})")]
     legend = [(S.MAP_COLORS["a"], "map A"), (S.MAP_COLORS["b"], "map B"), ((90, 90, 160), "B's submap windows"),
-              (S.SUPPORT, "windows behind the answer")] + \
+              (S.SUPPORT, "windows of both maps behind the answer")] + \
              [(STATUS_COLORS[s], STATUS_WORDS[s].split(" (")[0]) for s in STATUS_COLORS] + \
              [(NO_EVENT, "no answer yet"), (FIRST_FIX, "first localisation")]
     items = "".join(f'<li><span style="background:rgb{tuple(int(c) for c in rgb)}"></span>{esc(text)}</li>'

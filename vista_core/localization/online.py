@@ -51,6 +51,7 @@ from vista_core.mapping import landmark_map
 from vista_core.mapping.runs import Run, landmarks_of
 from vista_core.mapping.triangulation import ImageTiming, Solved, calibrate, solve_tracks
 from vista_core.matching.rematch import Rematcher
+from vista_core.matching.submaps import Submaps
 from vista_core.matching.search import Executor, SearchResult
 from vista_core.params import ParameterError, VistaParams
 
@@ -188,6 +189,11 @@ class OnlineLocalizer:
     @property
     def frames(self) -> int:
         return len(self._poses)
+
+    @property
+    def submaps_a(self) -> Submaps:
+        """The reference map A's submaps, searched against B's."""
+        return self._sub_a
 
     @property
     def labels(self) -> np.ndarray | None:
