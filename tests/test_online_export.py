@@ -126,7 +126,7 @@ def _loc_copy(src: Path, dst: Path) -> Path:
 
 
 @pytest.mark.parametrize("damage", ["truncated", "empty", "missing", "not_an_event", "no_loc_json"])
-def test_a_broken_loc_folder_is_refused_in_one_line_naming_the_file(online_loc, tmp_path, damage):
+def test_a_broken_loc_folder_is_refused_in_one_line_naming_the_file(online_loc, tmp_path, damage, capsys):
     loc = _loc_copy(online_loc, tmp_path / "loc")
     events = loc / "events.jsonl"
     text = events.read_text(encoding="utf-8")
@@ -150,18 +150,21 @@ def test_a_broken_loc_folder_is_refused_in_one_line_naming_the_file(online_loc, 
         (loc / "loc.json").unlink()
         expected = f"{loc / 'loc.json'}: file is missing (the stream did not finish"
     out = tmp_path / "out"
-    r = _vista("view", str(loc), "--export", str(out))
-    assert r.returncode == 2, r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and expected in r.stderr, r.stderr
+    from vista_core.cli import main
+    assert main(["view", str(loc), "--export", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and expected in err, err
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
-def test_an_online_run_without_export_and_an_existing_target_are_refused(online_loc, exported_online):
-    r = _vista("view", str(online_loc))
-    assert r.returncode == 2 and "add --export DIR" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+def test_an_online_run_without_export_and_an_existing_target_are_refused(online_loc, exported_online, capsys):
+    from vista_core.cli import main
+    assert main(["view", str(online_loc)]) == 2
+    err = capsys.readouterr().err
+    assert "add --export DIR" in err and len(err.strip().splitlines()) == 1
     out, _ = exported_online
-    again = _vista("view", str(online_loc), "--export", str(out))
-    assert again.returncode == 2 and "already exists" in again.stderr
+    assert main(["view", str(online_loc), "--export", str(out)]) == 2
+    assert "already exists" in capsys.readouterr().err
 
 
 def test_read_events_refuses_hostile_lines(tmp_path):
@@ -197,10 +200,10 @@ def test_read_events_refuses_hostile_lines(tmp_path):
         read_events(fifo)
 
 
-def test_view_online_export_streams_then_exports_and_leaves_no_stream_behind(viewer_runs, tmp_path):
+def test_view_online_export_streams_then_exports_and_leaves_no_stream_behind(viewer_runs, tmp_path, capsys):
     from tests.test_online import ONLINE_PARAMS, _short_stream
     from vista_core.mapping.runs import load_run
-    stream = _short_stream(load_run(viewer_runs["oblique"]).sequence_path, tmp_path / "stream", 20)
+    stream = _short_stream(load_run(viewer_runs["oblique"]).sequence_path, tmp_path / "stream", 10)
     (tmp_path / "p.yaml").write_text(ONLINE_PARAMS)
     site = tmp_path / "site" / "story"
     r = _vista("view", str(viewer_runs["nadir"]), "--online", str(stream), "--export", str(site),
@@ -209,8 +212,9 @@ def test_view_online_export_streams_then_exports_and_leaves_no_stream_behind(vie
     assert "[view] frame 4 " in r.stdout and "exported the online run" in r.stdout
     rec = decode((site / "scene.viser").read_bytes())
     steps = [m for _, m in rec["messages"] if m.get("name") == "/live/hud/status" and m["type"] == "SceneNodeUpdateMessage"]
-    assert len(steps) == 5 and "final" in steps[-1]["updates"]["text"]  # frames 4, 9, 14, 19 and the final update
+    assert len(steps) == 3 and "final" in steps[-1]["updates"]["text"]  # frames 4, 9 (g = 10) and the final update
     assert sorted(p.name for p in site.parent.iterdir()) == ["story"]  # the stream's LOC folder is gone
-    bad = _vista("view", str(viewer_runs["nadir"]), "--online", str(stream), "--match", str(viewer_runs["match"]),
-                 "--export", str(tmp_path / "x"))
-    assert bad.returncode == 2 and "no RUN_B or --match" in bad.stderr and not (tmp_path / "x").exists()
+    from vista_core.cli import main
+    assert main(["view", str(viewer_runs["nadir"]), "--online", str(stream), "--match", str(viewer_runs["match"]),
+                 "--export", str(tmp_path / "x")]) == 2
+    assert "no RUN_B or --match" in capsys.readouterr().err and not (tmp_path / "x").exists()

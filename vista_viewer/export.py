@@ -218,7 +218,7 @@ def glide(T0: np.ndarray, T1: np.ndarray, centre: np.ndarray, s: float) -> np.nd
     return make_pose(R, c - R @ centre)
 
 
-class _Recorder:
+class Recorder:
     """A serializer and its clock: scene changes land at the current time, camera moves are added to it."""
 
     def __init__(self, server):
@@ -241,7 +241,7 @@ def _steps(seconds: float) -> int:
     return max(int(round(seconds / STEP_S)), 1)
 
 
-def _fly(rec: _Recorder, a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], seconds: float,
+def _fly(rec: Recorder, a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], seconds: float,
          each: Callable[[float], None] | None = None) -> None:
     """Camera from framing ``a`` to ``b`` (eased), calling ``each(s)`` at every step for scene changes."""
     n = _steps(seconds)
@@ -284,7 +284,7 @@ def record_tour(view: "View", server, tour: bool = True) -> tuple[bytes, float]:
     # the page's first view (initial=True messages; URL parameters still take priority)
     server.initial_camera.up = (0.0, 0.0, 1.0)
     server.initial_camera.position, server.initial_camera.look_at = start
-    rec = _Recorder(server)  # the scene so far, at t = 0: the answer
+    rec = Recorder(server)  # the scene so far, at t = 0: the answer
     rec.camera(*start)       # every loop starts from here
     if not tour:
         return rec.serializer.serialize(), 0.0
@@ -348,11 +348,11 @@ def export_demo(source: "ViewerApp | ST.InspectorData", out_dir: str | Path, *, 
     out = Path(out_dir)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
-    with _quiet():  # viser's banner would advertise a server nobody is meant to visit
+    with quiet():  # viser's banner would advertise a server nobody is meant to visit
         if isinstance(source, ViewerApp):
-            rec_app = ViewerApp(data=source.data, recomputer=source.recomputer, port=_free_port(), per_client=False)
+            rec_app = ViewerApp(data=source.data, recomputer=source.recomputer, port=free_port(), per_client=False)
         else:
-            rec_app = ViewerApp(data=source, port=_free_port(), per_client=False, workers=workers)
+            rec_app = ViewerApp(data=source, port=free_port(), per_client=False, workers=workers)
     try:
         if not rec_app.wait_idle(timeout_s):
             raise VistaError(f"the search did not finish within {timeout_s:.0f} s: nothing exported")
@@ -366,7 +366,7 @@ def export_demo(source: "ViewerApp | ST.InspectorData", out_dir: str | Path, *, 
         recording, duration = record_tour(view, rec_app.server, tour)
         overlay = overlay_html(view.data, view.snapshot, shown)
     finally:
-        with _quiet():
+        with quiet():
             rec_app.stop()
     return write_export(out, recording, duration, overlay, overwrite, "VISTA inspector demo", "the tour", shown)
 
@@ -391,13 +391,13 @@ def write_export(out: Path, recording: bytes, duration_s: float, overlay: str, o
 
 
 @contextlib.contextmanager
-def _quiet() -> Iterator[None]:
+def quiet() -> Iterator[None]:
     """Swallow what is printed meanwhile (viser prints its banner and "Server stopped" with rich, always)."""
     with contextlib.redirect_stdout(io.StringIO()):
         yield
 
 
-def _free_port() -> int:
+def free_port() -> int:
     """A TCP port free a moment ago: the recording server is never visited, it only needs to start."""
     import socket
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

@@ -34,7 +34,7 @@ from vista_core.mapping.runs import Run
 from vista_core.matching.submaps import Submaps
 from vista_core.params import VistaParams
 from vista_viewer import scene as S
-from vista_viewer.export import OVERLAY_CSS, STATUS_WORDS, Exported, _free_port, _quiet, _Recorder, write_export
+from vista_viewer.export import OVERLAY_CSS, STATUS_WORDS, Exported, Recorder, free_port, quiet, write_export
 from vista_viewer.live import FIRST_FIX, NO_EVENT, STATUS_COLORS, OnlineScene, frame_picture
 
 STORY_S = 40.0      # the stream's flight time is squeezed into at most this long a recording
@@ -170,7 +170,7 @@ def record_story(story: OnlineStory, server) -> tuple[bytes, float]:
         raise OnlineExportError(f"{story.reference.root}: map A has no landmarks: nothing to export")
     server.initial_camera.up = (0.0, 0.0, 1.0)
     server.initial_camera.position, server.initial_camera.look_at = start
-    rec = _Recorder(server)
+    rec = Recorder(server)
     rec.camera(*start)  # every loop starts from here
     times = step_times(story.events)
     for k, (event, tracks, mu, sub) in enumerate(map_b_at(story)):
@@ -218,12 +218,12 @@ def export_online(loc: str | Path, out_dir: str | Path, overwrite: bool = False)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (use --overwrite to replace it)")
     story = load_story(loc)
-    with _quiet():
-        server = viser.ViserServer(host="127.0.0.1", port=_free_port(), label="VISTA online export")
+    with quiet():
+        server = viser.ViserServer(host="127.0.0.1", port=free_port(), label="VISTA online export")
     try:
         recording, duration = record_story(story, server)
     finally:
-        with _quiet():
+        with quiet():
             server.stop()
     return write_export(out, recording, duration, overlay_html(story), overwrite, "VISTA online run",
                         "the story")
