@@ -51,8 +51,13 @@ def test_the_online_export_plays_map_b_growing_and_the_status_changing(online_lo
 
         def at(t: float) -> np.ndarray:
             """The canvas paused at time ``t`` of the recording (typed into the player's clock: it pauses)."""
-            clock.fill(f"{t:.2f}")
-            page.wait_for_timeout(1500)
+            for _ in range(5):  # typed while the clock re-renders, the value can come out mixed: type it again
+                clock.fill(f"{t:.2f}")
+                page.wait_for_timeout(500)
+                if abs(playback_time() - t) < 0.06:
+                    break
+            assert abs(playback_time() - t) < 0.06, (playback_time(), t)
+            page.wait_for_timeout(1000)
             return _png(canvas.screenshot(animations="disabled", timeout=60_000))
 
         early, late = at(times[0] + 0.1), at(times[-1] + 0.1)

@@ -223,10 +223,12 @@ def hud_text(ls: LiveScene, event: Event, events: list[Event], t0: float) -> str
 
 
 def timeline_image(events: list[Event], frames: int, size: tuple[int, int] = TIMELINE_SIZE) -> np.ndarray:
-    """The status against the frames as an RGB strip ((H, W, 3) uint8): one colour per status, the frame
-    of the first localisation marked by a bar."""
+    """The status against the frames as an RGB strip ((H, W, 3) uint8): one colour per status up to the last
+    event's frame (the frames after it still to come), the frame of the first localisation marked by a bar."""
     h, w = size
     status = status_timeline(events, max(frames, 1))
+    if events:
+        status[events[-1].frame + 1:] = -1
     lut = np.array([STATUS_COLORS[s] for s in STATUSES] + [NO_EVENT], np.uint8)  # index -1: the last row
     cols = np.minimum((np.arange(w) * max(frames, 1)) // w, max(frames, 1) - 1)
     img = np.repeat(lut[status[cols]][None], h, axis=0)

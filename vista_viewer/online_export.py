@@ -41,6 +41,7 @@ STORY_S = 40.0      # the stream's flight time is squeezed into at most this lon
 MIN_STEP_S = 0.4    # every event stays on screen at least this long
 OPEN_HOLD_S = 1.5   # map A alone before the first event
 END_HOLD_S = 4.0    # the final answer before the loop starts again
+FRAMING_MARGIN = 0.75  # of layers.framing: its bounding sphere leaves room enough around the maps and the HUD
 
 
 class OnlineExportError(VistaError):
@@ -165,7 +166,7 @@ def record_story(story: OnlineStory, server) -> tuple[bytes, float]:
     lm_b = story.run_b.map.mu
     beside = S.transform_points(S.beside_transform(mu_a, lm_b), lm_b)
     top = drawing.hud_top()
-    start = L.framing(np.concatenate([mu_a, beside, top[None]]))
+    start = L.framing(np.concatenate([mu_a, beside, top[None]]), margin=FRAMING_MARGIN)
     if start is None:
         raise OnlineExportError(f"{story.reference.root}: map A has no landmarks: nothing to export")
     server.initial_camera.up = (0.0, 0.0, 1.0)
@@ -200,7 +201,7 @@ def overlay_html(story: OnlineStory) -> str:
     legend = [(S.MAP_COLORS["a"], "map A"), (S.MAP_COLORS["b"], "map B"), ((90, 90, 160), "B's submap windows"),
               (S.SUPPORT, "windows of both maps behind the answer")] + \
              [(STATUS_COLORS[s], STATUS_WORDS[s].split(" (")[0]) for s in STATUS_COLORS] + \
-             [(NO_EVENT, "no answer yet"), (FIRST_FIX, "first localisation")]
+             [(NO_EVENT, "no answer yet, frames to come"), (FIRST_FIX, "first localisation")]
     items = "".join(f'<li><span style="background:rgb{tuple(int(c) for c in rgb)}"></span>{esc(text)}</li>'
                     for rgb, text in legend)
     body = "".join(f"<p>{esc(x)}</p>" for x in lines)
