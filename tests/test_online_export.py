@@ -125,7 +125,7 @@ def _loc_copy(src: Path, dst: Path) -> Path:
     return dst
 
 
-@pytest.mark.parametrize("damage", ["truncated", "empty", "missing", "not_an_event", "no_loc_json"])
+@pytest.mark.parametrize("damage", ["truncated", "empty", "missing", "not_an_event", "no_loc_json", "moved_reference"])
 def test_a_broken_loc_folder_is_refused_in_one_line_naming_the_file(online_loc, tmp_path, damage, capsys):
     loc = _loc_copy(online_loc, tmp_path / "loc")
     events = loc / "events.jsonl"
@@ -146,9 +146,14 @@ def test_a_broken_loc_folder_is_refused_in_one_line_naming_the_file(online_loc, 
         lines[1] = json.dumps(bad)
         events.write_text("\n".join(lines) + "\n", encoding="utf-8")
         expected = f"{events}:2: frame must be a whole number from 0"
-    else:
+    elif damage == "no_loc_json":
         (loc / "loc.json").unlink()
         expected = f"{loc / 'loc.json'}: file is missing (the stream did not finish"
+    else:
+        info = json.loads((loc / "loc.json").read_text(encoding="utf-8"))
+        info["run_a"] = str(tmp_path / "gone")
+        (loc / "loc.json").write_text(json.dumps(info), encoding="utf-8")
+        expected = f"{loc / 'loc.json'}: run_a: {tmp_path / 'gone'}"
     out = tmp_path / "out"
     from vista_core.cli import main
     assert main(["view", str(loc), "--export", str(out)]) == 2

@@ -95,7 +95,10 @@ def load_story(loc: str | Path) -> OnlineStory:
     except ParameterError as exc:
         raise OnlineExportError(f"{where}: params: {exc}") from None
     run_b = load_run(loc / "run")
-    reference = load_run(info["run_a"])
+    try:
+        reference = load_run(info["run_a"])
+    except VistaError as exc:  # moved, or another machine's path: say where it was named
+        raise OnlineExportError(f"{where}: run_a: {' '.join(str(exc).split())}") from None
     online = info.get("online") if isinstance(info.get("online"), dict) else {}
     frames = online.get("frames", run_b.frames)
     if isinstance(frames, bool) or not isinstance(frames, int) or not 0 < frames < 1 << 31:
@@ -103,15 +106,29 @@ def load_story(loc: str | Path) -> OnlineStory:
     if events[-1].frame >= frames:
         raise OnlineExportError(f"{loc / 'events.jsonl'}: an event at frame {events[-1].frame}, past the "
                                 f"{frames} frames of the stream ({where})")
-    first, first_s = first_localized(events), online.get("first_localized_s")
-    ok = isinstance(first_s, (int, float)) and not isinstance(first_s, bool) and np.isfinite(first_s)
-    t0 = first.timestamp - float(first_s) if first is not None and ok else events[0].timestamp
     tracks_at = solved_at_events(run_b.tracks(), events, params.tracking.group_size, run_b.labels)
     try:  # the frames are shown when the sequence is still where the stream read it
         sequence, note = run_b.sequence(), ""
     except VistaError as exc:
         sequence, note = None, " ".join(str(exc).split())
+    t0 = _stream_start(events, online.get("first_localized_s"), sequence)
     return OnlineStory(loc, reference, run_b, params, events, frames, t0, tracks_at, sequence, note)
+
+
+def _stream_start(events: list[Event], first_localized_s: object, sequence: Sequence | None) -> float:
+    """The stream's first timestamp (s): the sequence's; else the first fix's less loc.json's seconds to it;
+    else the first event's."""
+    if sequence is not None and len(sequence.timestamps):
+        return float(sequence.timestamps[0])
+    first = first_localized(events)
+    if first is not None and isinstance(first_localized_s, (int, float)) and not isinstance(first_localized_s, bool):
+        try:
+            seconds = float(first_localized_s)
+        except OverflowError:
+            seconds = float("nan")
+        if np.isfinite(seconds):
+            return first.timestamp - seconds
+    return events[0].timestamp
 
 
 def frame_at(story: OnlineStory, k: int) -> np.ndarray | None:
