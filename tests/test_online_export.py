@@ -188,6 +188,9 @@ def test_read_events_refuses_hostile_lines(tmp_path):
         "back": (json.dumps(good) + "\n" + json.dumps({**good, "frame": 1}), ":2: frame 1 comes after frame 3"),
         "after final": (json.dumps({**good, "final": True}) + "\n" + json.dumps(good), ":2: an event after the final"),
         "missing key": (json.dumps({k: v for k, v in good.items() if k != "support"}), ":1: the event has no 'support'"),
+        "flag": (json.dumps({**good, "awaiting_confirmation": "yes"}), ":1: awaiting_confirmation must be true or false"),
+        "awaiting but localized": (json.dumps({**good, "status": "localized", "awaiting_confirmation": True}),
+                                   ":1: an event awaiting confirmation is not_localized"),
     }
     for name, (text, expected) in cases.items():
         path = tmp_path / f"{name}.jsonl"
@@ -198,6 +201,9 @@ def test_read_events_refuses_hostile_lines(tmp_path):
     (tmp_path / "ok.jsonl").write_text(json.dumps({**good, "T_ab": np.eye(4).tolist()}) + "\n", encoding="utf-8")
     ok = read_events(tmp_path / "ok.jsonl")[0]
     assert ok.frame == 3 and ok.T_ab is None  # a transform that is no answer places nothing
+    assert not ok.awaiting_confirmation       # older files have no such key
+    (tmp_path / "wait.jsonl").write_text(json.dumps({**good, "awaiting_confirmation": True}) + "\n", encoding="utf-8")
+    assert read_events(tmp_path / "wait.jsonl")[0].awaiting_confirmation
     import os
     fifo = tmp_path / "fifo.jsonl"
     os.mkfifo(fifo)

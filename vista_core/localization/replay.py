@@ -212,11 +212,14 @@ def _event(value: object, fail: Callable[[str], EventsError]) -> Event:
             isinstance(p, list) and len(p) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
                                                         and 0 <= x < 1 << 31 for x in p) for p in pairs):
         raise fail("supporting_pairs must be a list of [i, j] submap indices")
-    final = value.get("final", False)
-    if not isinstance(final, bool):
-        raise fail(f"final must be true or false, got {short(final)}")
+    flags = {k: value.get(k, False) for k in ("final", "awaiting_confirmation")}  # absent in older files: false
+    for k, v in flags.items():
+        if not isinstance(v, bool):
+            raise fail(f"{k} must be true or false, got {short(v)}")
+    if flags["awaiting_confirmation"] and value["status"] != "not_localized":
+        raise fail(f"an event awaiting confirmation is not_localized, not {short(value['status'])}")
     return Event(status=value["status"], T_ab=json_matrix(T) if T is not None else None, supporting_pairs=pairs,
-                 final=final, **{k: float(value[k]) for k in _EVENT_NUMBERS}, **{k: value[k] for k in _EVENT_COUNTS})
+                 **flags, **{k: float(value[k]) for k in _EVENT_NUMBERS}, **{k: value[k] for k in _EVENT_COUNTS})
 
 
 def read_events(path: str | os.PathLike) -> list[Event]:
