@@ -307,3 +307,11 @@ def test_the_stream_reports_only_confirmed_answers(online_pair, online_result):
             assert prev is not None and (prev.status == "localized" or prev.awaiting_confirmation)
         if e.awaiting_confirmation:
             assert e.status == "not_localized" and e.T_ab is None and not e.final
+
+
+def test_what_needs_the_whole_sequence_is_refused_online(online_pair):
+    from vista_core.params import ParameterError
+    ra, _, seq, _, params = online_pair
+    for field in ("image_timing", "camera_mount"):
+        with pytest.raises(ParameterError, match=f"mapping.{field}: estimate .* cannot run online"):
+            OnlineLocalizer(ra, params.replace(mapping={field: "estimate"}), seq.camera, seq.root)

@@ -192,13 +192,14 @@ def _pair(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executo
     """Flight pair k of ``cond`` streamed (``_stream``) and its figures (DIR/online/COND-sK/figures.json)."""
     from vista_core.data.sequence import load_sequence
     from vista_core.localization.answer import load_localization
+    from vista_core.localization.replay import read_events
     from vista_core.mapping.runs import load_run
     from vista_core.matching import submaps as submaps_mod
     folder = _stream(out, cond, k, workers, quiet, executor)
     fa, fb = cond.flights(k)
     params = cond.params()
     loc, offline = load_localization(folder / "loc"), load_localization(folder / "offline")
-    events = [json.loads(line) for line in (folder / "loc" / "events.jsonl").read_text().splitlines()]
+    events = [e.to_json() for e in read_events(folder / "loc" / "events.jsonl")]  # checked as the export reads them
     sa, sb = load_sequence(out / "sequences" / fa.name), load_sequence(out / "sequences" / fb.name)
     T_true = true_transform(sa, sb)
     run_a, run_b = load_run(run_dir(out, fa, "mask")), load_run(folder / "loc" / "run")

@@ -180,6 +180,9 @@ class OnlineLocalizer:
             raise ParameterError("mapping.image_timing: estimate fits the image timing to a whole sequence's "
                                  "tracks and cannot run online; use camera (give the readout as readout_s in "
                                  "camera.json)")
+        if params.mapping.camera_mount == "estimate":
+            raise ParameterError("mapping.camera_mount: estimate fits the camera's mount to a whole sequence's "
+                                 "tracks and cannot run online; use pose")
         self.tracker = tracker if tracker is not None else Tracker(params)
         self.detect = FrameDetector(params.tracking)
         self._timing = ImageTiming(0.0, float(camera.readout_s))   # camera.json's, as the offline camera mode
