@@ -166,7 +166,7 @@ def _pool(results: dict, exp: str, conditions: tuple[str, ...], method: str, pro
 
 
 def targets(results: dict, n_boot: int, rng: np.random.Generator) -> dict:
-    out: dict = {}
+    out: dict = {}  # each target's "met": True, False, or None while its inputs are not all there
     # map level
     worse, compared, t_checked = [], 0, 0
     false_loc, non_overlap = 0, 0
@@ -184,7 +184,7 @@ def targets(results: dict, n_boot: int, rng: np.random.Generator) -> dict:
                 non_overlap += topk["flight_pairs"]
                 false_loc += topk["false_localized"]
     out["map_level_unchanged"] = {"flight_pairs_compared": compared, "both_localised": t_checked,
-                                  "not_same": worse, "met": compared > 0 and not worse}
+                                  "not_same": worse, "met": None if compared == 0 else not worse}
     out["no_false_localisation"] = {"non_overlapping_flight_pairs": non_overlap, "false_localized": false_loc,
                                     "met": non_overlap >= 10 and false_loc == 0}
     grid = results["highbay"]["conditions"].get(GRID_CONDITION, {}).get("methods", {}).get("vista-topk", {})
@@ -256,7 +256,8 @@ def markdown(data: dict) -> str:
             shown.update(topk_r90=t["topk"]["recall"]["90"], topk_interval=t["topk"]["interval_95"]["90"],
                          sos_match_r90=t["sos_match"]["recall"]["90"],
                          all_to_all_r90=None if t["all_to_all"] is None else t["all_to_all"]["recall"]["90"])
-        lines.append(f"| {key} | {json.dumps(shown)} | {'met' if t['met'] else '**missed**'} |")
+        verdict = "pending (all-to-all not run yet)" if t["met"] is None else "met" if t["met"] else "**missed**"
+        lines.append(f"| {key} | {json.dumps(shown)} | {verdict} |")
     return "\n".join(lines) + "\n"
 
 
