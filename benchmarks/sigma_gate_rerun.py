@@ -9,7 +9,9 @@ standard deviation σ_max is at most ``fraction`` x the submap window w (0.5: 1 
 nadir runs and the match folders of the conditions without an oblique map are linked, not copied
 (their maps keep every landmark at this fraction: their largest σ_max is 0.54 m). The experiment is
 then run there with the ``vista`` method, and each condition's map-level answers and R@100/90/80
-(hull IoU, pooled) are written beside DIR's own. This asks what a σ gate before Ω and the windows
+(hull IoU, pooled) are written beside the previous round's and the rerun's without the gate
+(``--baseline``: benchmarks/results/experiments_rerun.json, issue 19's criterion: R@90 within 2 points
+of the previous round's, answers no worse). This asks what a σ gate before Ω and the windows
 would do, before it is built into the submaps: removing a landmark from the map and keeping it out
 of Ω and the windows give the same submaps and the same all-to-all search. ``--resume``: WORK was
 prepared before (by this script, or by hand the same way); the experiment resumes there and the
@@ -90,6 +92,7 @@ def main() -> None:
     ap.add_argument("--out-dir", type=Path, required=True, help="a new folder for the gated copy")
     ap.add_argument("--fraction", type=float, default=0.5, help="σ_max limit as a fraction of the window w")
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--baseline", type=Path, default=ROOT / "benchmarks" / "results" / "experiments_rerun.json")
     ap.add_argument("--resume", action="store_true", help="WORK was prepared before: resume the experiment there")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "sigma_gate_rerun.json")
     args = ap.parse_args()
@@ -100,11 +103,31 @@ def main() -> None:
         prepare(args.results, args.out_dir, args.fraction, window)
     gated = left_out(args.results, args.out_dir, args.fraction, window)
     res = run_experiment("highbay", args.out_dir, seeds=args.seeds, methods=("vista",), quiet=True)
-    before = json.loads((args.results / "results-highbay.json").read_text(encoding="utf-8"))
+    rows = {r["condition"]: r for r in json.loads(args.baseline.read_text(encoding="utf-8"))["rows"]
+            if r["experiment"] == "highbay" and r["method"] == "vista"}
+    gate = figures(res)
+    comparison = {}
+    for name, g in gate.items():
+        r = rows.get(name)
+        if r is None or "recall" not in r:  # maps that do not overlap: every localized answer is false
+            comparison[name] = {"with_gate": g, "held": g["localized"] == 0,
+                                "previous_round": r and r["localization"]["before"],
+                                "rerun_without_gate": r and {k: v for k, v in r["localization"]["after"].items()
+                                                             if k != "per_flight_pair"}}
+            continue
+        prev, rerun = r["recall"]["before"], r["recall"]["after"]
+        r90 = round(100 * g["recall"]["90"], 1)
+        comparison[name] = {
+            "previous_round": {"R@90": prev["R@90"], "relevant": prev["relevant"],
+                               "success": r["localization"]["before"]["success"]},
+            "rerun_without_gate": {"R@90": rerun["R@90"], "relevant": rerun["relevant"],
+                                   "success": r["localization"]["after"]["success"]},
+            "with_gate": {**g, "R@90": r90},
+            "held": bool(r90 >= prev["R@90"] - 2.0 and g["success"] >= r["localization"]["before"]["success"])}
     write_json(args.out, {"command": f"python benchmarks/sigma_gate_rerun.py --results {args.results} --out-dir "
                                      f"{args.out_dir} --fraction {args.fraction} --seeds {args.seeds}",
                           "machine": machine(), "fraction": args.fraction, "window_m": window, "gated": gated,
-                          "without_gate": figures(before), "with_gate": figures(res)})
+                          "conditions": comparison})
     print(f"wrote {args.out}")
 
 
