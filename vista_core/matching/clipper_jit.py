@@ -353,6 +353,20 @@ def candidates(pa, pb, epsilon, mindist, max_pairs, cancel):
     return p, q, c, total
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _pair_gap(d1, d2, i, j, k, l, mindist, slack):
+    """c = |d1[i, k] - d2[j, l]| of the association pair (i, j), (k, l) when ``candidates_among`` keeps it
+    (distinct landmarks on both sides, both distances at least ``mindist`` when > 0, c within ``slack``);
+    -1 otherwise. One rule for its counting pass and its filling pass."""
+    if k == i or l == j:
+        return -1.0
+    v1, v2 = d1[i, k], d2[j, l]
+    if mindist > 0 and not (v1 >= mindist and v2 >= mindist):
+        return -1.0
+    cv = abs(v1 - v2)
+    return cv if cv <= slack else -1.0
+
+
 @njit(cache=True, nogil=True)
 def candidates_among(pa, pb, nodes, epsilon, mindist, max_pairs, cancel):
     """``candidates`` restricted to the associations ``nodes`` (all-to-all numbers i * len(pb) + j, increasing):
@@ -372,13 +386,7 @@ def candidates_among(pa, pb, nodes, epsilon, mindist, max_pairs, cancel):
             return np.empty(0, np.int32), np.empty(0, np.int32), np.empty(0), -1
         i, j = ai[t], bj[t]
         for u in range(t + 1, m):
-            k, l = ai[u], bj[u]
-            if k == i or l == j:
-                continue
-            v1, v2 = d1[i, k], d2[j, l]
-            if mindist > 0 and not (v1 >= mindist and v2 >= mindist):
-                continue
-            if abs(v1 - v2) <= slack:
+            if _pair_gap(d1, d2, i, j, ai[u], bj[u], mindist, slack) >= 0.0:
                 total += 1
     if total > max_pairs:
         return np.empty(0, np.int32), np.empty(0, np.int32), np.empty(0), total
@@ -389,14 +397,8 @@ def candidates_among(pa, pb, nodes, epsilon, mindist, max_pairs, cancel):
     for t in range(m):
         i, j = ai[t], bj[t]
         for u in range(t + 1, m):
-            k, l = ai[u], bj[u]
-            if k == i or l == j:
-                continue
-            v1, v2 = d1[i, k], d2[j, l]
-            if mindist > 0 and not (v1 >= mindist and v2 >= mindist):
-                continue
-            cv = abs(v1 - v2)
-            if cv <= slack:
+            cv = _pair_gap(d1, d2, i, j, ai[u], bj[u], mindist, slack)
+            if cv >= 0.0:
                 p[w] = t
                 q[w] = u
                 c[w] = cv
