@@ -28,6 +28,7 @@ from vista_core.experiments.registry import EXPERIMENTS
 from vista_core.runtime.parallel import worker_count
 
 TARGETS = {"false_localized": 0, "latency_median_s_at_most": 2.0, "real_time_factor_at_least": 1.0}
+ONLINE_OPTIONS = (("update_every", "--update-every", "u"), ("confirm_updates", "--confirm-updates", "c"))
 
 
 def main() -> None:
@@ -45,22 +46,19 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=0)
     args = ap.parse_args()
     exp = EXPERIMENTS["online-quick" if args.quick else "online"]
-    cadence = (f"_u{args.update_every}" if args.update_every is not None else "") \
-        + (f"_c{args.confirm_updates}" if args.confirm_updates is not None else "")
+    # (online field, its option, the output name's suffix) of the options given
+    online = [(field, option, suffix, getattr(args, field)) for field, option, suffix in ONLINE_OPTIONS
+              if getattr(args, field) is not None]
+    cadence = "".join(f"_{suffix}{value}" for _, _, suffix, value in online)
     out = args.out or ROOT / "benchmarks" / "results" / f"online{'_quick' if args.quick else ''}{cadence}.json"
     if args.only:
         unknown = set(args.only) - {c.name for c in exp.conditions}
         if unknown:
             ap.error(f"no condition {sorted(unknown)[0]!r} in {exp.name} (known: {', '.join(c.name for c in exp.conditions)})")
         exp = replace(exp, conditions=tuple(c for c in exp.conditions if c.name in args.only))
-    if args.update_every is not None:
-        exp = replace(exp, conditions=tuple(replace(c, overrides=c.overrides + (("online", "update_every",
-                                                                                   args.update_every),))
-                                            for c in exp.conditions))
-    if args.confirm_updates is not None:
-        exp = replace(exp, conditions=tuple(replace(c, overrides=c.overrides + (("online", "confirm_updates",
-                                                                                   args.confirm_updates),))
-                                            for c in exp.conditions))
+    if online:
+        extra = tuple(("online", field, value) for field, _, _, value in online)
+        exp = replace(exp, conditions=tuple(replace(c, overrides=c.overrides + extra) for c in exp.conditions))
     seeds = args.seeds or exp.seeds
     t0 = time.perf_counter()
     res = run_online_experiment(exp, seeds, args.data, worker_count(args.workers), quiet=False)
@@ -74,14 +72,15 @@ def main() -> None:
                                                                  for r in c["per_pair"]])), 2)
         summary[name]["targets_met"] = {
             "false_localized": c["false_localized"] == 0,
-            "latency_median": c["latency_median_s"] is not None and c["latency_median_s"] <= 2.0,
-            "real_time_factor": c["real_time_factor_median"] is not None and c["real_time_factor_median"] >= 1.0,
+            "latency_median": c["latency_median_s"] is not None
+            and c["latency_median_s"] <= TARGETS["latency_median_s_at_most"],
+            "real_time_factor": c["real_time_factor_median"] is not None
+            and c["real_time_factor_median"] >= TARGETS["real_time_factor_at_least"],
             "fix_within_quarter_after_overlap": None if not c["overlapping"]
             else c["fix_within_quarter_after_overlap"] == c["flight_pairs"]}
     command = "python benchmarks/online.py" + (" --quick" if args.quick else "") + f" --seeds {seeds}" \
         + "".join(f" --only '{name}'" for name in args.only or ()) \
-        + (f" --update-every {args.update_every}" if args.update_every is not None else "") \
-        + (f" --confirm-updates {args.confirm_updates}" if args.confirm_updates is not None else "") \
+        + "".join(f" {option} {value}" for _, option, _, value in online) \
         + (f" --data {args.data}" if args.data != ROOT / "data" / "online-bench" else "")
     write_json(out, {"experiment": exp.name, "seeds": seeds, "command": command, "targets": TARGETS,
                           "machine": machine(), "wall_s": round(time.perf_counter() - t0, 1),
