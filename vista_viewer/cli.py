@@ -67,14 +67,19 @@ def export_streamed(args: argparse.Namespace) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _say_how_to_open(done, folder: Path) -> None:
+    """How to open an export written to ``folder``: its index.html when self-contained, or a static server."""
+    opened = f"open {folder / 'index.html'} in a browser, or " if done.embedded else ""
+    print(f"[view] {opened}serve it: {done.serve_command()}  then open {done.url()}", flush=True)
+
+
 def export_online_run(loc: Path, args: argparse.Namespace) -> int:
     """``vista view LOC --export DIR``: the recording of a finished online run."""
     from vista_viewer.online_export import export_online
     done = export_online(loc, args.export, overwrite=args.overwrite)
     print(f"[view] exported the online run {loc}, a {done.duration_s:.0f} s recording "
           f"({done.recording_bytes / 1e6:.1f} MB) to {args.export}", flush=True)
-    opened = f"open {args.export / 'index.html'} in a browser, or " if done.embedded else ""
-    print(f"[view] {opened}serve it: {done.serve_command()}  then open {done.url()}", flush=True)
+    _say_how_to_open(done, args.export)
     return 0
 
 
@@ -120,8 +125,7 @@ def export(args: argparse.Namespace, params) -> int:
     shown = f"pair A{done.pair[0]} × B{done.pair[1]}" if done.pair else "no pair"
     print(f"[view] exported {shown}, a {done.duration_s:.0f} s loop ({done.recording_bytes / 1e6:.1f} MB) to "
           f"{args.export}", flush=True)
-    opened = f"open {args.export / 'index.html'} in a browser, or " if done.embedded else ""
-    print(f"[view] {opened}serve it: {done.serve_command()}  then open {done.url()}", flush=True)
+    _say_how_to_open(done, args.export)
     return 0
 
 
