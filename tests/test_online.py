@@ -271,6 +271,7 @@ def test_first_overlap_is_when_b_fills_one_of_a_s_windows():
 
 
 def test_an_answer_is_reported_once_consecutive_updates_agree():
+    from vista_core.localization.answer import Localization
     from vista_core.localization.online import confirmed
     from vista_core.params import LocalizationParams
     prm = LocalizationParams()
@@ -279,11 +280,7 @@ def test_an_answer_is_reported_once_consecutive_updates_agree():
     def answer(status, yaw_deg=0.0, x=0.0):
         c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
         T = np.array([[c, -s, 0, x], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]) if status == "localized" else None
-        return localize_result(status, T, empty)
-
-    def localize_result(status, T, pairs):
-        from vista_core.localization.answer import Localization
-        return Localization(status, T, 0.5, 30.0, 0.0, pairs, pairs, 1)
+        return Localization(status, T, 0.5, 30.0, 0.0, empty, empty, 1)
 
     mu_b = np.array([[10.0, 0, 0], [12.0, 2, 0]])
     loc, none = answer("localized"), answer("not_localized")
