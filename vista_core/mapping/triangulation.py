@@ -557,10 +557,10 @@ def triangulate_tracks(tracks, poses: np.ndarray, camera: Camera, prm: MappingPa
         extra = timing_covariance(tracks, poses, camera, timestamps, timing, solved, prm, workers)
         result = dataclass_replace(result, covariance=result.covariance + extra)
     if prm.camera_mount == "estimate":  # so is the camera's mount on the poses
-        mount, searches = estimate_mount(tracks, poses, camera, timestamps, timing, prm, workers)
+        mount, mount_searches = estimate_mount(tracks, poses, camera, timestamps, timing, prm, workers)
         extra = mount_covariance(tracks, poses, camera, timestamps, timing, mount, solved, prm, workers)
         result = dataclass_replace(result, covariance=result.covariance + extra, mount=mount,
-                                   mount_mode="estimate", mount_search=searches)
+                                   mount_mode="estimate", mount_search=mount_searches)
     return dataclass_replace(result, seconds=time.perf_counter() - t0)
 
 
