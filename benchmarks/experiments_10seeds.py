@@ -27,6 +27,7 @@ per submap pair. Then the issue's targets, each met or missed:
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from pathlib import Path
 
@@ -80,6 +81,12 @@ def _rotation_deg(R: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
 
 
+@functools.lru_cache(maxsize=64)
+def _run(folder: Path):
+    """A run, loaded once for the methods that search it."""
+    return load_run(folder)
+
+
 def answer(out: Path, cond, k: int, method: str) -> dict:
     """The map-level answer of one flight pair and method, T_AB included (evaluation.json leaves it out)."""
     fa, fb = cond.flights(k)
@@ -89,7 +96,7 @@ def answer(out: Path, cond, k: int, method: str) -> dict:
     if method == "sos-match":
         from vista_core.baselines.sos_match import SosParams
         params = SosParams().search_params(params)
-    ra, rb = load_run(run_dir(out, fa, prompt_of(method))), load_run(run_dir(out, fb, prompt_of(method)))
+    ra, rb = _run(run_dir(out, fa, prompt_of(method))), _run(run_dir(out, fb, prompt_of(method)))
     loc = localize(load_match(folder), ra.map.mu, rb.map.mu, ra.map.cov, rb.map.cov, params)
     assert loc.status == ev["localization"]["status"], (folder, loc.status)  # the experiment's own answer
     match = json.loads((folder / "match.json").read_text(encoding="utf-8"))
