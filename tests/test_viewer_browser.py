@@ -57,6 +57,36 @@ def session(app, browser):
         yield s, app.views[s.client.client_id]
 
 
+@pytest.fixture(autouse=True)
+def _shared_thresholds_restored(request):
+    """A test that fails midway leaves its thresholds on the shared server: put the start's back, so the
+    next test sees the answer it expects rather than the failed one's."""
+    if "app" not in request.fixturenames:
+        yield
+        return
+    app = request.getfixturevalue("app")
+    start = app.params
+    yield
+    if app.params != start:
+        app.set_params(start)
+        assert app.wait_idle(300)
+
+
+def _camera_settled(camera, quiet_s: float = 0.5, timeout_s: float = 30.0) -> None:
+    """Wait until the camera pose the server sees has stopped moving for ``quiet_s`` (a glide is over)."""
+    def pose() -> np.ndarray:
+        return np.concatenate([np.asarray(camera.position, float), np.asarray(camera.look_at, float)])
+    last, since = pose(), time.monotonic()
+    deadline = since + timeout_s
+    while time.monotonic() - since < quiet_s:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the camera kept moving for {timeout_s:.0f} s")
+        time.sleep(0.05)
+        now = pose()
+        if not np.allclose(now, last, atol=1e-6):
+            last, since = now, time.monotonic()
+
+
 def _in_view(camera, points: np.ndarray) -> float:
     """Share of ``points`` (world) inside the camera's view, from the pose the server sees."""
     pos, look, up = (np.asarray(x, float) for x in (camera.position, camera.look_at, camera.up_direction))
@@ -140,6 +170,22 @@ def test_gamma_change_shows_partial_results_then_the_full_search(session, app):
     s, view = session
     before = app.snapshot.hypotheses
     wait_until(lambda: _shown_hypotheses(s.page) == before, 60)
+    # the partial marks last only while the search runs: the page records them itself as they appear, so a
+    # busy machine's slow polling cannot miss them (the CI run of 2026-12-17 did)
+    s.page.evaluate(r"""() => {
+        const seen = window.__vistaMarks = {plot: null, title: null, boxes: []};
+        const check = () => {
+            const titles = Array.from(document.querySelectorAll('.u-title')).map(e => e.textContent).join(' | ');
+            if (titles.includes('PARTIAL')) seen.plot = titles;
+            const handle = document.querySelector('[data-testid="floating-panel-handle"]');
+            if (handle && /re-matching \d+ %/.test(handle.innerText)) {
+                const r = handle.getBoundingClientRect();
+                seen.title = handle.innerText;
+                seen.boxes.push([r.top, r.bottom]);
+            }
+        };
+        new MutationObserver(check).observe(document.body, {subtree: true, childList: true, characterData: true});
+    }""")
     set_slider(s.page, GAMMA, 0.45, handle=view.thresholds.sliders["clipper.min_pair_distance"])
     wait_until(lambda: app.params.clipper.min_pair_distance == pytest.approx(0.45), 30)
     # while it runs: the progress, the PR plot marked partial, the progress in the panel's title in view with
@@ -149,19 +195,11 @@ def test_gamma_change_shows_partial_results_then_the_full_search(session, app):
     s.page.evaluate("""() => document.querySelectorAll('[data-testid="floating-panel"] *')
                            .forEach(e => { if (e.scrollHeight > e.clientHeight) e.scrollTop = e.scrollHeight; })""")
     titles = lambda: " | ".join(s.page.locator(".u-title").all_text_contents())  # noqa: E731
-    handle = s.page.locator('[data-testid="floating-panel-handle"]').first
-    seen: dict[str, object] = {}
-
-    def marks() -> bool:
-        if "PARTIAL" in titles():
-            seen["plot"] = titles()
-        if re.search(r"re-matching \d+ %", handle.inner_text()):
-            box = handle.bounding_box()
-            assert box is not None and 0 <= box["y"] and box["y"] + box["height"] <= 1000, box
-            seen["title"] = handle.inner_text()
-        return len(seen) == 2
-
-    wait_until(marks, 60, message="a partial mark is missing (plot title or panel title)")
+    marks = lambda: s.page.evaluate("() => window.__vistaMarks")  # noqa: E731
+    wait_until(lambda: marks()["plot"] and marks()["title"], 60,
+               message="a partial mark is missing (plot title or panel title)")
+    boxes = marks()["boxes"]
+    assert all(0 <= top and bottom <= 1000 for top, bottom in boxes), boxes
     assert app.wait_idle(300)
     after = app.snapshot.hypotheses
     wait_until(lambda: "PARTIAL" not in titles(), 30, message="the partial mark stayed on the PR plot")
@@ -212,7 +250,8 @@ def test_association_lines_render_green_and_red_from_the_pixels(session):
         for m in view.maps:  # only the lines on screen: the matched landmarks carry the same colours
             m.frame.visible = False
         try:
-            time.sleep(1.5)  # the camera's glide to the pair
+            _camera_settled(s.client.camera)  # the glide to the pair is over, however slowly the page renders
+            time.sleep(0.3)
             img = render_scene(s.client, 360, 480)
         finally:
             for m in view.maps:
