@@ -200,8 +200,7 @@ def main() -> int:
                 "T_ab_vs_all_to_all": t_difference(ans["T_ab"], ref_answer["T_ab"], demo.mu_b)}
         if k and k in args.full and k in args.rematch:
             # the inspector's full re-match after a γ change, the search above seeding its cache
-            rm = Rematcher(demo.mu_a, demo.mu_b, demo.run_a.camera_tilt_deg, demo.run_b.camera_tilt_deg,
-                           workers=workers, sizes=sizes)
+            rm = Rematcher.for_runs(demo.run_a, demo.run_b, workers)
             rm.seed(res, params)
             gamma = params.replace(clipper={"min_pair_distance": params.clipper.min_pair_distance + 0.1})
             t0, c0 = time.perf_counter(), time.process_time()

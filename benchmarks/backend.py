@@ -64,7 +64,8 @@ def main() -> None:
         print(out[f"mapping_{camera}"])
         runs[camera] = load_run(run)
     a, b = runs["nadir"], runs["oblique"]
-    sa, sb = submaps.build(a.map.mu, prm.submaps, a.camera_tilt_deg), submaps.build(b.map.mu, prm.submaps, b.camera_tilt_deg)
+    sa = submaps.build(a.map.mu, prm.submaps, a.camera_tilt_deg, a.map.sigma_max)
+    sb = submaps.build(b.map.mu, prm.submaps, b.camera_tilt_deg, b.map.sigma_max)
     pairs = np.stack(np.meshgrid(np.arange(len(sa)), np.arange(len(sb)), indexing="ij"), -1).reshape(-1, 2)
     if args.pairs and args.pairs < len(pairs):
         pairs = pairs[np.random.default_rng(0).choice(len(pairs), args.pairs, replace=False)]

@@ -100,7 +100,7 @@ def main() -> int:
         return 0
 
     # (b) the re-matcher, nothing cached, against (a) and the saved match
-    r = Rematcher(demo.mu_a, demo.mu_b, demo.run_a.camera_tilt_deg, demo.run_b.camera_tilt_deg, workers, sizes)
+    r = Rematcher.for_runs(demo.run_a, demo.run_b, workers)
     t0 = time.perf_counter()
     re = r.search(prm, pairs=jobs)
     wall_r = time.perf_counter() - t0
@@ -122,8 +122,7 @@ def main() -> int:
     for rep in range(args.repeats):
         for name in (("search", "rematch") if rep % 2 == 0 else ("rematch", "search")):
             if name == "rematch":  # the inspector's state before the γ change: seeded with the saved match
-                rm = Rematcher(demo.mu_a, demo.mu_b, demo.run_a.camera_tilt_deg, demo.run_b.camera_tilt_deg,
-                               workers, sizes)
+                rm = Rematcher.for_runs(demo.run_a, demo.run_b, workers)
                 rm.seed(demo.match, prm)
             t0, c0 = time.perf_counter(), time.process_time()
             if name == "search":

@@ -237,7 +237,7 @@ def warm_start(demo, prm, jobs, quick: bool, workers: int, exact, labels, judged
     base_prm = prm
     cold_prm = prm.replace(clipper={"min_pair_distance": g + 0.1})
     warm_prm = prm.replace(clipper={"min_pair_distance": g + 0.1, "warm_start": "on"})
-    r = Rematcher(demo.mu_a, demo.mu_b, demo.run_a.camera_tilt_deg, demo.run_b.camera_tilt_deg, workers)
+    r = Rematcher.for_runs(demo.run_a, demo.run_b, workers)
     sa, sb = r.submaps(prm)
     if not (all(np.array_equal(x, y) for x, y in zip(sa.members, demo.sub_a.members)) and len(sa) == len(demo.sub_a)
             and all(np.array_equal(x, y) for x, y in zip(sb.members, demo.sub_b.members)) and len(sb) == len(demo.sub_b)):

@@ -47,7 +47,7 @@ def main() -> int:
     demo = _common.load_demo(args.data)
     a, b, match, params = demo.run_a, demo.run_b, demo.match, demo.params
     seq_a, seq_b = demo.seq_a, demo.seq_b
-    r = Rematcher(a.map.mu, b.map.mu, a.camera_tilt_deg, b.camera_tilt_deg)
+    r = Rematcher.for_runs(a, b)
     r.seed(match, params)
     out: dict = {"benchmark": "viewer", "machine": _common.machine(), "command": _common.command(),
                  "targets": TARGETS, "pairs": int(len(match.pairs.size)),

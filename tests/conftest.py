@@ -46,7 +46,9 @@ def viewer_runs(make_sequence, tmp_path_factory) -> dict[str, Path]:
     from vista_core.params import VistaParams
     from vista_core.matching.match_files import run_match
     root = tmp_path_factory.mktemp("viewer")
-    params = VistaParams().replace(submaps={"max_landmarks": 15})
+    # n_max 20, not the default 50, keeps the searches quick; at 15 the answer was borderline (support 26 against
+    # the limit: one landmark more or less in a window, and it was not localised)
+    params = VistaParams().replace(submaps={"max_landmarks": 20})
     out = {}
     for camera, trajectory in (("nadir", "lawnmower"), ("oblique", "loop")):
         seq = make_sequence(scene="highbay-1", camera=camera, trajectory=trajectory, frames=60, drift=0.0)
@@ -70,11 +72,13 @@ def viewer_pair(viewer_runs):
 @pytest.fixture(scope="session")
 def online_loc(viewer_runs, tmp_path_factory) -> Path:
     """A finished online run: the oblique viewer sequence streamed against the nadir run (an update every 10
-    frames; not localised at first, then localised)."""
+    frames; not localised at first, then localised). Each update reports its own answer (confirm_updates 1):
+    on a 60-frame flight two agreeing updates in a row come only with the final one, and the export would
+    have no localised stretch to show."""
     from vista_core.localization.replay import run_online
     from vista_core.mapping.runs import load_run
     seq = load_run(viewer_runs["oblique"]).sequence_path
     loc = tmp_path_factory.mktemp("online-export") / "loc"
-    run_online(viewer_runs["nadir"], seq, loc, viewer_runs["params"].replace(online={"update_every": 10}),
+    run_online(viewer_runs["nadir"], seq, loc, viewer_runs["params"].replace(online={"update_every": 10, "confirm_updates": 1}),
                workers=2)
     return loc

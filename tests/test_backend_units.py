@@ -1,5 +1,7 @@
 """Unit tests of the back-end stages on small synthetic inputs."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -202,6 +204,37 @@ def test_submap_windows():
     ids = np.arange(2000)[::-1]
     s2 = submaps.by_id_order(pts, ids, prm)
     assert all(len(m) <= 50 for m in s2.members) and len(s2) >= 2000 // 25 - 2
+
+
+def test_uncertain_landmarks_are_kept_out_of_omega_and_the_windows():
+    """The certainty gate: a landmark whose largest σ exceeds max_sigma_fraction x w is in no window, and Ω
+    is the one of the certain landmarks alone (the same submaps as a map without the uncertain ones)."""
+    from vista_core.mapping.landmark_map import LandmarkMap
+    rng = np.random.default_rng(11)
+    n = 600
+    pts = np.column_stack([rng.uniform(0, 8, (n, 2)), rng.normal(0, 0.3, n)])
+    sd = rng.uniform(0.05, 0.4, n)
+    sd[:40] = rng.uniform(1.01, 6.0, 40)            # beyond w/2 = 1 m
+    pts[:40] += rng.normal(0, 3, (40, 3))           # and scattered, as such landmarks are
+    axes = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]
+    cov = np.einsum("nij,nj,nkj->nik", axes, np.column_stack([sd ** 2, (0.5 * sd) ** 2, (0.2 * sd) ** 2]), axes)
+    m = LandmarkMap(np.arange(n, dtype=np.uint32), pts, cov, np.full(n, 5), np.arange(n), np.zeros(n, int),
+                    np.zeros(n, int))
+    assert np.allclose(m.sigma_max, sd)
+    prm = SubmapParams(window_size=2.0, window_step=1.0, max_sigma_fraction=0.5)
+    gated = submaps.build(m.mu, prm, 0.0, m.sigma_max)
+    assert not gated.inliers[:40].any()
+    assert not np.isin(np.arange(40), np.concatenate(gated.members)).any()
+    alone = submaps.build(pts[40:], prm)            # the certain ones as a map of their own
+    assert np.array_equal(gated.inliers[40:], alone.inliers)
+    assert len(gated) == len(alone) and np.array_equal(gated.centers, alone.centers)
+    assert all(np.array_equal(g, a + 40) for g, a in zip(gated.members, alone.members))
+    # 0 turns the gate off, as does a map without covariances; the SOS-Match baseline's submaps gate alike
+    off = submaps.build(m.mu, dataclasses.replace(prm, max_sigma_fraction=0.0), 0.0, m.sigma_max)
+    assert np.array_equal(off.inliers, submaps.build(m.mu, prm).inliers) and off.inliers[:40].any()
+    assert not submaps.by_id_order(m.mu, m.ids, prm, 0.0, m.sigma_max).inliers[:40].any()
+    with pytest.raises(ValueError, match="40 standard deviations for 600 landmarks"):
+        submaps.build(m.mu, prm, 0.0, m.sigma_max[:40])
 
 
 def test_frame_anchored_grids_coincide_for_maps_in_one_frame():

@@ -123,13 +123,12 @@ def test_k_zero_is_the_all_to_all_search_bit_for_bit(viewer_pair):
 def test_the_rematch_cache_is_keyed_by_the_association_section(viewer_pair):
     from vista_core.matching.rematch import Rematcher
     ra, rb, match, params = viewer_pair
-    sizes = (ra.map.sizes, rb.map.sizes)
-    rm = Rematcher(ra.map.mu, rb.map.mu, ra.camera_tilt_deg, rb.camera_tilt_deg, workers=1, sizes=sizes)
+    rm = Rematcher.for_runs(ra, rb, workers=1)
     rm.seed(match, params)
     k3 = params.replace(association={"top_k": 3})
     got = rm.search(k3)
     assert got.info["pairs_from_cache"] == 0  # the all-to-all results seeded above are not the k = 3 ones
-    ref = search(ra.map.mu, rb.map.mu, got.submaps_a, got.submaps_b, k3, workers=1, sizes=sizes)
+    ref = search(ra.map.mu, rb.map.mu, got.submaps_a, got.submaps_b, k3, workers=1, sizes=(ra.map.sizes, rb.map.sizes))
     for name in ("size", "score", "T_ab", "assoc_a", "assoc_b"):
         assert np.array_equal(getattr(got.pairs, name), getattr(ref.pairs, name)), name
     # with k = 0 the other association fields are moot: the seeded all-to-all results serve

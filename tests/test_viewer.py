@@ -121,7 +121,7 @@ def test_rematcher_stops_when_asked_and_seeds_from_a_saved_match(two_maps, viewe
     m = load_match(viewer_runs["match"])
     from vista_core.mapping.runs import load_run
     ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
-    r = Rematcher(ra.map.mu, rb.map.mu, ra.camera_tilt_deg, rb.camera_tilt_deg, workers=1)
+    r = Rematcher.for_runs(ra, rb, workers=1)
     assert r.seed(m, viewer_runs["params"]) == len(m.pairs)
     res = r.search(viewer_runs["params"])
     assert res.info["pairs_from_cache"] == res.info["n_pairs"]
@@ -311,7 +311,8 @@ def test_threshold_change_recomputes_like_the_search(viewer_runs, app_factory):
     from vista_core.mapping.runs import load_run
     ra, rb = load_run(viewer_runs["nadir"]), load_run(viewer_runs["oblique"])
     prm = viewer_runs["params"].replace(clipper={"min_pair_distance": 0.5}, search={"min_correspondences": 2})
-    sa, sb = SM.build(ra.map.mu, prm.submaps, ra.camera_tilt_deg), SM.build(rb.map.mu, prm.submaps, rb.camera_tilt_deg)
+    sa = SM.build(ra.map.mu, prm.submaps, ra.camera_tilt_deg, ra.map.sigma_max)
+    sb = SM.build(rb.map.mu, prm.submaps, rb.camera_tilt_deg, rb.map.sigma_max)
     ref = search(ra.map.mu, rb.map.mu, sa, sb, prm, workers=1)
     assert app.snapshot.hypotheses == int(ref.pairs.hypotheses(2).sum())
     assert f"hypotheses: {app.snapshot.hypotheses}" in view.results.text.content

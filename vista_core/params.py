@@ -201,6 +201,9 @@ class SubmapParams(ParamSection):
     max_landmarks: int = param(50, "n_max", "landmarks", "most landmarks in a submap, closest to its centre", 3, 10**6,
                                ui=(3, 200, 1), label="per submap")
     min_landmarks: int = param(3, "", "landmarks", "submaps with fewer landmarks are dropped", 3, 10**6)
+    max_sigma_fraction: float = param(0.5, "", "fraction of w", "landmarks whose largest standard deviation exceeds "
+                                                             "this x w are kept out of Ω and the windows (0: keep all)",
+                                      0.0, 1e6)
     oblique_tilt: float = param(20.0, "", "deg", "a map whose median camera tilt off nadir exceeds this counts as oblique "
                                                  "(decided where the submaps are built)", 0.0, 90.0)
     grid_origin: str = param("extent", "", "", "where the window grid starts: extent, at the inliers' lowest x and y; "

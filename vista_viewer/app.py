@@ -345,7 +345,7 @@ class ViewerApp:
         key = params.submaps
         if key not in self._single_submaps:
             m = self.data.maps[0]
-            self._single_submaps = {key: build(m.mu, params.submaps, m.run.camera_tilt_deg)}
+            self._single_submaps = {key: build(m.mu, params.submaps, m.run.camera_tilt_deg, m.run.map.sigma_max)}
         return self._single_submaps[key]
 
     # ------------------------------------------------------------------ basics

@@ -149,7 +149,8 @@ def map_b_at(story: OnlineStory) -> Iterator[tuple[Event, np.ndarray, np.ndarray
     for event, ids in zip(story.events, story.tracks_at):
         rows = np.isin(track, ids)
         mu = lm.mu[rows].astype(float)
-        sub = submaps_mod.build(mu, story.params.submaps, story.run_b.camera_tilt_deg) if len(mu) else None
+        sub = submaps_mod.build(mu, story.params.submaps, story.run_b.camera_tilt_deg, lm.sigma_max[rows]) \
+            if len(mu) else None
         yield event, track[rows], mu, sub
 
 
@@ -176,7 +177,8 @@ def record_story(story: OnlineStory, server) -> tuple[bytes, float]:
     mu_a = story.reference.map.mu
     from vista_core.matching import submaps as submaps_mod
     cam = story.sequence.camera if story.sequence is not None else None
-    submaps_a = submaps_mod.build(mu_a, story.params.submaps, story.reference.camera_tilt_deg)
+    submaps_a = submaps_mod.build(mu_a, story.params.submaps, story.reference.camera_tilt_deg,
+                                  story.reference.map.sigma_max)
     drawing = OnlineScene(server, mu_a, story.frames, story.t0, hud=True,
                           title=f"VISTA online · {stream_name(story)} against {story.reference.root.name}",
                           frame_shape=None if cam is None else (cam.height, cam.width), submaps_a=submaps_a)

@@ -177,9 +177,7 @@ class Recomputer:
             a, b = data.maps
             executor = None if isinstance(workers, int) else workers
             # the object sizes as ``vista match`` passes them, so that a re-match is its search bit for bit
-            self.rematcher = Rematcher(a.mu, b.mu, a.run.camera_tilt_deg, b.run.camera_tilt_deg,
-                                       workers if executor is None else 0, (a.run.map.sizes, b.run.map.sizes),
-                                       executor)
+            self.rematcher = Rematcher.for_runs(a.run, b.run, workers if executor is None else 0, executor)
             if data.match is not None and data.match_params is not None:
                 self.rematcher.seed(data.match, data.match_params)
         self.latest = Snapshot(data.params, 0, status="starting")

@@ -66,7 +66,8 @@ def landmark_order(lm, order: str = "creation") -> np.ndarray:
 
 def id_order_submaps(run, params: VistaParams, order: str = "creation") -> submaps_mod.Submaps:
     """A run's SOS-Match style submaps (runs of consecutive ids)."""
-    return submaps_mod.by_id_order(run.map.mu, landmark_order(run.map, order), params.submaps, run.camera_tilt_deg)
+    return submaps_mod.by_id_order(run.map.mu, landmark_order(run.map, order), params.submaps, run.camera_tilt_deg,
+                                   run.map.sigma_max)
 
 
 def sos_search(run_a, run_b, params: VistaParams, sos: SosParams, workers: int = 0, progress: bool = False,

@@ -205,7 +205,8 @@ def _pair(out: Path, cond: Condition, k: int, workers: int, quiet: bool, executo
     run_a, run_b = load_run(run_dir(out, fa, "mask")), load_run(folder / "loc" / "run")
     verdicts = _verdicts(events, T_true, run_b.map.mu, params, cond.overlapping)
     figures = online_figures(events, verdicts, float(sb.timestamps[0]), loc, offline)
-    overlap = first_overlap_frame(submaps_mod.build(run_a.map.mu, params.submaps, run_a.camera_tilt_deg),
+    overlap = first_overlap_frame(submaps_mod.build(run_a.map.mu, params.submaps, run_a.camera_tilt_deg,
+                                                             run_a.map.sigma_max),
                                   run_b.map.mu, run_b.map.last_frame, T_true, params.submaps.min_landmarks) \
         if cond.overlapping else None
     figures["first_overlap_frame"] = overlap

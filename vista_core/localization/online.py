@@ -188,7 +188,7 @@ class OnlineLocalizer:
         self._timing = ImageTiming(0.0, float(camera.readout_s))   # camera.json's, as the offline camera mode
         a = reference.map
         self._rematcher = Rematcher(a.mu, np.zeros((0, 3)), reference.camera_tilt_deg, 0.0, workers,
-                                    (a.sizes, np.zeros(0)), executor)
+                                    (a.sizes, np.zeros(0)), executor, (a.sigma_max, None))
         self._sub_a = self._rematcher.submaps(params)[0]
         if len(self._sub_a) == 0:
             raise VistaError(f"{reference.root / 'map.vmap'}: map A has no submap with at least "
@@ -307,7 +307,8 @@ class OnlineLocalizer:
         found, ran, cached = None, 0, 0
         if len(lm):
             t0 = time.perf_counter()
-            self._rematcher.set_map_b(lm.mu, float(lm.meta["camera_tilt_deg"]), lm.track.astype(np.int64), lm.sizes)
+            self._rematcher.set_map_b(lm.mu, float(lm.meta["camera_tilt_deg"]), lm.track.astype(np.int64), lm.sizes,
+                                      lm.sigma_max)
             if len(self._rematcher.submaps(self.params)[1]):
                 found = self._rematcher.search(self.params)
                 cached = int(found.info["pairs_from_cache"])

@@ -91,6 +91,13 @@ class LandmarkMap:
         """Per landmark its object size (m), NaN when unknown."""
         return np.full(len(self), np.nan) if self.size is None else self.size
 
+    @property
+    def sigma_max(self) -> np.ndarray:
+        """Per landmark its largest standard deviation (m), along the covariance's longest axis."""
+        if len(self) == 0:
+            return np.zeros(0)
+        return np.sqrt(np.clip(np.linalg.eigvalsh(self.cov)[:, -1], 0.0, None))
+
     def subset(self, keep: np.ndarray) -> "LandmarkMap":
         return LandmarkMap(self.ids[keep], self.mu[keep], self.cov[keep], self.n_obs[keep], self.track[keep],
                            self.first_frame[keep], self.last_frame[keep], dict(self.meta),

@@ -217,8 +217,8 @@ def search_runs(a, b, params: VistaParams, workers: int = 0, progress: bool | st
                 submaps: tuple[submaps_mod.Submaps, submaps_mod.Submaps] | None = None) -> SearchResult:
     """Search two loaded runs (``mapping.runs.load_run``) over their window submaps, or over ``submaps`` (A's, B's)."""
     if submaps is None:
-        submaps = (submaps_mod.build(a.map.mu, params.submaps, a.camera_tilt_deg),
-                   submaps_mod.build(b.map.mu, params.submaps, b.camera_tilt_deg))
+        submaps = (submaps_mod.build(a.map.mu, params.submaps, a.camera_tilt_deg, a.map.sigma_max),
+                   submaps_mod.build(b.map.mu, params.submaps, b.camera_tilt_deg, b.map.sigma_max))
     return search(a.map.mu, b.map.mu, *submaps, params, workers, progress, sizes=(a.map.sizes, b.map.sizes),
                   cluster=cluster)
 

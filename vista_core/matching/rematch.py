@@ -67,12 +67,15 @@ class Rematcher:
 
     def __init__(self, points_a: np.ndarray, points_b: np.ndarray, tilt_a_deg: float = 0.0, tilt_b_deg: float = 0.0,
                  workers: int = 0, sizes: tuple[np.ndarray, np.ndarray] | None = None,
-                 executor: Executor | None = None):
+                 executor: Executor | None = None,
+                 sigma_max: tuple[np.ndarray | None, np.ndarray | None] = (None, None)):
         """``workers``: threads here (0: ``search.workers``, then every core); ``executor``: where a search's
         pairs run instead (``runtime.cluster``; its opener closes it); ``sizes``: per-landmark object sizes
-        of A and B, as ``vista match`` passes them."""
+        of A and B, as ``vista match`` passes them; ``sigma_max``: per landmark of A and B its largest
+        standard deviation (m; ``LandmarkMap.sigma_max``) for the submaps' certainty gate, None: all certain."""
         self.points_a = np.ascontiguousarray(points_a, float).reshape(-1, 3)
         self.points_b = np.ascontiguousarray(points_b, float).reshape(-1, 3)
+        self.sigma_max = tuple(None if s is None else np.asarray(s, float).reshape(-1) for s in sigma_max)
         self.tilts = (float(tilt_a_deg), float(tilt_b_deg))
         self.sizes = sizes
         self.workers = workers
@@ -84,10 +87,18 @@ class Rematcher:
         self._lock = threading.Lock()
         self._runners: set[PairRunner] = set()
 
+    @classmethod
+    def for_runs(cls, run_a, run_b, workers: int = 0, executor: Executor | None = None) -> "Rematcher":
+        """A re-matcher of two loaded runs (``mapping.runs.load_run``) given what ``vista match`` gives the search:
+        the landmarks, the camera tilts, the object sizes and the landmarks' certainty."""
+        return cls(run_a.map.mu, run_b.map.mu, run_a.camera_tilt_deg, run_b.camera_tilt_deg, workers,
+                   (run_a.map.sizes, run_b.map.sizes), executor, (run_a.map.sigma_max, run_b.map.sigma_max))
+
     def set_map_b(self, points_b: np.ndarray, tilt_b_deg: float, keys_b: np.ndarray,
-                  sizes_b: np.ndarray | None = None) -> None:
+                  sizes_b: np.ndarray | None = None, sigma_max_b: np.ndarray | None = None) -> None:
         """Map B replaced by a grown one (``keys_b``: per landmark the name it keeps while B grows, e.g. its track
-        id, ascending with the index, so that a submap's members and their names come in one order; ``sizes_b``: its object sizes when A's were given). B's submaps and the prefilter are rebuilt on
+        id, ascending with the index, so that a submap's members and their names come in one order; ``sizes_b``: its object sizes when A's were given; ``sigma_max_b``: its landmarks' largest standard deviations,
+        m). B's submaps and the prefilter are rebuilt on
         the next search; cached pairs stay valid. A ValueError when a landmark named before moved."""
         points_b = np.ascontiguousarray(points_b, float).reshape(-1, 3)
         keys_b = np.ascontiguousarray(keys_b, np.int64).reshape(-1)
@@ -99,6 +110,7 @@ class Rematcher:
                 if not np.array_equal(self.points_b[old], points_b[new]):
                     raise ValueError("a landmark of map B moved under the same key: its cached pairs would be stale")
             self.points_b, self._keys_b = points_b, keys_b
+            self.sigma_max = (self.sigma_max[0], None if sigma_max_b is None else np.asarray(sigma_max_b, float))
             self.tilts = (self.tilts[0], float(tilt_b_deg))
             if self.sizes is not None:
                 self.sizes = (self.sizes[0], np.asarray(sizes_b, float))
@@ -122,7 +134,7 @@ class Rematcher:
             with self._lock:
                 hit = self._submaps.get(key)
             if hit is None:
-                hit = submaps_mod.build(pts, params.submaps, tilt)
+                hit = submaps_mod.build(pts, params.submaps, tilt, self.sigma_max[which])
                 with self._lock:
                     self._submaps[key] = hit
             out.append(hit)

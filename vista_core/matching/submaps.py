@@ -49,8 +49,33 @@ def inlier_percentile(prm: SubmapParams, camera_tilt_deg: float) -> float:
     return prm.inlier_percentile_oblique if camera_tilt_deg > prm.oblique_tilt else prm.inlier_percentile
 
 
-def build(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0) -> Submaps:
+def certain(sigma_max: np.ndarray | None, n: int, prm: SubmapParams) -> np.ndarray:
+    """Landmarks certain enough for submaps: largest standard deviation ``sigma_max`` (N,; m) at most
+    ``max_sigma_fraction`` x w (all when either is missing or the fraction is 0)."""
+    if sigma_max is None or prm.max_sigma_fraction <= 0:
+        return np.ones(n, bool)
+    sigma_max = np.asarray(sigma_max, float).reshape(-1)
+    if len(sigma_max) != n:
+        raise ValueError(f"{len(sigma_max)} standard deviations for {n} landmarks")
+    return sigma_max <= prm.max_sigma_fraction * prm.window_size
+
+
+def landmark_filter(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0,
+                    sigma_max: np.ndarray | None = None) -> np.ndarray:
+    """The landmarks a map's submaps may hold: the certain ones (``certain``), and of those the
+    Mahalanobis inliers (Ω, computed on the certain ones only)."""
+    keep = certain(sigma_max, len(points), prm)
+    inl = np.zeros(len(points), bool)
+    inl[keep] = mahalanobis_inliers(points[keep], inlier_percentile(prm, camera_tilt_deg))
+    return inl
+
+
+def build(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0,
+          sigma_max: np.ndarray | None = None) -> Submaps:
     """Submaps of landmark positions ``points`` (N, 3) of a map seen at ``camera_tilt_deg``.
+
+    Landmarks less certain than ``max_sigma_fraction`` x w (``sigma_max``: per landmark its largest
+    standard deviation, m; None: all certain) are left out first, then Ω keeps its inliers of the rest.
 
     Centres lie on a grid of spacing α over the inliers' xy extent, starting at their lowest x
     and y (``grid_origin: extent``) or at the multiple of α below it (``frame``: the grid is the
@@ -59,7 +84,7 @@ def build(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0) -
     ``min_landmarks`` landmarks are dropped.
     """
     points = np.asarray(points, float).reshape(-1, 3)
-    inl = mahalanobis_inliers(points, inlier_percentile(prm, camera_tilt_deg))
+    inl = landmark_filter(points, prm, camera_tilt_deg, sigma_max)
     idx = np.flatnonzero(inl)
     if len(idx) == 0:
         return Submaps(np.zeros((0, 2)), (), prm.window_size, inl)
@@ -89,13 +114,15 @@ def build(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0) -
     return Submaps(np.array(keep_c).reshape(-1, 2), tuple(members), prm.window_size, inl)
 
 
-def by_id_order(points: np.ndarray, ids: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0) -> Submaps:
+def by_id_order(points: np.ndarray, ids: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0,
+                sigma_max: np.ndarray | None = None) -> Submaps:
     """SOS-Match style submaps: runs of consecutive landmark ids instead of geometric windows.
 
-    Each holds n_max landmarks, consecutive windows overlapping by half (a baseline).
+    Each holds n_max landmarks, consecutive windows overlapping by half (a baseline); the landmarks
+    are filtered as in ``build``.
     """
     points = np.asarray(points, float).reshape(-1, 3)
-    inl = mahalanobis_inliers(points, inlier_percentile(prm, camera_tilt_deg))
+    inl = landmark_filter(points, prm, camera_tilt_deg, sigma_max)
     idx = np.flatnonzero(inl)
     idx = idx[np.argsort(ids[idx], kind="stable")]
     n = prm.max_landmarks
