@@ -12,7 +12,7 @@ from vista_core.evaluation.protocol import pair_labels, pr_curve, recall_at_prec
 from vista_core.matching import clipper_reference as clipper
 from vista_core.matching import submaps as SM
 from vista_core.matching.engine import Cancelled, PairEngine, PairInputs, PairTooLarge, match_points
-from vista_core.matching.pairs import PairSet
+from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairSet
 from vista_core.matching.clipper_reference import match_submaps
 from vista_core.matching.search import search
 from vista_core.params import VistaParams
@@ -57,6 +57,9 @@ def test_compiled_path_matches_the_numpy_path_on_every_pair_of_a_simulated_match
         pa, pb = ra.map.mu[sa.members[i]], rb.map.mu[sb.members[j]]
         ours, _ = match_points(pa, pb, params, skip_bounded=False)
         assert _same(ours, match_submaps(pa, pb, params)), k
+        if m.pairs.bounded[k]:  # the search skipped it, a bound having proved |S| too small for a transform
+            assert m.pairs.size[k] == 0 and ours.size < MIN_TRANSFORM_SIZE, k
+            continue
         assert ours.size == m.pairs.size[k] and ours.score == m.pairs.score[k]
         if k % 5 == 0:  # the size term drops and re-weights associations: the same on both paths
             za, zb = sizes_a[sa.members[i]], sizes_b[sb.members[j]]
