@@ -299,6 +299,18 @@ def test_app_shows_maps_tracks_and_results(viewer_runs, app_factory, capsys):
     assert not view.maps[0].support.visible
 
 
+def test_the_map_text_counts_the_landmarks_the_sigma_gate_keeps_out(viewer_runs):
+    from vista_viewer import state as ST
+    data = ST.load_data(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
+    a = data.maps[0].run.map
+    limit = float(np.sort(a.sigma_max)[-3]) - 1e-9    # just below A's third least certain landmark: 3 out
+    prm = data.params.replace(submaps={"max_sigma_fraction": limit / data.params.submaps.window_size})
+    text = ST.map_text(data, prm).splitlines()
+    assert f"{len(a)} landmarks, 3 with σ_max above {limit:g} m kept out of the submaps" in text[0]
+    off = ST.map_text(data, data.params.replace(submaps={"max_sigma_fraction": 0.0}))
+    assert "kept out" not in off
+
+
 def test_threshold_change_recomputes_like_the_search(viewer_runs, app_factory):
     app, view = app_factory(viewer_runs["nadir"], viewer_runs["oblique"], viewer_runs["match"])
     before = app.snapshot.hypotheses

@@ -96,7 +96,7 @@ class MapLayer:
         self.frame.wxyz, self.frame.position = wxyz, pos
 
     def set_inliers(self, inliers: np.ndarray | None) -> None:
-        """Landmarks left out by Ω in grey (only when the verdict changed)."""
+        """Landmarks left out of the submaps (by Ω or the σ gate) in grey (only when the verdict changed)."""
         if inliers is None or len(self.m.mu) == 0:
             return
         inliers = np.asarray(inliers, bool)
