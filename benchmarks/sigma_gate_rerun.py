@@ -13,7 +13,10 @@ then run there with the ``vista`` method, and each condition's map-level answers
 (``--baseline``: benchmarks/results/experiments_rerun.json, issue 19's criterion: R@90 within 2 points
 of the previous round's, answers no worse). This asks what a σ gate before Ω and the windows
 would do, before it is built into the submaps: removing a landmark from the map and keeping it out
-of Ω and the windows give the same submaps and the same all-to-all search. ``--resume``: WORK was
+of Ω and the windows give the same submaps and the same all-to-all search. (The gate is now the
+default, ``submaps.max_sigma_fraction``; ``experiments_rerun.py`` on a rerun with it gives the same
+figures, benchmarks/results/experiments_rerun_gate.json; run now, this script's gated copies and
+the default's own gate agree, so it gives those figures again.) ``--resume``: WORK was
 prepared before (by this script, or by hand the same way); the experiment resumes there and the
 landmarks left out are read from the two folders' maps.
 """
