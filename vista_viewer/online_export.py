@@ -146,10 +146,11 @@ def map_b_at(story: OnlineStory) -> Iterator[tuple[Event, np.ndarray, np.ndarray
     from vista_core.matching import submaps as submaps_mod
     lm = story.run_b.map
     track = lm.track.astype(np.int64)
+    sigma_max = lm.sigma_max  # once for the whole map: a landmark's σ does not change as B grows
     for event, ids in zip(story.events, story.tracks_at):
         rows = np.isin(track, ids)
         mu = lm.mu[rows].astype(float)
-        sub = submaps_mod.build(mu, story.params.submaps, story.run_b.camera_tilt_deg, lm.sigma_max[rows]) \
+        sub = submaps_mod.build(mu, story.params.submaps, story.run_b.camera_tilt_deg, sigma_max[rows]) \
             if len(mu) else None
         yield event, track[rows], mu, sub
 
