@@ -32,7 +32,7 @@ from vista_core.matching.pairs import MIN_TRANSFORM_SIZE, PairResult
 from vista_core.matching.rematch import Cancelled, Progress, Rematcher
 from vista_core.matching.search import Executor
 from vista_core.matching.search import SearchResult
-from vista_core.matching.submaps import certain
+from vista_core.matching.submaps import certain, sigma_limit
 from vista_core.params import VistaParams, from_dict
 
 log = logging.getLogger("vista.viewer")
@@ -555,8 +555,8 @@ def map_text(data: InspectorData, params: VistaParams) -> str:
         tracker = info.get("tracker", "?")
         backends = f" ({info['segmenter']} + {info['propagator']})" if "segmenter" in info else ""
         uncertain = int((~certain(m.run.map.sigma_max, len(m.run.map), params.submaps)).sum())
-        gate = params.submaps.max_sigma_fraction * params.submaps.window_size
-        gated = f", {uncertain} with σ_max above {gate:g} m kept out of the submaps (grey)" if uncertain else ""
+        gated = (f", {uncertain} with σ_max above {sigma_limit(params.submaps):g} m kept out of the submaps (grey)"
+                 if uncertain else "")
         rows.append(f"- **{m.key.upper()}** {m.name}: {len(m.run.map)} landmarks{gated}, {info.get('tracks', '?')} "
                     f"tracks, tracker {tracker}{backends}, {kind}" + (f" · {m.problem}" if m.problem else ""))
     return "\n".join(rows)

@@ -49,6 +49,11 @@ def inlier_percentile(prm: SubmapParams, camera_tilt_deg: float) -> float:
     return prm.inlier_percentile_oblique if camera_tilt_deg > prm.oblique_tilt else prm.inlier_percentile
 
 
+def sigma_limit(prm: SubmapParams) -> float:
+    """The largest σ_max (m) a landmark may have to enter the submaps: ``max_sigma_fraction`` x w (0: no limit)."""
+    return prm.max_sigma_fraction * prm.window_size
+
+
 def certain(sigma_max: np.ndarray | None, n: int, prm: SubmapParams) -> np.ndarray:
     """Landmarks certain enough for submaps: largest standard deviation ``sigma_max`` (N,; m) at most
     ``max_sigma_fraction`` x w (all when either is missing or the fraction is 0)."""
@@ -57,7 +62,7 @@ def certain(sigma_max: np.ndarray | None, n: int, prm: SubmapParams) -> np.ndarr
     sigma_max = np.asarray(sigma_max, float).reshape(-1)
     if len(sigma_max) != n:
         raise ValueError(f"{len(sigma_max)} standard deviations for {n} landmarks")
-    return sigma_max <= prm.max_sigma_fraction * prm.window_size
+    return sigma_max <= sigma_limit(prm)
 
 
 def landmark_filter(points: np.ndarray, prm: SubmapParams, camera_tilt_deg: float = 0.0,
